@@ -1,0 +1,48 @@
+# PPO on a Gymnasium MuJoCo task with TorchRL's ClipPPOLoss + GAE (defaults follow TorchRL's sota ppo_mujoco recipe).
+env:
+  name: Hopper-v5              # Gymnasium id
+  seed: 42                     # seeds torch, numpy and the envs
+  max_episode_steps: 1000      # StepCounter truncation horizon
+  num_envs: 1                  # sub-envs collected from in parallel (one batched env)
+  batch_mode: serial           # serial | parallel
+  normalize_observation: true  # VecNorm on observations during training (frozen into the checkpoint)
+  vecnorm_decay: 0.99999       # VecNorm running-statistics decay
+  vecnorm_eps: 1.0e-2          # VecNorm variance floor
+  obs_clip: 10.0               # clip of the normalised observation
+collector:
+  total_frames: 1_000_000      # env frames to train for
+  frames_per_batch: 2048       # frames per collector batch (one PPO rollout)
+  device: null                 # collector device (null: CPU)
+loss:
+  gamma: 0.99                  # discount
+  gae_lambda: 0.95             # GAE lambda
+  clip_epsilon: 0.2            # PPO ratio clip
+  critic_coeff: 0.25           # weight of the value loss
+  entropy_coeff: 0.0           # weight of the entropy bonus
+  loss_critic_type: l2         # value regression loss
+  ppo_epochs: 10               # passes over each rollout
+  mini_batch_size: 64          # minibatch size
+optim:
+  lr: 3.0e-4                   # Adam learning rate (actor and critic)
+  adam_eps: 1.0e-5             # Adam epsilon
+  anneal_lr: true              # linear decay of the learning rate to 0 over training
+  max_grad_norm: 0.5           # gradient-norm clip (null: off)
+  num_threads: 1               # torch intra-op threads
+network:
+  hidden_sizes: [64, 64]       # actor and critic MLP widths
+  activation: tanh             # relu | tanh | elu
+logger:
+  backend: csv                 # csv | tensorboard | wandb | '' (off)
+  exp_name: ppo_${env.name}    # experiment folder name under the run folder
+  eval_interval: 50_000        # deterministic evaluation every N frames (and at the end)
+  eval_episodes: 5             # episodes per evaluation (one per eval sub-env)
+  progress_bar: true           # tqdm bar with frames/s and the latest eval return
+checkpoint:
+  path: ppo.pt                 # checkpoint file (relative paths: inside the run folder)
+  interval: 100_000            # write every N frames (and at the end); 0: only at the end
+  resume: null                 # path of a checkpoint to continue from
+hydra:
+  run:
+    dir: outputs/ppo/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,253 @@
+"""Train PPO with TorchRL (``ClipPPOLoss``, ``GAE``, ``Collector``, ``TensorDictReplayBuffer``).
+
+Run ``python scripts/train_ppo.py`` (Hopper-v5, 1M frames) or override any key of
+``conf/ppo.yaml``. Observations are normalised by ``VecNorm`` during training; the checkpoint
+freezes its statistics so :func:`torchrl_multicalf.agents.load_ppo` returns modules that read
+raw observations. Resume with ``checkpoint.resume=PATH``.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+import tqdm
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import ClipTransform, VecNorm
+
+from torchrl_multicalf.agents import make_ppo_actor, make_ppo_loss, make_ppo_value
+from torchrl_multicalf.agents.checkpoint import (
+    library_versions,
+    read_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
+from torchrl_multicalf.envs.gym_factory import make_gym_env
+from torchrl_multicalf.training import (
+    config_to_dict,
+    evaluate_episodes,
+    log_metrics,
+    make_logger,
+    plot_learning_curve,
+    resolve_path,
+)
+
+
+def make_train_env(cfg: DictConfig, *, seed: int):
+    extra = []
+    if cfg.env.normalize_observation:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            extra = [
+                VecNorm(in_keys=["observation"], decay=cfg.env.vecnorm_decay, eps=cfg.env.vecnorm_eps),
+                ClipTransform(in_keys=["observation"], low=-cfg.env.obs_clip, high=cfg.env.obs_clip),
+            ]
+    return make_gym_env(
+        cfg.env.name,
+        num_envs=cfg.env.num_envs,
+        batch_mode=cfg.env.batch_mode,
+        max_episode_steps=cfg.env.max_episode_steps,
+        seed=seed,
+        extra_transforms=extra,
+    )
+
+
+def vecnorm_of(env) -> VecNorm | None:
+    for t in env.transform:
+        if isinstance(t, VecNorm):
+            return t
+    return None
+
+
+def frozen_norm(cfg: DictConfig, vecnorm: VecNorm | None) -> dict | None:
+    if vecnorm is None:
+        return None
+    return {
+        "loc": vecnorm.loc["observation"].detach().clone().float(),
+        "scale": vecnorm.scale["observation"].detach().clone().float(),
+        "clip": float(cfg.env.obs_clip),
+    }
+
+
+def eval_policy(actor, norm: dict | None):
+    """The actor as Multi-CALF will run it: raw observations, frozen normalisation in front."""
+    if norm is None:
+        return actor
+    normalizer = ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"], out_key="observation")
+    return TensorDictSequential(normalizer, actor)
+
+
+@hydra.main(config_path="../conf", config_name="ppo", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    torch.set_num_threads(cfg.optim.num_threads)
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    torch.manual_seed(cfg.env.seed)
+    np.random.seed(cfg.env.seed)
+
+    frames, updates, eval_history = 0, 0, []
+    resume = read_checkpoint(cfg.checkpoint.resume, algo="ppo") if cfg.checkpoint.resume else None
+    if resume is not None:
+        frames = resume["frames"]
+        updates = resume["train_state"]["updates"]
+        eval_history = list(resume["train_state"].get("eval_history", []))
+
+    train_env = make_train_env(cfg, seed=cfg.env.seed + frames)
+    eval_env = make_gym_env(
+        cfg.env.name,
+        num_envs=cfg.logger.eval_episodes,
+        max_episode_steps=cfg.env.max_episode_steps,
+        seed=cfg.env.seed + 10_000,
+    )
+    action_spec = train_env.action_spec_unbatched
+    obs_dim = train_env.observation_spec["observation"].shape[-1]
+    net = {"hidden_sizes": list(cfg.network.hidden_sizes), "activation": cfg.network.activation}
+    actor = make_ppo_actor(obs_dim, action_spec, **net)
+    value = make_ppo_value(obs_dim, **net)
+    loss, gae = make_ppo_loss(
+        actor,
+        value,
+        gamma=cfg.loss.gamma,
+        gae_lambda=cfg.loss.gae_lambda,
+        clip_epsilon=cfg.loss.clip_epsilon,
+        critic_coeff=cfg.loss.critic_coeff,
+        entropy_coeff=cfg.loss.entropy_coeff,
+        loss_critic_type=cfg.loss.loss_critic_type,
+    )
+    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
+    vecnorm = vecnorm_of(train_env)
+    if resume is not None:
+        ts = resume["train_state"]
+        actor.load_state_dict(resume["weights"]["actor"])
+        value.load_state_dict(resume["weights"]["value"])
+        optim.load_state_dict(ts["optim"])
+        if vecnorm is not None and ts.get("vecnorm") is not None:
+            train_env.reset()
+            vecnorm.load_state_dict(ts["vecnorm"])
+        set_rng_state(ts["rng"])
+
+    remaining = cfg.collector.total_frames - frames
+    if remaining <= 0:
+        raise ValueError(
+            f"checkpoint.resume already holds {frames} frames >= collector.total_frames="
+            f"{cfg.collector.total_frames}; raise collector.total_frames to train further."
+        )
+    collector = Collector(
+        train_env,
+        actor,
+        frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=remaining,
+        device=cfg.collector.device,
+        auto_register_policy_transforms=False,
+    )
+    collector.set_seed(cfg.env.seed + frames)
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.collector.frames_per_batch),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=cfg.loss.mini_batch_size,
+    )
+    minibatches = cfg.collector.frames_per_batch // cfg.loss.mini_batch_size
+    total_updates = (cfg.collector.total_frames // cfg.collector.frames_per_batch) * cfg.loss.ppo_epochs * minibatches
+
+    logger = make_logger(cfg.logger.backend, cfg.logger.exp_name, run_dir)
+    pbar = tqdm.tqdm(
+        total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar
+    )
+    ckpt_path = resolve_path(cfg.checkpoint.path, run_dir)
+    next_eval = (frames // cfg.logger.eval_interval + 1) * cfg.logger.eval_interval
+    interval = cfg.checkpoint.interval or cfg.collector.total_frames
+    next_ckpt = (frames // interval + 1) * interval
+
+    def write_checkpoint() -> None:
+        payload = {
+            "algo": "ppo",
+            "env_id": cfg.env.name,
+            "frames": int(frames),
+            "obs_dim": int(obs_dim),
+            "action_low": action_spec.space.low.clone(),
+            "action_high": action_spec.space.high.clone(),
+            "network": net,
+            "weights": {"actor": actor.state_dict(), "value": value.state_dict()},
+            "obs_norm": frozen_norm(cfg, vecnorm),
+            "config": config_to_dict(cfg),
+            "versions": library_versions(),
+            "train_state": {
+                "optim": optim.state_dict(),
+                "vecnorm": vecnorm.state_dict() if vecnorm is not None else None,
+                "updates": int(updates),
+                "rng": rng_state(),
+                "eval_history": eval_history,
+            },
+        }
+        save_checkpoint(ckpt_path, payload)
+
+    t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
+    for batch in collector:
+        batch_frames = batch.numel()
+        frames += batch_frames
+        metrics: dict[str, float] = {}
+        done = batch["next", "done"]
+        if done.any():
+            metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
+            metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+        losses = []
+        for _ in range(cfg.loss.ppo_epochs):
+            with torch.no_grad():
+                batch = gae(batch)
+            buffer.extend(batch.reshape(-1))
+            for _ in range(minibatches):
+                if cfg.optim.anneal_lr:
+                    alpha = max(0.0, 1.0 - updates / total_updates)
+                    for group in optim.param_groups:
+                        group["lr"] = cfg.optim.lr * alpha
+                updates += 1
+                out = loss(buffer.sample())
+                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                total.backward()
+                if cfg.optim.max_grad_norm:
+                    torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
+                optim.step()
+                optim.zero_grad(set_to_none=True)
+                losses.append(out.select("loss_objective", "loss_critic", "loss_entropy").detach())
+        stacked = torch.stack(losses)
+        for key in ("loss_objective", "loss_critic", "loss_entropy"):
+            metrics[f"train/{key}"] = stacked[key].mean().item()
+        metrics["train/lr"] = optim.param_groups[0]["lr"]
+        finished = frames >= cfg.collector.total_frames
+        if frames >= next_eval or finished:
+            policy = eval_policy(actor, frozen_norm(cfg, vecnorm))
+            returns, lengths = evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps)
+            last_eval = returns.mean().item()
+            eval_history.append([frames, last_eval, returns.std().item()])
+            metrics["eval/reward"] = last_eval
+            metrics["eval/reward_std"] = returns.std().item()
+            metrics["eval/episode_length"] = lengths.float().mean().item()
+            next_eval += cfg.logger.eval_interval
+        metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
+        log_metrics(logger, metrics, frames)
+        pbar.update(batch_frames)
+        pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
+        if frames >= next_ckpt or finished:
+            write_checkpoint()
+            next_ckpt += interval
+    collector.shutdown()
+    pbar.close()
+    if logger is not None and cfg.logger.backend == "csv":
+        scalars = run_dir / cfg.logger.exp_name / "scalars"
+        plot_learning_curve(scalars, run_dir / "learning_curve.png", title=f"PPO on {cfg.env.name}")
+    eval_env.close()
+    train_env.close()
+
+
+if __name__ == "__main__":
+    main()

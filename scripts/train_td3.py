@@ -1,0 +1,237 @@
+"""Train TD3 with TorchRL (``TD3Loss``, ``SoftUpdate``, ``Collector``, ``TensorDictReplayBuffer``).
+
+Run ``python scripts/train_td3.py`` (Hopper-v5, 1M frames) or override any key of
+``conf/td3.yaml``, e.g. ``python scripts/train_td3.py collector.total_frames=300_000``.
+Resume a run with ``checkpoint.resume=PATH``: frame counter, networks, optimisers, target
+networks, RNG and (with ``checkpoint.save_buffer=true``) the replay buffer continue.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+import tqdm
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from torchrl_multicalf.agents import (
+    make_td3_actor,
+    make_td3_exploration,
+    make_td3_loss,
+    make_td3_qvalue,
+)
+from torchrl_multicalf.agents.checkpoint import (
+    library_versions,
+    read_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from torchrl_multicalf.envs.gym_factory import make_gym_env
+from torchrl_multicalf.training import (
+    config_to_dict,
+    evaluate_episodes,
+    log_metrics,
+    make_logger,
+    plot_learning_curve,
+    resolve_path,
+)
+
+
+def make_env(cfg: DictConfig, *, num_envs: int, seed: int):
+    return make_gym_env(
+        cfg.env.name,
+        num_envs=num_envs,
+        batch_mode=cfg.env.batch_mode,
+        max_episode_steps=cfg.env.max_episode_steps,
+        seed=seed,
+    )
+
+
+def make_agent(cfg: DictConfig, env):
+    action_spec = env.action_spec_unbatched
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    net = {"hidden_sizes": list(cfg.network.hidden_sizes), "activation": cfg.network.activation}
+    actor = make_td3_actor(obs_dim, action_spec, **net)
+    qvalue = make_td3_qvalue(obs_dim, action_spec.shape[-1], **net)
+    explore = make_td3_exploration(actor, action_spec, sigma=cfg.loss.exploration_noise)
+    loss, updater = make_td3_loss(
+        actor,
+        qvalue,
+        action_spec,
+        gamma=cfg.loss.gamma,
+        loss_function=cfg.loss.loss_function,
+        policy_noise=cfg.loss.policy_noise,
+        noise_clip=cfg.loss.noise_clip,
+        polyak=cfg.loss.target_update_polyak,
+    )
+    return actor, explore, loss, updater, obs_dim, action_spec
+
+
+def make_optimizers(cfg: DictConfig, loss):
+    kwargs = {"lr": cfg.optim.lr, "eps": cfg.optim.adam_eps}
+    opt_actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), **kwargs)
+    opt_critic = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), **kwargs)
+    return opt_actor, opt_critic
+
+
+def checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, extra):
+    q_params = loss.qvalue_network_params.detach().flatten_keys(".")
+    return {
+        "algo": "td3",
+        "env_id": cfg.env.name,
+        "frames": int(frames),
+        "obs_dim": int(obs_dim),
+        "action_low": action_spec.space.low.clone(),
+        "action_high": action_spec.space.high.clone(),
+        "network": {"hidden_sizes": list(cfg.network.hidden_sizes), "activation": cfg.network.activation},
+        "weights": {
+            "actor": actor.state_dict(),
+            "qvalue": {k: v.clone() for k, v in q_params.items()},
+        },
+        "obs_norm": None,
+        "config": config_to_dict(cfg),
+        "versions": library_versions(),
+        "train_state": {
+            "loss": loss.state_dict(),
+            "opt_actor": opts[0].state_dict(),
+            "opt_critic": opts[1].state_dict(),
+            "updates": int(updates),
+            "rng": rng_state(),
+            **extra,
+        },
+    }
+
+
+@hydra.main(config_path="../conf", config_name="td3", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    torch.set_num_threads(cfg.optim.num_threads)
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    torch.manual_seed(cfg.env.seed)
+    np.random.seed(cfg.env.seed)
+
+    frames, updates, eval_history = 0, 0, []
+    resume = read_checkpoint(cfg.checkpoint.resume, algo="td3") if cfg.checkpoint.resume else None
+    if resume is not None:
+        frames = resume["frames"]
+        updates = resume["train_state"]["updates"]
+        eval_history = list(resume["train_state"].get("eval_history", []))
+
+    # A resumed run re-seeds its envs with seed + frames, so it does not replay old episodes.
+    train_env = make_env(cfg, num_envs=cfg.env.num_envs, seed=cfg.env.seed + frames)
+    eval_env = make_env(cfg, num_envs=cfg.logger.eval_episodes, seed=cfg.env.seed + 10_000)
+    actor, explore, loss, updater, obs_dim, action_spec = make_agent(cfg, train_env)
+    opts = make_optimizers(cfg, loss)
+
+    ckpt_path = resolve_path(cfg.checkpoint.path, run_dir)
+    buffer_dir = ckpt_path.with_suffix(".buffer")
+    replay_buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.optim.buffer_size), batch_size=cfg.optim.batch_size
+    )
+    if resume is not None:
+        ts = resume["train_state"]
+        loss.load_state_dict(ts["loss"])
+        opts[0].load_state_dict(ts["opt_actor"])
+        opts[1].load_state_dict(ts["opt_critic"])
+        set_rng_state(ts["rng"])
+        saved_buffer = ts.get("buffer_dir")
+        if saved_buffer and Path(saved_buffer).is_dir():
+            replay_buffer.loads(saved_buffer)
+
+    remaining = cfg.collector.total_frames - frames
+    if remaining <= 0:
+        raise ValueError(
+            f"checkpoint.resume already holds {frames} frames >= collector.total_frames="
+            f"{cfg.collector.total_frames}; raise collector.total_frames to train further."
+        )
+    collector = Collector(
+        train_env,
+        explore,
+        frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=remaining,
+        init_random_frames=max(0, cfg.collector.init_random_frames - frames),
+        device=cfg.collector.device,
+        auto_register_policy_transforms=False,
+    )
+    collector.set_seed(cfg.env.seed + frames)
+
+    logger = make_logger(cfg.logger.backend, cfg.logger.exp_name, run_dir)
+    pbar = tqdm.tqdm(
+        total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar
+    )
+    updates_per_batch = int(cfg.collector.frames_per_batch * cfg.optim.utd_ratio)
+    next_eval = (frames // cfg.logger.eval_interval + 1) * cfg.logger.eval_interval
+    interval = cfg.checkpoint.interval or cfg.collector.total_frames
+    next_ckpt = (frames // interval + 1) * interval
+
+    def write_checkpoint() -> None:
+        extra = {"eval_history": eval_history}
+        if cfg.checkpoint.save_buffer:
+            replay_buffer.dumps(buffer_dir)
+            extra["buffer_dir"] = str(buffer_dir)
+        payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, extra)
+        save_checkpoint(ckpt_path, payload)
+
+    t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
+    for batch in collector:
+        batch_frames = batch.numel()
+        frames += batch_frames
+        replay_buffer.extend(batch.reshape(-1))
+        metrics: dict[str, float] = {}
+        if frames >= cfg.collector.init_random_frames:
+            q_losses, a_losses = [], []
+            for _ in range(updates_per_batch):
+                updates += 1
+                sample = replay_buffer.sample()
+                q_loss, _ = loss.value_loss(sample)
+                q_loss.backward()
+                opts[1].step()
+                opts[1].zero_grad(set_to_none=True)
+                q_losses.append(q_loss.detach())
+                if updates % cfg.loss.policy_update_delay == 0:
+                    a_loss, _ = loss.actor_loss(sample)
+                    a_loss.backward()
+                    opts[0].step()
+                    opts[0].zero_grad(set_to_none=True)
+                    updater.step()
+                    a_losses.append(a_loss.detach())
+            metrics["train/q_loss"] = torch.stack(q_losses).mean().item()
+            if a_losses:
+                metrics["train/a_loss"] = torch.stack(a_losses).mean().item()
+        done = batch["next", "done"]
+        if done.any():
+            metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
+            metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+        finished = frames >= cfg.collector.total_frames
+        if frames >= next_eval or finished:
+            returns, lengths = evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps)
+            last_eval = returns.mean().item()
+            eval_history.append([frames, last_eval, returns.std().item()])
+            metrics["eval/reward"] = last_eval
+            metrics["eval/reward_std"] = returns.std().item()
+            metrics["eval/episode_length"] = lengths.float().mean().item()
+            next_eval += cfg.logger.eval_interval
+        metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
+        log_metrics(logger, metrics, frames)
+        pbar.update(batch_frames)
+        pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
+        if frames >= next_ckpt or finished:
+            write_checkpoint()
+            next_ckpt += interval
+    collector.shutdown()
+    pbar.close()
+    if logger is not None and cfg.logger.backend == "csv":
+        scalars = run_dir / cfg.logger.exp_name / "scalars"
+        plot_learning_curve(scalars, run_dir / "learning_curve.png", title=f"TD3 on {cfg.env.name}")
+    eval_env.close()
+    train_env.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,19 @@
+"""TD3/PPO builders and checkpoint I/O."""
+
+from torchrl_multicalf.agents.ppo import make_ppo_actor, make_ppo_loss, make_ppo_value
+from torchrl_multicalf.agents.td3 import (
+    make_td3_actor,
+    make_td3_exploration,
+    make_td3_loss,
+    make_td3_qvalue,
+)
+
+__all__ = [
+    "make_ppo_actor",
+    "make_ppo_loss",
+    "make_ppo_value",
+    "make_td3_actor",
+    "make_td3_exploration",
+    "make_td3_loss",
+    "make_td3_qvalue",
+]

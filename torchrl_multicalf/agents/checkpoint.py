@@ -1,0 +1,240 @@
+"""Checkpoint files: atomic writes, safe (``weights_only``) reads, hash checks, clear errors.
+
+A checkpoint is a plain dictionary of tensors and Python primitives saved with :func:`torch.save`
+and read back with ``torch.load(..., weights_only=True)``: it is data, never code. The layout is::
+
+    {
+        "format": "torchrl-multicalf-checkpoint", "format_version": 1,
+        "algo": "td3" | "ppo", "env_id": str, "frames": int,
+        "obs_dim": int, "action_low": Tensor, "action_high": Tensor,
+        "network": {"hidden_sizes": [...], "activation": str},
+        "weights": {"actor": state_dict, "qvalue" | "value": state_dict},
+        "obs_norm": {"loc": Tensor, "scale": Tensor, "clip": float} | None,
+        "config": dict, "versions": dict,
+        "train_state": dict,   # optimisers, RNG, counters: what ``checkpoint.resume`` needs
+    }
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import random
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "CheckpointError",
+    "library_versions",
+    "read_checkpoint",
+    "rng_state",
+    "save_checkpoint",
+    "set_rng_state",
+    "sha256_of",
+    "verify_sha256",
+]
+
+FORMAT = "torchrl-multicalf-checkpoint"
+FORMAT_VERSION = 1
+_REQUIRED = ("algo", "env_id", "frames", "obs_dim", "action_low", "action_high", "network", "weights")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, corrupt, foreign or of the wrong kind."""
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the libraries a checkpoint depends on.
+
+    Examples:
+        >>> sorted(library_versions())
+        ['gymnasium', 'tensordict', 'torch', 'torchrl', 'torchrl_multicalf']
+    """
+    import gymnasium
+    import tensordict
+    import torchrl
+
+    import torchrl_multicalf
+
+    return {
+        "torch": str(torch.__version__),
+        "torchrl": str(torchrl.__version__),
+        "tensordict": str(tensordict.__version__),
+        "gymnasium": str(gymnasium.__version__),
+        "torchrl_multicalf": str(torchrl_multicalf.__version__),
+    }
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
+    """Writes ``payload`` atomically: a temp file in the same folder, fsync, then rename.
+
+    A run killed during the write leaves the previous checkpoint intact.
+
+    Args:
+        path (path-like): destination file.
+        payload (dict): the checkpoint content (see the module docstring).
+
+    Examples:
+        >>> import tempfile, os
+        >>> d = tempfile.mkdtemp()
+        >>> p = save_checkpoint(os.path.join(d, "x.pt"), {"algo": "td3"})
+        >>> sorted(os.listdir(d))
+        ['x.pt']
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"format": FORMAT, "format_version": FORMAT_VERSION, **payload}
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def sha256_of(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file.
+
+    Examples:
+        >>> import tempfile
+        >>> f = tempfile.NamedTemporaryFile(delete=False); _ = f.write(b"abc"); f.close()
+        >>> sha256_of(f.name)[:16]
+        'ba7816bf8f01cfea'
+    """
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def verify_sha256(path: str | os.PathLike) -> bool:
+    """Checks ``path`` against a ``SHA256SUMS`` file in its folder, if that file lists it.
+
+    Returns ``True`` when a listed hash matched, ``False`` when no ``SHA256SUMS`` lists the file
+    (a checkpoint you trained yourself), and raises :class:`CheckpointError` on a mismatch.
+
+    Examples:
+        >>> import tempfile, os
+        >>> d = tempfile.mkdtemp(); p = os.path.join(d, "a.pt")
+        >>> with open(p, "wb") as f: _ = f.write(b"abc")
+        >>> verify_sha256(p)
+        False
+        >>> with open(os.path.join(d, "SHA256SUMS"), "w") as f: _ = f.write(sha256_of(p) + "  a.pt\\n")
+        >>> verify_sha256(p)
+        True
+    """
+    path = Path(path)
+    sums = path.parent / "SHA256SUMS"
+    if not sums.is_file():
+        return False
+    expected = None
+    for line in sums.read_text().splitlines():
+        parts = line.split()
+        if len(parts) == 2 and parts[1].lstrip("*") == path.name:
+            expected = parts[0]
+    if expected is None:
+        return False
+    actual = sha256_of(path)
+    if actual != expected:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} does not match {str(sums)!r}: expected sha256 {expected}, "
+            f"got {actual}. The file is corrupt or was replaced; restore it (git checkout) or "
+            "update SHA256SUMS if you retrained it on purpose."
+        )
+    return True
+
+
+def read_checkpoint(path: str | os.PathLike, *, algo: str | None = None) -> dict[str, Any]:
+    """Reads and validates a checkpoint (``weights_only=True``; hash-checked when listed).
+
+    Args:
+        path (path-like): the checkpoint file.
+
+    Keyword Args:
+        algo (str, optional): the expected ``"td3"`` or ``"ppo"``. Defaults to ``None`` (any).
+
+    Raises:
+        CheckpointError: the file is missing, unreadable, not ours, of the wrong algorithm or
+            lacks a required entry. The message names the file and what is wrong.
+
+    Examples:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "foreign.pt")
+        >>> torch.save({"hello": 1}, p)
+        >>> read_checkpoint(p)
+        Traceback (most recent call last):
+        ...
+        torchrl_multicalf.agents.checkpoint.CheckpointError: ... is not a torchrl-multicalf checkpoint ...
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist.")
+    verify_sha256(path)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} could not be read with torch.load(weights_only=True): "
+            f"{type(err).__name__}: {err}"
+        ) from err
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(
+            f"{str(path)!r} is not a torchrl-multicalf checkpoint (no 'format': {FORMAT!r} entry)."
+        )
+    if payload.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} has format_version {payload.get('format_version')!r}; "
+            f"this library reads version {FORMAT_VERSION}."
+        )
+    missing = [k for k in _REQUIRED if k not in payload]
+    if missing:
+        raise CheckpointError(f"checkpoint {str(path)!r} lacks required entries {missing}.")
+    if algo is not None and payload["algo"] != algo:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} holds a {payload['algo']!r} agent; expected {algo!r}."
+        )
+    return payload
+
+
+def rng_state() -> dict[str, Any]:
+    """The torch, numpy and Python RNG states, as ``weights_only``-loadable data.
+
+    Examples:
+        >>> s = rng_state(); a = torch.rand(1); set_rng_state(s); bool(torch.rand(1) == a)
+        True
+    """
+    np_state = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "cached_gaussian": float(np_state[4]),
+        },
+        "python": list(random.getstate()[1]),
+        "python_version": random.getstate()[0],
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Restores what :func:`rng_state` returned."""
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state(
+        ("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+    )
+    random.setstate((state["python_version"], tuple(state["python"]), None))

@@ -1,0 +1,136 @@
+"""Rebuild ready ``(actor, value)`` modules from a training checkpoint."""
+
+from __future__ import annotations
+
+import os
+from typing import Literal
+
+import torch
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torchrl.data import Bounded
+
+from torchrl_multicalf.agents.checkpoint import CheckpointError, read_checkpoint
+from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
+from torchrl_multicalf.agents.ppo import make_ppo_actor, make_ppo_value
+from torchrl_multicalf.agents.td3 import make_td3_actor, make_td3_qvalue
+from torchrl_multicalf.modules.twin_q_value import TwinQValue
+
+__all__ = ["load_ppo", "load_td3"]
+
+NORMALIZED_KEY = "observation_normalized"
+
+
+def _action_spec(payload: dict) -> Bounded:
+    low, high = payload["action_low"], payload["action_high"]
+    return Bounded(low, high, shape=low.shape)
+
+
+def _load_state(module: torch.nn.Module, state: dict, path: os.PathLike | str, what: str) -> None:
+    try:
+        module.load_state_dict(state)
+    except (RuntimeError, KeyError) as err:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r}: the {what} weights do not fit the network described by "
+            f"its 'network' entry: {err}"
+        ) from err
+
+
+def _weights(payload: dict, path: os.PathLike | str, *names: str) -> list[dict]:
+    weights = payload["weights"]
+    missing = [n for n in names if n not in weights]
+    if missing:
+        raise CheckpointError(f"checkpoint {str(path)!r} lacks weights {missing}.")
+    return [weights[n] for n in names]
+
+
+def load_td3(
+    path: str | os.PathLike,
+    *,
+    reduce: Literal["min", "mean", "max"] = "min",
+    device: torch.device | str | None = None,
+) -> tuple[TensorDictSequential, TwinQValue]:
+    """Loads a TD3 checkpoint as ``(actor, value)``, ready for :class:`~torchrl_multicalf.MultiCALFModule`.
+
+    The actor is deterministic (``"observation"`` -> ``"action"``); the value is
+    :class:`~torchrl_multicalf.modules.TwinQValue` over the trained twin critics.
+
+    Args:
+        path (path-like): a checkpoint written by ``scripts/train_td3.py``.
+
+    Keyword Args:
+        reduce (str): how the twin critics are combined. Defaults to ``"min"``.
+        device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
+
+    Examples:
+        >>> actor, value = load_td3("checkpoints/hopper-v5/td3.pt")  # doctest: +SKIP
+    """
+    payload = read_checkpoint(path, algo="td3")
+    spec = _action_spec(payload)
+    net = payload["network"]
+    actor_sd, q_sd = _weights(payload, path, "actor", "qvalue")
+    actor = make_td3_actor(
+        payload["obs_dim"], spec, hidden_sizes=net["hidden_sizes"], activation=net["activation"]
+    )
+    _load_state(actor, actor_sd, path, "actor")
+    n_critics = next(iter(q_sd.values())).shape[0]
+    critics = []
+    for i in range(n_critics):
+        q = make_td3_qvalue(
+            payload["obs_dim"],
+            spec.shape[-1],
+            hidden_sizes=net["hidden_sizes"],
+            activation=net["activation"],
+        )
+        _load_state(q, {k: v[i] for k, v in q_sd.items()}, path, f"critic {i}")
+        critics.append(q)
+    value = TwinQValue(critics, reduce=reduce)
+    return actor.to(device).eval(), value.to(device).eval()
+
+
+def load_ppo(
+    path: str | os.PathLike, *, device: torch.device | str | None = None
+) -> tuple[TensorDictSequential, TensorDictSequential]:
+    """Loads a PPO checkpoint as ``(actor, value)``, each carrying its observation normalisation.
+
+    Both read the raw ``"observation"``; an :class:`ObservationNormalizer` with the training's
+    frozen ``VecNorm`` statistics writes ``"observation_normalized"`` first. The actor writes
+    ``"action"`` (the squashed mean under ``DETERMINISTIC``), the value ``"state_value"``.
+
+    Args:
+        path (path-like): a checkpoint written by ``scripts/train_ppo.py``.
+
+    Keyword Args:
+        device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
+
+    Examples:
+        >>> actor, value = load_ppo("checkpoints/hopper-v5/ppo.pt")  # doctest: +SKIP
+    """
+    payload = read_checkpoint(path, algo="ppo")
+    spec = _action_spec(payload)
+    net = payload["network"]
+    actor_sd, value_sd = _weights(payload, path, "actor", "value")
+    norm = payload.get("obs_norm")
+    obs_key = NORMALIZED_KEY if norm is not None else "observation"
+    actor_core = make_ppo_actor(
+        payload["obs_dim"],
+        spec,
+        hidden_sizes=net["hidden_sizes"],
+        activation=net["activation"],
+        observation_key=obs_key,
+    )
+    _load_state(actor_core, actor_sd, path, "actor")
+    value_core = make_ppo_value(
+        payload["obs_dim"],
+        hidden_sizes=net["hidden_sizes"],
+        activation=net["activation"],
+        observation_key=obs_key,
+    )
+    _load_state(value_core, value_sd, path, "value")
+    actor_parts: list[TensorDictModuleBase] = [actor_core]
+    value_parts: list[TensorDictModuleBase] = [value_core]
+    if norm is not None:
+        actor_parts.insert(0, ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"]))
+        value_parts.insert(0, ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"]))
+    actor = TensorDictSequential(*actor_parts)
+    value = TensorDictSequential(*value_parts)
+    return actor.to(device).eval(), value.to(device).eval()
