@@ -1,3 +1,21 @@
 """Multi-CALF for TorchRL: combine a reward-seeking base policy with a goal-reaching alternative."""
 
 __version__ = "0.1.0"
+
+from torchrl_multicalf import functional, schedules
+from torchrl_multicalf.envs.multicalf_transform import MultiCALFTransform
+from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
+from torchrl_multicalf.modules.twin_q_value import TwinQValue
+from torchrl_multicalf.schedules import GeometricRelax, PolynomialRelax, RelaxSchedule
+
+__all__ = [
+    "GeometricRelax",
+    "MultiCALFModule",
+    "MultiCALFTransform",
+    "PolynomialRelax",
+    "RelaxSchedule",
+    "TwinQValue",
+    "__version__",
+    "functional",
+    "schedules",
+]

@@ -1,0 +1,6 @@
+"""Multi-CALF policy modules."""
+
+from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
+from torchrl_multicalf.modules.twin_q_value import TwinQValue
+
+__all__ = ["MultiCALFModule", "TwinQValue"]

@@ -1,0 +1,214 @@
+"""The Multi-CALF switching rule as pure tensor functions (Algorithm 1 of the paper).
+
+No TensorDict, no state: everything is elementwise over broadcastable tensors whose last
+dimension is ``1`` (the trailing shape of ``done`` and ``is_init`` in TorchRL).
+:class:`~torchrl_multicalf.MultiCALFModule` and :class:`~torchrl_multicalf.MultiCALFTransform`
+are thin shells around :func:`multicalf_step`, so the rule is written once.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, NamedTuple
+
+import torch
+
+__all__ = ["IMPROVEMENTS", "MultiCALFStep", "multicalf_select", "multicalf_step", "safe_reference"]
+
+Improvement = Literal["relative", "paper"]
+IMPROVEMENTS: tuple[str, ...] = ("relative", "paper")
+
+
+def _check_nu(nu: float) -> None:
+    if not isinstance(nu, (int, float)) or isinstance(nu, bool) or not nu >= 0 or nu == float("inf"):
+        raise ValueError(
+            f"nu must be a finite float >= 0 (the threshold for updating the best-seen values v†); got {nu!r}."
+        )
+
+
+def _check_improvement(improvement: str) -> None:
+    if improvement not in IMPROVEMENTS:
+        raise ValueError(f"improvement must be one of {IMPROVEMENTS}; got {improvement!r}.")
+
+
+def _ratio(delta: torch.Tensor, v_dagger: torch.Tensor, improvement: str, eps: float) -> torch.Tensor:
+    if improvement == "paper":
+        return delta / v_dagger
+    return delta / (v_dagger.abs() + eps)
+
+
+def multicalf_select(
+    value_base: torch.Tensor,
+    value_alt: torch.Tensor,
+    v_dagger_base: torch.Tensor,
+    v_dagger_alt: torch.Tensor,
+    rho: torch.Tensor,
+    uniform: torch.Tensor,
+    *,
+    nu: float,
+    improvement: Improvement = "relative",
+    eps: float = 1e-8,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    r"""One decision of Algorithm 1: which policy acts, and the updated best-seen values.
+
+    With :math:`\Delta_b = V_b(s) - v^\dagger_b` and :math:`\Delta_a = V_a(s) - v^\dagger_a`,
+
+    .. math::
+
+        \text{use\_base} = (U < \rho) \wedge (r_b > r_a), \qquad
+        r = \begin{cases} \Delta / v^\dagger & \text{``paper''} \\
+                          \Delta / (|v^\dagger| + \epsilon) & \text{``relative''} \end{cases}
+
+    and :math:`v^\dagger := V(s)` where :math:`\Delta \ge \nu`. ``"paper"`` is the ratio exactly as
+    printed; it flips the comparison when :math:`v^\dagger < 0` (e.g. Pendulum's negative returns)
+    and divides by zero when :math:`v^\dagger = 0`. ``"relative"`` keeps the meaning "which
+    critic improved more, relative to its scale" for any sign.
+
+    A non-finite ``value_base`` or ``value_alt`` never selects the base policy (the alternative
+    carries the guarantee), and a non-finite value never becomes a reference value.
+
+    Args:
+        value_base (torch.Tensor): :math:`V_b(s_t)`, shape ``[..., 1]``.
+        value_alt (torch.Tensor): :math:`V_a(s_t)`.
+        v_dagger_base (torch.Tensor): best-seen base value :math:`v^\dagger_b`.
+        v_dagger_alt (torch.Tensor): best-seen alternative value :math:`v^\dagger_a`.
+        rho (torch.Tensor): acceptance probability :math:`\rho_t` in ``[0, 1]``.
+        uniform (torch.Tensor): the coin :math:`U_t \sim \mathcal{U}[0, 1)`.
+
+    Keyword Args:
+        nu (float): update threshold :math:`\nu \ge 0`.
+        improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
+        eps (float): denominator floor of ``"relative"``. Defaults to ``1e-8``.
+
+    Returns:
+        ``(use_base, new_v_dagger_base, new_v_dagger_alt)``, broadcast to a common shape.
+
+    Examples:
+        >>> t = torch.tensor
+        >>> use_base, vb, va = multicalf_select(
+        ...     t([[2.0], [2.0]]), t([[1.0], [1.0]]), t([[1.0], [1.0]]), t([[1.0], [1.0]]),
+        ...     rho=t([[0.8], [0.8]]), uniform=t([[0.5], [0.9]]), nu=0.5)
+        >>> use_base.flatten().tolist(), vb.flatten().tolist(), va.flatten().tolist()
+        ([True, False], [2.0, 2.0], [1.0, 1.0])
+    """
+    _check_nu(nu)
+    _check_improvement(improvement)
+    delta_base = value_base - v_dagger_base
+    delta_alt = value_alt - v_dagger_alt
+    finite_base = torch.isfinite(value_base)
+    finite_alt = torch.isfinite(value_alt)
+    r_base = _ratio(delta_base, v_dagger_base, improvement, eps)
+    r_alt = _ratio(delta_alt, v_dagger_alt, improvement, eps)
+    use_base = (uniform < rho) & (r_base > r_alt) & finite_base & finite_alt
+    new_v_dagger_base = torch.where((delta_base >= nu) & finite_base, value_base, v_dagger_base)
+    new_v_dagger_alt = torch.where((delta_alt >= nu) & finite_alt, value_alt, v_dagger_alt)
+    shape = torch.broadcast_shapes(use_base.shape, new_v_dagger_base.shape, new_v_dagger_alt.shape)
+    return use_base.expand(shape), new_v_dagger_base.expand(shape), new_v_dagger_alt.expand(shape)
+
+
+def safe_reference(value: torch.Tensor) -> torch.Tensor:
+    """``value`` where finite, else ``-inf``: the first finite value then replaces it.
+
+    Algorithm 1 starts an episode with :math:`v^\\dagger := V(S_0)`. A non-finite
+    :math:`V(S_0)` would freeze :math:`v^\\dagger` at NaN for the whole episode; ``-inf`` is
+    overtaken by the first finite value (its improvement is ``+inf >= nu``).
+
+    Examples:
+        >>> safe_reference(torch.tensor([1.0, float("nan"), float("inf")])).tolist()
+        [1.0, -inf, -inf]
+    """
+    return torch.where(torch.isfinite(value), value, torch.full_like(value, float("-inf")))
+
+
+class MultiCALFStep(NamedTuple):
+    """Output of :func:`multicalf_step`."""
+
+    action: torch.Tensor
+    use_base: torch.Tensor
+    nonfinite: torch.Tensor
+    rho: torch.Tensor
+    next_step: torch.Tensor
+    next_base_count: torch.Tensor
+    next_v_dagger_base: torch.Tensor
+    next_v_dagger_alt: torch.Tensor
+    value_base_init: torch.Tensor
+
+
+def multicalf_step(
+    *,
+    action_base: torch.Tensor,
+    action_alt: torch.Tensor,
+    value_base: torch.Tensor,
+    value_alt: torch.Tensor,
+    is_init: torch.Tensor,
+    step: torch.Tensor,
+    base_count: torch.Tensor,
+    v_dagger_base: torch.Tensor,
+    v_dagger_alt: torch.Tensor,
+    value_base_init: torch.Tensor,
+    rho_fn,
+    uniform: torch.Tensor,
+    nu: float,
+    improvement: Improvement = "relative",
+    monotone_guard: bool = False,
+    eps: float = 1e-8,
+) -> MultiCALFStep:
+    r"""One full step of Algorithm 1 for a batch of envs, episode starts included.
+
+    Where ``is_init`` is set the episode (re)starts: :math:`v^\dagger := V(S_0)` for both
+    critics (:func:`safe_reference`), ``step := 0``, ``base_count := 0`` and
+    :math:`V_b(S_0)` is remembered for ``monotone_guard``. Then :math:`\rho_t` =
+    ``rho_fn(step)``, zeroed where ``monotone_guard`` and :math:`V_b(s) < V_b(S_0)` (Theorem 2's
+    condition), and :func:`multicalf_select` decides.
+
+    The per-env tensors have shape ``[*B, 1]``; actions ``[*B, *A]``.
+
+    Examples:
+        >>> one = torch.ones(2, 1)
+        >>> out = multicalf_step(
+        ...     action_base=torch.ones(2, 3), action_alt=torch.zeros(2, 3),
+        ...     value_base=torch.tensor([[1.0], [3.0]]), value_alt=one,
+        ...     is_init=torch.tensor([[True], [False]]), step=torch.tensor([[7], [2]]),
+        ...     base_count=torch.tensor([[4], [1]]), v_dagger_base=one, v_dagger_alt=one,
+        ...     value_base_init=one, rho_fn=lambda t: torch.ones(t.shape), uniform=0.5 * one, nu=0.1)
+        >>> out.action.tolist(), out.next_step.flatten().tolist(), out.next_base_count.flatten().tolist()
+        ([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], [1, 3], [0, 2])
+    """
+    if action_base.shape != action_alt.shape:
+        raise ValueError(
+            "the base and alternative actions must have the same shape; got "
+            f"{tuple(action_base.shape)} (base) and {tuple(action_alt.shape)} (alternative)."
+        )
+    step = torch.where(is_init, torch.zeros_like(step), step)
+    base_count = torch.where(is_init, torch.zeros_like(base_count), base_count)
+    v_dagger_base = torch.where(is_init, safe_reference(value_base), v_dagger_base)
+    v_dagger_alt = torch.where(is_init, safe_reference(value_alt), v_dagger_alt)
+    value_base_init = torch.where(is_init, value_base, value_base_init)
+    rho = rho_fn(step).to(value_base.dtype)
+    if monotone_guard:
+        rho = torch.where(value_base < value_base_init, torch.zeros_like(rho), rho)
+    use_base, new_vdb, new_vda = multicalf_select(
+        value_base,
+        value_alt,
+        v_dagger_base,
+        v_dagger_alt,
+        rho,
+        uniform,
+        nu=nu,
+        improvement=improvement,
+        eps=eps,
+    )
+    nonfinite = ~(torch.isfinite(value_base) & torch.isfinite(value_alt))
+    extra = max(action_base.dim() - use_base.dim(), -1)
+    mask = use_base.reshape(use_base.shape[:-1] + (1,) * (extra + 1))
+    action = torch.where(mask, action_base, action_alt)
+    return MultiCALFStep(
+        action=action,
+        use_base=use_base,
+        nonfinite=nonfinite,
+        rho=rho,
+        next_step=step + 1,
+        next_base_count=base_count + use_base.to(base_count.dtype),
+        next_v_dagger_base=new_vdb,
+        next_v_dagger_alt=new_vda,
+        value_base_init=value_base_init,
+    )

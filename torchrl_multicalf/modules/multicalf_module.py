@@ -1,0 +1,254 @@
+"""Multi-CALF as a TorchRL policy: two actor-critics combined at decision time."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.envs import TensorDictPrimer
+
+from torchrl_multicalf.functional import _check_improvement, _check_nu, multicalf_step
+from torchrl_multicalf.keys import STATE_KEYS, make_state_primer
+from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
+
+__all__ = ["MultiCALFModule"]
+
+
+def _single_out_key(value: TensorDictModuleBase, name: str) -> NestedKey:
+    out_keys = list(value.out_keys)
+    if len(out_keys) != 1:
+        raise ValueError(
+            f"{name} must write exactly one out_key (its value); got out_keys={out_keys}. "
+            "Wrap a TensorDictSequential with selected_out_keys=[<value key>]."
+        )
+    return out_keys[0]
+
+
+def _check_module(module, name: str) -> None:
+    if not isinstance(module, TensorDictModuleBase):
+        raise TypeError(
+            f"{name} must be a tensordict.nn.TensorDictModuleBase (e.g. a TensorDictModule); "
+            f"got {type(module).__name__}."
+        )
+
+
+def _validate_options(relax, nu, improvement) -> None:
+    if not isinstance(relax, RelaxSchedule):
+        raise TypeError(
+            "relax must be a torchrl_multicalf.schedules.RelaxSchedule (e.g. GeometricRelax()); "
+            f"got {type(relax).__name__}."
+        )
+    _check_nu(nu)
+    _check_improvement(improvement)
+
+
+class MultiCALFModule(TensorDictModuleBase):
+    r"""Combines a base and an alternative actor-critic with Multi-CALF's switching rule.
+
+    At each step, per env, both branches run on their own copy of the input (each actor, then its
+    value module, so a Q-critic sees that branch's action), and Algorithm 1 of the paper picks the
+    executed action: the base action with probability :math:`\rho_t` when the base critic's
+    relative improvement over its best-seen value :math:`v^\dagger_b` beats the alternative's,
+    else the alternative's (see :func:`~torchrl_multicalf.functional.multicalf_select`).
+    Because :math:`\sum_t \rho_t < \infty`, the base acts finitely often and the combination
+    inherits the alternative's goal-reaching guarantee (Theorem 1).
+
+    Per-env state lives in the tensordict under ``state_key``: ``v_dagger_base``,
+    ``v_dagger_alt``, ``step`` (int64), ``base_count`` (int64, base actions this episode) and
+    ``value_base_init``. The module reads them at the root and writes them to
+    ``("next", state_key, ...)``; the env needs an :class:`~torchrl.envs.InitTracker` and
+    :meth:`make_tensordict_primer` so they exist and reset per env. Where ``is_init`` is set the
+    episode starts as in Algorithm 1: :math:`v^\dagger := V(S_0)` for both critics, ``step := 0``.
+
+    Each call also writes, under ``state_key``, the diagnostics ``use_base``, ``nonfinite``
+    (a critic value was NaN/inf, so the alternative was used), ``rho``, ``value_base``,
+    ``value_alt``, ``uniform``, ``action_base`` and ``action_alt``, and the executed action to
+    ``action_key``.
+
+    Args:
+        base_actor (TensorDictModuleBase): the base policy :math:`\pi_b`, writing ``action_key``.
+        base_value (TensorDictModuleBase): its critic (one out_key), e.g. a
+            :class:`~torchrl_multicalf.modules.TwinQValue` for TD3.
+        alt_actor (TensorDictModuleBase): the alternative policy :math:`\pi_a`.
+        alt_value (TensorDictModuleBase): its critic (one out_key), e.g. PPO's ``ValueOperator``.
+
+    Keyword Args:
+        relax (RelaxSchedule): :math:`\rho_t`. Defaults to ``GeometricRelax(0.8, 0.99)``.
+        nu (float): threshold for updating :math:`v^\dagger`. Defaults to ``0.01``.
+        improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
+        monotone_guard (bool): set :math:`\rho_t = 0` where :math:`V_b(s) < V_b(S_0)`
+            (Theorem 2's condition). Defaults to ``False``.
+        generator (torch.Generator, optional): source of the acceptance coins. Defaults to
+            ``None`` (the global RNG).
+        action_key (NestedKey): action entry of both actors and of the output. Defaults to ``"action"``.
+        is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
+        state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
+
+    Examples:
+        >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
+        >>> from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
+        >>> policy = MultiCALFModule(
+        ...     ConstantActor([1.0]), LinearValue([1.0, 0.0]),   # base: value grows with t
+        ...     ConstantActor([-1.0]), LinearValue([0.0, 0.0]),  # alternative: flat value
+        ...     relax=GeometricRelax(p_relax=1.0, decay=0.5), generator=torch.Generator().manual_seed(0),
+        ... )
+        >>> env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), policy.make_tensordict_primer()))
+        >>> ro = env.rollout(5, policy, break_when_any_done=False)
+        >>> ro["multicalf", "step"].squeeze(-1).tolist()
+        [[0, 1, 2, 0, 1], [0, 1, 2, 3, 4]]
+        >>> ro["multicalf", "use_base"].squeeze(-1).tolist()
+        [[False, True, False, False, True], [False, True, False, False, False]]
+        >>> ro["action"].squeeze(-1).tolist()
+        [[-1.0, 1.0, -1.0, -1.0, 1.0], [-1.0, 1.0, -1.0, -1.0, -1.0]]
+        >>> ro["next", "multicalf", "base_count"][:, -1].flatten().tolist()
+        [1, 1]
+    """
+
+    def __init__(
+        self,
+        base_actor: TensorDictModuleBase,
+        base_value: TensorDictModuleBase,
+        alt_actor: TensorDictModuleBase,
+        alt_value: TensorDictModuleBase,
+        *,
+        relax: RelaxSchedule | None = None,
+        nu: float = 0.01,
+        improvement: Literal["relative", "paper"] = "relative",
+        monotone_guard: bool = False,
+        generator: torch.Generator | None = None,
+        action_key: NestedKey = "action",
+        is_init_key: NestedKey = "is_init",
+        state_key: NestedKey = "multicalf",
+    ) -> None:
+        super().__init__()
+        relax = GeometricRelax() if relax is None else relax
+        for module, name in (
+            (base_actor, "base_actor"),
+            (base_value, "base_value"),
+            (alt_actor, "alt_actor"),
+            (alt_value, "alt_value"),
+        ):
+            _check_module(module, name)
+        _validate_options(relax, nu, improvement)
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None; got {type(generator).__name__}.")
+        self.base_actor = base_actor
+        self.base_value = base_value
+        self.alt_actor = alt_actor
+        self.alt_value = alt_value
+        self.base_value_key = _single_out_key(base_value, "base_value")
+        self.alt_value_key = _single_out_key(alt_value, "alt_value")
+        self.relax = relax
+        self.nu = float(nu)
+        self.improvement = improvement
+        self.monotone_guard = bool(monotone_guard)
+        self.generator = generator
+        self.action_key = action_key
+        self.is_init_key = is_init_key
+        self.state_key = state_key
+        self._base_inputs = self._branch_inputs(base_actor, base_value)
+        self._alt_inputs = self._branch_inputs(alt_actor, alt_value)
+        state_in = [self._key(name) for name in STATE_KEYS]
+        self.in_keys = list(dict.fromkeys([*self._base_inputs, *self._alt_inputs, is_init_key, *state_in]))
+        self.out_keys = [
+            action_key,
+            *[self._key(n) for n in ("use_base", "nonfinite", "rho", "value_base", "value_alt", "uniform")],
+            self._key("action_base"),
+            self._key("action_alt"),
+            *[("next", *self._key(name)) for name in STATE_KEYS],
+        ]
+
+    def _key(self, name: str) -> tuple[str, ...]:
+        prefix = self.state_key if isinstance(self.state_key, tuple) else (self.state_key,)
+        return (*prefix, name)
+
+    def _branch_inputs(self, actor: TensorDictModuleBase, value: TensorDictModuleBase) -> list[NestedKey]:
+        produced = set(actor.out_keys)
+        keys = list(actor.in_keys) + [k for k in value.in_keys if k not in produced]
+        return list(dict.fromkeys(keys))
+
+    def make_tensordict_primer(self) -> TensorDictPrimer:
+        """The ``TensorDictPrimer`` that registers and resets this module's per-env state.
+
+        Append it to the env together with :class:`~torchrl.envs.InitTracker`.
+        ``torchrl.modules.utils.get_primers_from_module`` finds it too.
+        """
+        return make_state_primer(self.state_key)
+
+    def _run_branch(self, tensordict: TensorDictBase, inputs, actor, value, value_key):
+        branch = tensordict.select(*inputs, strict=False)
+        branch = actor(branch)
+        branch = value(branch)
+        return branch.get(self.action_key), branch.get(value_key)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        is_init = tensordict.get(self.is_init_key, None)
+        state = tensordict.get(self.state_key, None)
+        if is_init is None or state is None or any(state.get(n, None) is None for n in STATE_KEYS):
+            missing = self.is_init_key if is_init is None else self.state_key
+            raise KeyError(
+                f"MultiCALFModule: {missing!r} not found in the input tensordict. Add "
+                "InitTracker() and policy.make_tensordict_primer() to the env, e.g. "
+                "env.append_transform(Compose(InitTracker(), policy.make_tensordict_primer()))."
+            )
+        action_base, value_base = self._run_branch(
+            tensordict, self._base_inputs, self.base_actor, self.base_value, self.base_value_key
+        )
+        action_alt, value_alt = self._run_branch(
+            tensordict, self._alt_inputs, self.alt_actor, self.alt_value, self.alt_value_key
+        )
+        uniform = torch.rand(
+            is_init.shape, generator=self.generator, device=value_base.device, dtype=value_base.dtype
+        )
+        out = multicalf_step(
+            action_base=action_base,
+            action_alt=action_alt,
+            value_base=value_base,
+            value_alt=value_alt,
+            is_init=is_init,
+            step=state.get("step"),
+            base_count=state.get("base_count"),
+            v_dagger_base=state.get("v_dagger_base"),
+            v_dagger_alt=state.get("v_dagger_alt"),
+            value_base_init=state.get("value_base_init"),
+            rho_fn=self.relax,
+            uniform=uniform,
+            nu=self.nu,
+            improvement=self.improvement,
+            monotone_guard=self.monotone_guard,
+        )
+        tensordict.set(self.action_key, out.action)
+        state.update(
+            {
+                "use_base": out.use_base,
+                "nonfinite": out.nonfinite,
+                "rho": out.rho,
+                "value_base": value_base,
+                "value_alt": value_alt,
+                "uniform": uniform,
+                "action_base": action_base,
+                "action_alt": action_alt,
+            }
+        )
+        tensordict.set(
+            ("next", self.state_key),
+            state.empty().update(
+                {
+                    "v_dagger_base": out.next_v_dagger_base,
+                    "v_dagger_alt": out.next_v_dagger_alt,
+                    "step": out.next_step,
+                    "base_count": out.next_base_count,
+                    "value_base_init": out.value_base_init,
+                }
+            ),
+        )
+        return tensordict
+
+    def extra_repr(self) -> str:
+        return (
+            f"relax={self.relax!r}, nu={self.nu}, improvement={self.improvement!r}, "
+            f"monotone_guard={self.monotone_guard}, state_key={self.state_key!r}"
+        )

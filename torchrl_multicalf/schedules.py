@@ -1,0 +1,169 @@
+r"""Acceptance-probability schedules :math:`\rho_t` for Multi-CALF.
+
+Theorem 1 needs :math:`\sum_t \rho_t < \infty`: then, by Borel-Cantelli, the base policy acts only
+finitely often and the combined policy inherits the alternative's goal-reaching guarantee. Every
+schedule here is summable by construction and reports that sum as :meth:`RelaxSchedule.total`, an
+upper bound on the expected number of base actions per episode.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+import torch
+
+__all__ = ["GeometricRelax", "PolynomialRelax", "RelaxSchedule"]
+
+
+def _check_p_relax(p_relax: float) -> float:
+    if isinstance(p_relax, bool) or not isinstance(p_relax, (int, float)) or not 0.0 <= p_relax <= 1.0:
+        raise ValueError(f"p_relax must be a probability in [0, 1]; got {p_relax!r}.")
+    return float(p_relax)
+
+
+class RelaxSchedule(ABC):
+    r"""Base class of summable acceptance probabilities :math:`\rho_t`.
+
+    Subclasses implement :meth:`rho` (elementwise on an int64 step tensor, values in ``[0, 1]``)
+    and :meth:`total` (:math:`\sum_{t \ge 0} \rho_t`, finite).
+
+    Examples:
+        >>> class Finite(RelaxSchedule):
+        ...     '''The base may act during the first 10 steps only.'''
+        ...     def rho(self, step):
+        ...         return (step < 10).to(torch.get_default_dtype())
+        ...     def total(self):
+        ...         return 10.0
+        >>> Finite()(torch.tensor([0, 9, 10])).tolist()
+        [1.0, 1.0, 0.0]
+    """
+
+    @abstractmethod
+    def rho(self, step: torch.Tensor) -> torch.Tensor:
+        """Acceptance probability at each step (same shape as ``step``)."""
+
+    @abstractmethod
+    def total(self) -> float:
+        r""":math:`\sum_{t \ge 0} \rho_t`: bounds the expected number of base actions."""
+
+    def __call__(self, step: torch.Tensor) -> torch.Tensor:
+        if step.dtype.is_floating_point or step.dtype == torch.bool:
+            raise TypeError(f"step must be an integer tensor; got dtype {step.dtype}.")
+        return self.rho(step)
+
+    def survival(self, t: int, *, horizon: int = 100_000) -> float:
+        r""":math:`\prod_{k \ge t} (1 - \rho_k)`: probability that the base never acts from step ``t`` on.
+
+        This is Theorem 2 (C3)'s reaching-time distribution :math:`P(\mathcal{T}_{\bar\rho} \le t)`.
+        The product is truncated at ``horizon`` steps.
+
+        Examples:
+            >>> round(GeometricRelax(p_relax=0.5, decay=0.5).survival(1), 4)
+            0.5776
+        """
+        steps = torch.arange(t, t + horizon, dtype=torch.int64)
+        rho = self(steps).to(torch.float64).clamp(0.0, 1.0)
+        return float(torch.exp(torch.log1p(-rho).sum()))
+
+
+class GeometricRelax(RelaxSchedule):
+    r""":math:`\rho_t = p_\text{relax}\,\lambda^t`, the paper's schedule (Corollary 1).
+
+    Keyword Args:
+        p_relax (float): :math:`\rho_0`, in ``[0, 1]``. Defaults to ``0.8`` (the paper's value).
+        decay (float): :math:`\lambda`, in ``[0, 1)``. Defaults to ``0.99`` (the paper's value).
+
+    Examples:
+        >>> relax = GeometricRelax(p_relax=0.8, decay=0.5)
+        >>> relax(torch.tensor([0, 1, 2])).tolist()
+        [0.800000011920929, 0.4000000059604645, 0.20000000298023224]
+        >>> relax.total()
+        1.6
+        >>> GeometricRelax(decay=1.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: decay must be in [0, 1) for the acceptance probabilities to be summable (Theorem 1); got 1.0.
+    """
+
+    def __init__(self, p_relax: float = 0.8, decay: float = 0.99) -> None:
+        self.p_relax = _check_p_relax(p_relax)
+        if isinstance(decay, bool) or not isinstance(decay, (int, float)) or not 0.0 <= decay < 1.0:
+            raise ValueError(
+                "decay must be in [0, 1) for the acceptance probabilities to be summable "
+                f"(Theorem 1); got {decay!r}."
+            )
+        self.decay = float(decay)
+
+    def rho(self, step: torch.Tensor) -> torch.Tensor:
+        dtype = torch.get_default_dtype()
+        return self.p_relax * torch.pow(torch.tensor(self.decay, dtype=dtype, device=step.device), step.to(dtype))
+
+    def total(self) -> float:
+        return self.p_relax / (1.0 - self.decay)
+
+    def corollary1_bound(self, t: int) -> float:
+        r"""Corollary 1's lower bound on :math:`P(T \le t\,\tau_f)`, for ``t >= 1``.
+
+        :math:`\exp\!\big(-\lambda^t p / ((1-\lambda)(1-\lambda^t p))\big)`.
+
+        Examples:
+            >>> relax = GeometricRelax(p_relax=0.5, decay=0.5)
+            >>> round(relax.corollary1_bound(1), 4), relax.corollary1_bound(1) <= relax.survival(1)
+            (0.5134, True)
+        """
+        if t < 1:
+            raise ValueError(f"Corollary 1 holds for t >= 1; got t={t}.")
+        x = self.decay**t * self.p_relax
+        if x >= 1.0:
+            return 0.0
+        return math.exp(-x / ((1.0 - self.decay) * (1.0 - x)))
+
+    def __repr__(self) -> str:
+        return f"GeometricRelax(p_relax={self.p_relax}, decay={self.decay})"
+
+
+def _zeta(s: float, terms: int = 1000) -> float:
+    """Riemann zeta for ``s > 1`` (direct sum plus the Euler-Maclaurin tail)."""
+    n = terms
+    head = math.fsum(k ** (-s) for k in range(1, n))
+    tail = n ** (1 - s) / (s - 1) + 0.5 * n ** (-s) + s * n ** (-s - 1) / 12
+    return head + tail
+
+
+class PolynomialRelax(RelaxSchedule):
+    r""":math:`\rho_t = p_\text{relax}\,(t + 1)^{-\text{power}}`, summable for ``power > 1``.
+
+    Its tail decays more slowly than the geometric schedule's: the base policy keeps a small
+    chance to act late in long episodes.
+
+    Keyword Args:
+        p_relax (float): :math:`\rho_0`, in ``[0, 1]``. Defaults to ``0.8``.
+        power (float): exponent, ``> 1``. Defaults to ``2.0``.
+
+    Examples:
+        >>> relax = PolynomialRelax(p_relax=1.0, power=2.0)
+        >>> relax(torch.tensor([0, 1, 3])).tolist()
+        [1.0, 0.25, 0.0625]
+        >>> round(relax.total(), 6)  # pi^2 / 6
+        1.644934
+    """
+
+    def __init__(self, p_relax: float = 0.8, power: float = 2.0) -> None:
+        self.p_relax = _check_p_relax(p_relax)
+        if isinstance(power, bool) or not isinstance(power, (int, float)) or not power > 1.0:
+            raise ValueError(
+                "power must be > 1 for the acceptance probabilities to be summable "
+                f"(Theorem 1); got {power!r}."
+            )
+        self.power = float(power)
+
+    def rho(self, step: torch.Tensor) -> torch.Tensor:
+        dtype = torch.get_default_dtype()
+        return self.p_relax * (step.to(dtype) + 1.0).pow(-self.power)
+
+    def total(self) -> float:
+        return self.p_relax * _zeta(self.power)
+
+    def __repr__(self) -> str:
+        return f"PolynomialRelax(p_relax={self.p_relax}, power={self.power})"
