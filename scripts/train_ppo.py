@@ -50,8 +50,12 @@ def make_train_env(cfg: DictConfig, *, seed: int):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
             extra = [
-                VecNorm(in_keys=["observation"], decay=cfg.env.vecnorm_decay, eps=cfg.env.vecnorm_eps),
-                ClipTransform(in_keys=["observation"], low=-cfg.env.obs_clip, high=cfg.env.obs_clip),
+                VecNorm(
+                    in_keys=["observation"], decay=cfg.env.vecnorm_decay, eps=cfg.env.vecnorm_eps
+                ),
+                ClipTransform(
+                    in_keys=["observation"], low=-cfg.env.obs_clip, high=cfg.env.obs_clip
+                ),
             ]
     return make_gym_env(
         cfg.env.name,
@@ -84,7 +88,9 @@ def eval_policy(actor, norm: dict | None):
     """The actor as Multi-CALF will run it: raw observations, frozen normalisation in front."""
     if norm is None:
         return actor
-    normalizer = ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"], out_key="observation")
+    normalizer = ObservationNormalizer(
+        norm["loc"], norm["scale"], clip=norm["clip"], out_key="observation"
+    )
     return TensorDictSequential(normalizer, actor)
 
 
@@ -157,7 +163,11 @@ def main(cfg: DictConfig) -> None:
         batch_size=cfg.loss.mini_batch_size,
     )
     minibatches = cfg.collector.frames_per_batch // cfg.loss.mini_batch_size
-    total_updates = (cfg.collector.total_frames // cfg.collector.frames_per_batch) * cfg.loss.ppo_epochs * minibatches
+    total_updates = (
+        (cfg.collector.total_frames // cfg.collector.frames_per_batch)
+        * cfg.loss.ppo_epochs
+        * minibatches
+    )
 
     logger = make_logger(cfg.logger.backend, cfg.logger.exp_name, run_dir)
     pbar = tqdm.tqdm(
@@ -199,7 +209,9 @@ def main(cfg: DictConfig) -> None:
         done = batch["next", "done"]
         if done.any():
             metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
-            metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+            metrics["train/episode_length"] = (
+                batch["next", "step_count"][done].float().mean().item()
+            )
         losses = []
         for _ in range(cfg.loss.ppo_epochs):
             with torch.no_grad():
@@ -226,7 +238,9 @@ def main(cfg: DictConfig) -> None:
         finished = frames >= cfg.collector.total_frames
         if frames >= next_eval or finished:
             policy = eval_policy(actor, frozen_norm(cfg, vecnorm))
-            returns, lengths = evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps)
+            returns, lengths = evaluate_episodes(
+                eval_env, policy, max_steps=cfg.env.max_episode_steps
+            )
             last_eval = returns.mean().item()
             eval_history.append([frames, last_eval, returns.std().item()])
             metrics["eval/reward"] = last_eval

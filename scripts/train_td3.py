@@ -90,7 +90,10 @@ def checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, upd
         "obs_dim": int(obs_dim),
         "action_low": action_spec.space.low.clone(),
         "action_high": action_spec.space.high.clone(),
-        "network": {"hidden_sizes": list(cfg.network.hidden_sizes), "activation": cfg.network.activation},
+        "network": {
+            "hidden_sizes": list(cfg.network.hidden_sizes),
+            "activation": cfg.network.activation,
+        },
         "weights": {
             "actor": actor.state_dict(),
             "qvalue": {k: v.clone() for k, v in q_params.items()},
@@ -175,7 +178,9 @@ def main(cfg: DictConfig) -> None:
         if cfg.checkpoint.save_buffer:
             replay_buffer.dumps(buffer_dir)
             extra["buffer_dir"] = str(buffer_dir)
-        payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, extra)
+        payload = checkpoint_payload(
+            cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, extra
+        )
         save_checkpoint(ckpt_path, payload)
 
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
@@ -207,10 +212,14 @@ def main(cfg: DictConfig) -> None:
         done = batch["next", "done"]
         if done.any():
             metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
-            metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+            metrics["train/episode_length"] = (
+                batch["next", "step_count"][done].float().mean().item()
+            )
         finished = frames >= cfg.collector.total_frames
         if frames >= next_eval or finished:
-            returns, lengths = evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps)
+            returns, lengths = evaluate_episodes(
+                eval_env, actor, max_steps=cfg.env.max_episode_steps
+            )
             last_eval = returns.mean().item()
             eval_history.append([frames, last_eval, returns.std().item()])
             metrics["eval/reward"] = last_eval

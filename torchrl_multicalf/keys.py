@@ -10,7 +10,13 @@ from torchrl.envs import TensorDictPrimer
 __all__ = ["DIAGNOSTIC_KEYS", "STATE_KEYS", "make_state_primer"]
 
 #: Per-env state, read at the root and written to ``("next", state_key, name)``.
-STATE_KEYS: tuple[str, ...] = ("v_dagger_base", "v_dagger_alt", "step", "base_count", "value_base_init")
+STATE_KEYS: tuple[str, ...] = (
+    "v_dagger_base",
+    "v_dagger_alt",
+    "step",
+    "base_count",
+    "value_base_init",
+)
 #: Per-step diagnostics, written at the root under ``state_key``.
 DIAGNOSTIC_KEYS: tuple[str, ...] = (
     "use_base",

@@ -17,7 +17,11 @@ __all__ = ["GeometricRelax", "PolynomialRelax", "RelaxSchedule"]
 
 
 def _check_p_relax(p_relax: float) -> float:
-    if isinstance(p_relax, bool) or not isinstance(p_relax, (int, float)) or not 0.0 <= p_relax <= 1.0:
+    if (
+        isinstance(p_relax, bool)
+        or not isinstance(p_relax, (int, float))
+        or not 0.0 <= p_relax <= 1.0
+    ):
         raise ValueError(f"p_relax must be a probability in [0, 1]; got {p_relax!r}.")
     return float(p_relax)
 
@@ -97,7 +101,9 @@ class GeometricRelax(RelaxSchedule):
 
     def rho(self, step: torch.Tensor) -> torch.Tensor:
         dtype = torch.get_default_dtype()
-        return self.p_relax * torch.pow(torch.tensor(self.decay, dtype=dtype, device=step.device), step.to(dtype))
+        return self.p_relax * torch.pow(
+            torch.tensor(self.decay, dtype=dtype, device=step.device), step.to(dtype)
+        )
 
     def total(self) -> float:
         return self.p_relax / (1.0 - self.decay)

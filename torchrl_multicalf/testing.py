@@ -122,7 +122,9 @@ class ConstantActor(TensorDictModule):
         self, value, *, in_key: NestedKey = "observation", out_key: NestedKey = "action"
     ) -> None:
         super().__init__(
-            _Constant(torch.as_tensor(value, dtype=torch.float32)), in_keys=[in_key], out_keys=[out_key]
+            _Constant(torch.as_tensor(value, dtype=torch.float32)),
+            in_keys=[in_key],
+            out_keys=[out_key],
         )
 
 

@@ -67,7 +67,9 @@ def make_logger(backend: str | None, exp_name: str, log_dir: str | os.PathLike) 
         return get_logger(
             "wandb", logger_name=str(log_dir), experiment_name=exp_name, project=exp_name
         )
-    raise ValueError(f"logger.backend must be '', 'csv', 'tensorboard' or 'wandb'; got {backend!r}.")
+    raise ValueError(
+        f"logger.backend must be '', 'csv', 'tensorboard' or 'wandb'; got {backend!r}."
+    )
 
 
 def log_metrics(logger: Logger | None, metrics: Mapping[str, float], step: int) -> None:
@@ -109,7 +111,9 @@ def _read_scalar_csv(path: Path) -> tuple[list[float], list[float]]:
     return xs, ys
 
 
-def plot_learning_curve(scalars_dir: str | os.PathLike, out_png: str | os.PathLike, *, title: str) -> Path:
+def plot_learning_curve(
+    scalars_dir: str | os.PathLike, out_png: str | os.PathLike, *, title: str
+) -> Path:
     """Plots ``train/reward`` and ``eval/reward`` from a TorchRL CSV logger folder to a PNG.
 
     Args:

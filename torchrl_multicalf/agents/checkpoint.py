@@ -42,7 +42,16 @@ __all__ = [
 
 FORMAT = "torchrl-multicalf-checkpoint"
 FORMAT_VERSION = 1
-_REQUIRED = ("algo", "env_id", "frames", "obs_dim", "action_low", "action_high", "network", "weights")
+_REQUIRED = (
+    "algo",
+    "env_id",
+    "frames",
+    "obs_dim",
+    "action_low",
+    "action_high",
+    "network",
+    "weights",
+)
 
 
 class CheckpointError(ValueError):
@@ -235,6 +244,12 @@ def set_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
     n = state["numpy"]
     np.random.set_state(
-        ("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+        (
+            "MT19937",
+            n["keys"].numpy().astype(np.uint32),
+            n["pos"],
+            n["has_gauss"],
+            n["cached_gaussian"],
+        )
     )
     random.setstate((state["python_version"], tuple(state["python"]), None))

@@ -11,7 +11,13 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, AdditiveGaussianModule, TanhModule, ValueOperator
 from torchrl.objectives import SoftUpdate, TD3Loss
 
-__all__ = ["ACTIVATIONS", "make_td3_actor", "make_td3_exploration", "make_td3_loss", "make_td3_qvalue"]
+__all__ = [
+    "ACTIVATIONS",
+    "make_td3_actor",
+    "make_td3_exploration",
+    "make_td3_loss",
+    "make_td3_qvalue",
+]
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 

@@ -111,7 +111,11 @@ class MultiCALFTransform(Transform):
     ) -> None:
         super().__init__(in_keys=[], out_keys=[])
         relax = GeometricRelax() if relax is None else relax
-        for module, name in ((alt_actor, "alt_actor"), (base_value, "base_value"), (alt_value, "alt_value")):
+        for module, name in (
+            (alt_actor, "alt_actor"),
+            (base_value, "base_value"),
+            (alt_value, "alt_value"),
+        ):
             _check_module(module, name)
         _validate_options(relax, nu, improvement)
         self.alt_actor = alt_actor
@@ -129,7 +133,9 @@ class MultiCALFTransform(Transform):
         self.state_key = state_key
         produced = set(alt_actor.out_keys)
         self._alt_inputs = list(
-            dict.fromkeys([*alt_actor.in_keys, *[k for k in alt_value.in_keys if k not in produced]])
+            dict.fromkeys(
+                [*alt_actor.in_keys, *[k for k in alt_value.in_keys if k not in produced]]
+            )
         )
         self._base_inputs = list(dict.fromkeys([*base_value.in_keys, action_key]))
 
@@ -149,7 +155,9 @@ class MultiCALFTransform(Transform):
         scalar = {"use_base": torch.bool, "nonfinite": torch.bool}
         for name in DIAGNOSTIC_KEYS:
             if name in ("action_base", "action_alt"):
-                specs[name] = Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device)
+                specs[name] = Unbounded(
+                    shape=action_spec.shape, dtype=action_spec.dtype, device=device
+                )
             else:
                 specs[name] = Unbounded(
                     shape=(*batch_size, 1), dtype=scalar.get(name, torch.float32), device=device
@@ -164,7 +172,9 @@ class MultiCALFTransform(Transform):
         )
         return observation_spec
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         parent = self._require_parent()
         spec = self._state_composite(
             parent.batch_size, parent.device, parent.full_action_spec[self.action_key]
@@ -174,7 +184,9 @@ class MultiCALFTransform(Transform):
         reset = tensordict.get("_reset", None) if tensordict is not None else None
         if previous is not None and reset is not None:
             fresh = fresh.apply(
-                lambda new, old: torch.where(reset.reshape(reset.shape + (1,) * (new.dim() - reset.dim())), new, old),
+                lambda new, old: torch.where(
+                    reset.reshape(reset.shape + (1,) * (new.dim() - reset.dim())), new, old
+                ),
                 previous.select(*fresh.keys()),
             )
         tensordict_reset.set(self.state_key, fresh)
@@ -189,7 +201,11 @@ class MultiCALFTransform(Transform):
         if is_init is None or state is None or proposal is None:
             missing = [
                 k
-                for k, v in ((self.is_init_key, is_init), (self.state_key, state), (self.action_key, proposal))
+                for k, v in (
+                    (self.is_init_key, is_init),
+                    (self.state_key, state),
+                    (self.action_key, proposal),
+                )
                 if v is None
             ]
             raise KeyError(
@@ -203,7 +219,10 @@ class MultiCALFTransform(Transform):
             alt = self.alt_value(self.alt_actor(tensordict.select(*self._alt_inputs, strict=False)))
             action_alt, value_alt = alt.get(self.action_key), alt.get(self.alt_value_key)
             uniform = torch.rand(
-                is_init.shape, generator=self.generator, device=value_base.device, dtype=value_base.dtype
+                is_init.shape,
+                generator=self.generator,
+                device=value_base.device,
+                dtype=value_base.dtype,
             )
             action_base = proposal.clone()
             out = multicalf_step(

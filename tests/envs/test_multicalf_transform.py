@@ -1,0 +1,185 @@
+"""MultiCALFTransform through TorchRL's transform checklist, and against MultiCALFModule."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import (
+    Compose,
+    InitTracker,
+    ParallelEnv,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+    check_env_specs,
+)
+
+from torchrl_multicalf import GeometricRelax, MultiCALFModule, MultiCALFTransform
+from torchrl_multicalf.agents import make_td3_actor, make_td3_loss, make_td3_qvalue
+from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
+
+LENGTHS = [3, 5, 4]
+Q_BASE = dict(weight=[0.5, 0.3, 0.0], bias=0.2, in_keys=["observation", "action"])
+V_ALT = dict(weight=[0.2, -0.1], bias=1.0)
+
+
+def make_transform(seed=0, **kw):
+    kw.setdefault("relax", GeometricRelax(0.9, 0.8))
+    return MultiCALFTransform(
+        ConstantActor([-1.0]),
+        LinearValue(**Q_BASE),
+        LinearValue(**V_ALT),
+        generator=torch.Generator().manual_seed(seed),
+        nu=0.05,
+        **kw,
+    )
+
+
+def wrap(env, transform):
+    return TransformedEnv(env, Compose(InitTracker(), transform))
+
+
+class TestMultiCALFTransform:
+    def test_single_env_specs(self):
+        check_env_specs(wrap(MockEnv(4), make_transform()))
+
+    def test_batched_env_specs(self):
+        check_env_specs(wrap(MockEnv(LENGTHS), make_transform()))
+
+    @pytest.mark.parametrize("cls", [SerialEnv, ParallelEnv])
+    def test_serial_and_parallel(self, cls):
+        transform = make_transform()
+        env = wrap(cls(3, [functools.partial(MockEnv, n) for n in LENGTHS]), transform)
+        try:
+            check_env_specs(env)
+            transform.generator.manual_seed(4)  # check_env_specs drew coins
+            ro = env.rollout(12, ConstantActor([1.0]), break_when_any_done=False)
+        finally:
+            env.close()
+        self._check_same_as_module(ro, seed=4, steps=12)
+
+    def test_in_compose_with_other_transforms(self):
+        env = TransformedEnv(
+            MockEnv(LENGTHS), Compose(StepCounter(), InitTracker(), make_transform())
+        )
+        check_env_specs(env)
+        ro = env.rollout(7, ConstantActor([1.0]), break_when_any_done=False)
+        assert torch.equal(ro["multicalf", "step"], ro["step_count"])
+
+    def test_same_decisions_as_module(self):
+        ro = wrap(MockEnv(LENGTHS), make_transform(seed=9)).rollout(
+            15, ConstantActor([1.0]), break_when_any_done=False
+        )
+        self._check_same_as_module(ro, seed=9, steps=15)
+
+    def _check_same_as_module(self, ro, seed, steps):
+        module = MultiCALFModule(
+            ConstantActor([1.0]),
+            LinearValue(**Q_BASE),
+            ConstantActor([-1.0]),
+            LinearValue(**V_ALT),
+            relax=GeometricRelax(0.9, 0.8),
+            nu=0.05,
+            generator=torch.Generator().manual_seed(seed),
+        )
+        env = TransformedEnv(
+            MockEnv(LENGTHS), Compose(InitTracker(), module.make_tensordict_primer())
+        )
+        ref = env.rollout(steps, module, break_when_any_done=False)
+        assert torch.equal(ro["action"], ref["action"])
+        for key in (
+            "use_base",
+            "rho",
+            "value_base",
+            "value_alt",
+            "uniform",
+            "action_base",
+            "action_alt",
+        ):
+            assert torch.equal(ro["multicalf", key], ref["multicalf", key]), key
+        for key in ("step", "base_count", "v_dagger_base", "v_dagger_alt"):
+            assert torch.equal(ro["next", "multicalf", key], ref["next", "multicalf", key]), key
+
+    def test_executed_action_is_recorded(self):
+        ro = wrap(MockEnv(LENGTHS), make_transform(seed=2)).rollout(
+            10, ConstantActor([1.0]), break_when_any_done=False
+        )
+        use = ro["multicalf", "use_base"]
+        assert use.any() and not use.all()
+        assert torch.equal(ro["action"], torch.where(use, 1.0, -1.0))
+        assert bool((ro["multicalf", "action_base"] == 1.0).all())
+        # the env really executed the recorded action: x' - x == action
+        dx = ro["next", "observation"][..., 1:] - ro["observation"][..., 1:]
+        assert torch.equal(dx, ro["action"])
+
+    def test_collector_and_td3_loss_train_on_executed(self):
+        env = wrap(MockEnv(LENGTHS), make_transform(seed=1))
+        actor = make_td3_actor(2, env.action_spec_unbatched, hidden_sizes=(8,))
+        collector = Collector(
+            env, actor, frames_per_batch=30, total_frames=30, auto_register_policy_transforms=False
+        )
+        batch = next(iter(collector))
+        collector.shutdown()
+        use = batch["multicalf", "use_base"]
+        expected = torch.where(
+            use, batch["multicalf", "action_base"], batch["multicalf", "action_alt"]
+        )
+        assert torch.equal(batch["action"], expected)
+        assert not torch.equal(batch["action"], batch["multicalf", "action_base"])
+        buffer = ReplayBuffer(storage=LazyTensorStorage(100), batch_size=8)
+        buffer.extend(batch.reshape(-1))
+        loss, _ = make_td3_loss(
+            actor, make_td3_qvalue(2, 1, hidden_sizes=(8,)), env.action_spec_unbatched
+        )
+        stored = buffer.storage[:30]
+        assert torch.equal(stored["action"], expected.reshape(-1, 1))
+        q_loss, _ = loss.value_loss(stored)
+        assert torch.isfinite(q_loss)
+
+    def test_reset_per_env(self):
+        ro = wrap(MockEnv(LENGTHS), make_transform()).rollout(
+            9, ConstantActor([1.0]), break_when_any_done=False
+        )
+        assert ro["multicalf", "step"].squeeze(-1).tolist() == [
+            [0, 1, 2, 0, 1, 2, 0, 1, 2],
+            [0, 1, 2, 3, 4, 0, 1, 2, 3],
+            [0, 1, 2, 3, 0, 1, 2, 3, 0],
+        ]
+
+    def test_no_parent(self):
+        t = make_transform()
+        with pytest.raises(RuntimeError, match="MultiCALFTransform needs a parent env"):
+            t.inv(MockEnv(LENGTHS).rand_step(MockEnv(LENGTHS).reset()))
+
+    def test_in_replay_buffer(self):
+        buffer = ReplayBuffer(storage=LazyTensorStorage(10), transform=make_transform())
+        data = MockEnv(LENGTHS).rollout(2)
+        with pytest.raises(RuntimeError, match="needs a parent env"):
+            buffer.extend(data.reshape(-1))
+
+    def test_missing_init_tracker(self):
+        env = TransformedEnv(MockEnv(LENGTHS), make_transform())
+        with pytest.raises(KeyError, match="needs an InitTracker"):
+            env.rollout(2, ConstantActor([1.0]))
+
+    def test_unwritable_action(self):
+        class Expanded(torch.nn.Module):
+            def forward(self, obs):
+                return torch.ones(1).expand(*obs.shape[:-1], 1)
+
+        from tensordict.nn import TensorDictModule
+
+        policy = TensorDictModule(Expanded(), in_keys=["observation"], out_keys=["action"])
+        env = wrap(MockEnv(LENGTHS), make_transform())
+        with pytest.raises(RuntimeError, match="overwriting the policy's 'action' tensor in place"):
+            env.rollout(2, policy)
+
+    def test_invalid_hyperparameters(self):
+        with pytest.raises(ValueError, match="nu must be a finite float >= 0"):
+            MultiCALFTransform(
+                ConstantActor([1.0]), LinearValue(**Q_BASE), LinearValue(**V_ALT), nu=-1.0
+            )

@@ -1,0 +1,92 @@
+"""Relax schedules: values, sums, validation and the Corollary 1 bound."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchrl_multicalf.schedules import GeometricRelax, PolynomialRelax, RelaxSchedule
+
+
+class TestGeometricRelax:
+    def test_values(self):
+        relax = GeometricRelax(p_relax=0.5, decay=0.5)
+        rho = relax(torch.tensor([[0], [1], [3]]))
+        assert rho.flatten().tolist() == [0.5, 0.25, 0.0625]
+        assert rho.shape == (3, 1)
+
+    def test_total_is_the_series(self):
+        relax = GeometricRelax(p_relax=0.8, decay=0.99)
+        assert relax.total() == pytest.approx(80.0)
+        series = relax(torch.arange(20_000)).double().sum().item()
+        assert series == pytest.approx(80.0, rel=1e-4)
+
+    def test_defaults_are_the_papers(self):
+        relax = GeometricRelax()
+        assert (relax.p_relax, relax.decay) == (0.8, 0.99)
+
+    @pytest.mark.parametrize("decay", [1.0, 1.5, -0.1, float("nan")])
+    def test_non_summable_decay(self, decay):
+        with pytest.raises(ValueError, match=r"decay must be in \[0, 1\) .*summable \(Theorem 1\)"):
+            GeometricRelax(decay=decay)
+
+    @pytest.mark.parametrize("p", [-0.1, 1.1, float("nan"), True])
+    def test_p_relax_range(self, p):
+        with pytest.raises(ValueError, match=r"p_relax must be a probability in \[0, 1\]"):
+            GeometricRelax(p_relax=p)
+
+    def test_float_step_rejected(self):
+        with pytest.raises(TypeError, match="step must be an integer tensor"):
+            GeometricRelax()(torch.zeros(2))
+
+    def test_survival_is_the_product(self):
+        relax = GeometricRelax(p_relax=0.5, decay=0.5)
+        expected = math.prod(1 - 0.5 * 0.5**k for k in range(2, 200))
+        assert relax.survival(2) == pytest.approx(expected, rel=1e-12)
+
+    def test_corollary1_bound_below_survival(self):
+        for p, lam in [(0.8, 0.99), (1.0, 0.9), (0.2, 0.5)]:
+            relax = GeometricRelax(p_relax=p, decay=lam)
+            for t in [1, 2, 10, 100, 500]:
+                assert relax.corollary1_bound(t) <= relax.survival(t) + 1e-12
+
+    def test_corollary1_bound_needs_t_ge_1(self):
+        with pytest.raises(ValueError, match="t >= 1"):
+            GeometricRelax().corollary1_bound(0)
+
+
+class TestPolynomialRelax:
+    def test_values_and_total(self):
+        relax = PolynomialRelax(p_relax=0.5, power=2.0)
+        assert relax(torch.tensor([0, 1, 2])).tolist() == pytest.approx([0.5, 0.125, 0.5 / 9])
+        assert relax.total() == pytest.approx(0.5 * math.pi**2 / 6, rel=1e-10)
+
+    def test_total_other_power(self):
+        assert PolynomialRelax(p_relax=1.0, power=4.0).total() == pytest.approx(
+            math.pi**4 / 90, rel=1e-10
+        )
+
+    @pytest.mark.parametrize("power", [1.0, 0.5, -2.0])
+    def test_non_summable_power(self, power):
+        with pytest.raises(ValueError, match=r"power must be > 1 .*summable \(Theorem 1\)"):
+            PolynomialRelax(power=power)
+
+
+class TestRelaxSchedule:
+    def test_subclass(self):
+        class Window(RelaxSchedule):
+            def rho(self, step):
+                return (step < 3).float() * 0.5
+
+            def total(self):
+                return 1.5
+
+        w = Window()
+        assert w(torch.arange(5)).tolist() == [0.5, 0.5, 0.5, 0.0, 0.0]
+        assert w.survival(0) == pytest.approx(0.125)
+
+    def test_abstract(self):
+        with pytest.raises(TypeError):
+            RelaxSchedule()  # type: ignore[abstract]
