@@ -50,12 +50,8 @@ def make_train_env(cfg: DictConfig, *, seed: int):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
             extra = [
-                VecNorm(
-                    in_keys=["observation"], decay=cfg.env.vecnorm_decay, eps=cfg.env.vecnorm_eps
-                ),
-                ClipTransform(
-                    in_keys=["observation"], low=-cfg.env.obs_clip, high=cfg.env.obs_clip
-                ),
+                VecNorm(in_keys=["observation"], decay=cfg.env.vecnorm_decay, eps=cfg.env.vecnorm_eps),
+                ClipTransform(in_keys=["observation"], low=-cfg.env.obs_clip, high=cfg.env.obs_clip),
             ]
     return make_gym_env(
         cfg.env.name,
@@ -88,9 +84,7 @@ def eval_policy(actor, norm: dict | None):
     """The actor as Multi-CALF will run it: raw observations, frozen normalisation in front."""
     if norm is None:
         return actor
-    normalizer = ObservationNormalizer(
-        norm["loc"], norm["scale"], clip=norm["clip"], out_key="observation"
-    )
+    normalizer = ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"], out_key="observation")
     return TensorDictSequential(normalizer, actor)
 
 
@@ -163,16 +157,10 @@ def main(cfg: DictConfig) -> None:
         batch_size=cfg.loss.mini_batch_size,
     )
     minibatches = cfg.collector.frames_per_batch // cfg.loss.mini_batch_size
-    total_updates = (
-        (cfg.collector.total_frames // cfg.collector.frames_per_batch)
-        * cfg.loss.ppo_epochs
-        * minibatches
-    )
+    total_updates = (cfg.collector.total_frames // cfg.collector.frames_per_batch) * cfg.loss.ppo_epochs * minibatches
 
     logger = make_logger(cfg.logger.backend, cfg.logger.exp_name, run_dir)
-    pbar = tqdm.tqdm(
-        total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar
-    )
+    pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar)
     ckpt_path = resolve_path(cfg.checkpoint.path, run_dir)
     next_eval = (frames // cfg.logger.eval_interval + 1) * cfg.logger.eval_interval
     interval = cfg.checkpoint.interval or cfg.collector.total_frames
@@ -209,9 +197,7 @@ def main(cfg: DictConfig) -> None:
         done = batch["next", "done"]
         if done.any():
             metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
-            metrics["train/episode_length"] = (
-                batch["next", "step_count"][done].float().mean().item()
-            )
+            metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
         losses = []
         for _ in range(cfg.loss.ppo_epochs):
             with torch.no_grad():
@@ -238,9 +224,7 @@ def main(cfg: DictConfig) -> None:
         finished = frames >= cfg.collector.total_frames
         if frames >= next_eval or finished:
             policy = eval_policy(actor, frozen_norm(cfg, vecnorm))
-            returns, lengths = evaluate_episodes(
-                eval_env, policy, max_steps=cfg.env.max_episode_steps
-            )
+            returns, lengths = evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps)
             last_eval = returns.mean().item()
             eval_history.append([frames, last_eval, returns.std().item()])
             metrics["eval/reward"] = last_eval

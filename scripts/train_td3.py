@@ -165,9 +165,7 @@ def main(cfg: DictConfig) -> None:
     collector.set_seed(cfg.env.seed + frames)
 
     logger = make_logger(cfg.logger.backend, cfg.logger.exp_name, run_dir)
-    pbar = tqdm.tqdm(
-        total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar
-    )
+    pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar)
     updates_per_batch = int(cfg.collector.frames_per_batch * cfg.optim.utd_ratio)
     next_eval = (frames // cfg.logger.eval_interval + 1) * cfg.logger.eval_interval
     interval = cfg.checkpoint.interval or cfg.collector.total_frames
@@ -178,9 +176,7 @@ def main(cfg: DictConfig) -> None:
         if cfg.checkpoint.save_buffer:
             replay_buffer.dumps(buffer_dir)
             extra["buffer_dir"] = str(buffer_dir)
-        payload = checkpoint_payload(
-            cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, extra
-        )
+        payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, extra)
         save_checkpoint(ckpt_path, payload)
 
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
@@ -212,14 +208,10 @@ def main(cfg: DictConfig) -> None:
         done = batch["next", "done"]
         if done.any():
             metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
-            metrics["train/episode_length"] = (
-                batch["next", "step_count"][done].float().mean().item()
-            )
+            metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
         finished = frames >= cfg.collector.total_frames
         if frames >= next_eval or finished:
-            returns, lengths = evaluate_episodes(
-                eval_env, actor, max_steps=cfg.env.max_episode_steps
-            )
+            returns, lengths = evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps)
             last_eval = returns.mean().item()
             eval_history.append([frames, last_eval, returns.std().item()])
             metrics["eval/reward"] = last_eval

@@ -77,9 +77,7 @@ class TestMulticalfSelect:
 
     def test_nu_boundaries(self):
         # d == nu updates (>=), d just below does not, negative d never does.
-        _, nb, na = select(
-            [1.5, 1.49, 0.5], [2.0, 1.0, 1.0], [1.0, 1.0, 1.0], [1.5, 1.5, 1.5], nu=0.5
-        )
+        _, nb, na = select([1.5, 1.49, 0.5], [2.0, 1.0, 1.0], [1.0, 1.0, 1.0], [1.5, 1.5, 1.5], nu=0.5)
         assert nb == [1.5, 1.0, 1.0]
         assert na == [2.0, 1.5, 1.5]
 

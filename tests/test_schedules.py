@@ -64,9 +64,7 @@ class TestPolynomialRelax:
         assert relax.total() == pytest.approx(0.5 * math.pi**2 / 6, rel=1e-10)
 
     def test_total_other_power(self):
-        assert PolynomialRelax(p_relax=1.0, power=4.0).total() == pytest.approx(
-            math.pi**4 / 90, rel=1e-10
-        )
+        assert PolynomialRelax(p_relax=1.0, power=4.0).total() == pytest.approx(math.pi**4 / 90, rel=1e-10)
 
     @pytest.mark.parametrize("power", [1.0, 0.5, -2.0])
     def test_non_summable_power(self, power):

@@ -19,12 +19,7 @@ IMPROVEMENTS: tuple[str, ...] = ("relative", "paper")
 
 
 def _check_nu(nu: float) -> None:
-    if (
-        not isinstance(nu, (int, float))
-        or isinstance(nu, bool)
-        or not nu >= 0
-        or nu == float("inf")
-    ):
+    if not isinstance(nu, (int, float)) or isinstance(nu, bool) or not nu >= 0 or nu == float("inf"):
         raise ValueError(
             f"nu must be a finite float >= 0 (the threshold for updating the best-seen values v†); got {nu!r}."
         )
@@ -35,9 +30,7 @@ def _check_improvement(improvement: str) -> None:
         raise ValueError(f"improvement must be one of {IMPROVEMENTS}; got {improvement!r}.")
 
 
-def _ratio(
-    delta: torch.Tensor, v_dagger: torch.Tensor, improvement: str, eps: float
-) -> torch.Tensor:
+def _ratio(delta: torch.Tensor, v_dagger: torch.Tensor, improvement: str, eps: float) -> torch.Tensor:
     if improvement == "paper":
         return delta / v_dagger
     return delta / (v_dagger.abs() + eps)

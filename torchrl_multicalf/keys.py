@@ -34,9 +34,7 @@ _INT_STATE = ("step", "base_count")
 def state_specs(device: torch.device | str | None = None) -> dict[str, Unbounded]:
     """Unbatched specs of the state entries (shape ``(1,)``; ``step``/``base_count`` int64)."""
     return {
-        name: Unbounded(
-            shape=(1,), dtype=torch.int64 if name in _INT_STATE else torch.float32, device=device
-        )
+        name: Unbounded(shape=(1,), dtype=torch.int64 if name in _INT_STATE else torch.float32, device=device)
         for name in STATE_KEYS
     }
 

@@ -17,11 +17,7 @@ __all__ = ["GeometricRelax", "PolynomialRelax", "RelaxSchedule"]
 
 
 def _check_p_relax(p_relax: float) -> float:
-    if (
-        isinstance(p_relax, bool)
-        or not isinstance(p_relax, (int, float))
-        or not 0.0 <= p_relax <= 1.0
-    ):
+    if isinstance(p_relax, bool) or not isinstance(p_relax, (int, float)) or not 0.0 <= p_relax <= 1.0:
         raise ValueError(f"p_relax must be a probability in [0, 1]; got {p_relax!r}.")
     return float(p_relax)
 
@@ -94,16 +90,13 @@ class GeometricRelax(RelaxSchedule):
         self.p_relax = _check_p_relax(p_relax)
         if isinstance(decay, bool) or not isinstance(decay, (int, float)) or not 0.0 <= decay < 1.0:
             raise ValueError(
-                "decay must be in [0, 1) for the acceptance probabilities to be summable "
-                f"(Theorem 1); got {decay!r}."
+                f"decay must be in [0, 1) for the acceptance probabilities to be summable (Theorem 1); got {decay!r}."
             )
         self.decay = float(decay)
 
     def rho(self, step: torch.Tensor) -> torch.Tensor:
         dtype = torch.get_default_dtype()
-        return self.p_relax * torch.pow(
-            torch.tensor(self.decay, dtype=dtype, device=step.device), step.to(dtype)
-        )
+        return self.p_relax * torch.pow(torch.tensor(self.decay, dtype=dtype, device=step.device), step.to(dtype))
 
     def total(self) -> float:
         return self.p_relax / (1.0 - self.decay)
@@ -159,8 +152,7 @@ class PolynomialRelax(RelaxSchedule):
         self.p_relax = _check_p_relax(p_relax)
         if isinstance(power, bool) or not isinstance(power, (int, float)) or not power > 1.0:
             raise ValueError(
-                "power must be > 1 for the acceptance probabilities to be summable "
-                f"(Theorem 1); got {power!r}."
+                f"power must be > 1 for the acceptance probabilities to be summable (Theorem 1); got {power!r}."
             )
         self.power = float(power)
 

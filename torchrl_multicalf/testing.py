@@ -71,9 +71,7 @@ class MockEnv(EnvBase):
             reset = tensordict.get("_reset")
             obs = torch.where(reset, obs, tensordict.get("observation", obs))
         done = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
-        return TensorDict(
-            observation=obs, done=done, terminated=done.clone(), batch_size=self.batch_size
-        )
+        return TensorDict(observation=obs, done=done, terminated=done.clone(), batch_size=self.batch_size)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get("observation")
@@ -94,6 +92,8 @@ class MockEnv(EnvBase):
 
 
 class _Constant(nn.Module):
+    value: torch.Tensor
+
     def __init__(self, value: torch.Tensor) -> None:
         super().__init__()
         self.register_buffer("value", value)
@@ -118,9 +118,7 @@ class ConstantActor(TensorDictModule):
         [0.5, 0.5, 0.5]
     """
 
-    def __init__(
-        self, value, *, in_key: NestedKey = "observation", out_key: NestedKey = "action"
-    ) -> None:
+    def __init__(self, value, *, in_key: NestedKey = "observation", out_key: NestedKey = "action") -> None:
         super().__init__(
             _Constant(torch.as_tensor(value, dtype=torch.float32)),
             in_keys=[in_key],
@@ -129,6 +127,9 @@ class ConstantActor(TensorDictModule):
 
 
 class _Linear(nn.Module):
+    weight: torch.Tensor
+    bias: torch.Tensor
+
     def __init__(self, weight: torch.Tensor, bias: float) -> None:
         super().__init__()
         self.register_buffer("weight", weight)

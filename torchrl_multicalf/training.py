@@ -64,12 +64,8 @@ def make_logger(backend: str | None, exp_name: str, log_dir: str | os.PathLike) 
     if backend == "tensorboard":
         return get_logger("tensorboard", logger_name=str(log_dir), experiment_name=exp_name)
     if backend == "wandb":
-        return get_logger(
-            "wandb", logger_name=str(log_dir), experiment_name=exp_name, project=exp_name
-        )
-    raise ValueError(
-        f"logger.backend must be '', 'csv', 'tensorboard' or 'wandb'; got {backend!r}."
-    )
+        return get_logger("wandb", logger_name=str(log_dir), experiment_name=exp_name, project=exp_name)
+    raise ValueError(f"logger.backend must be '', 'csv', 'tensorboard' or 'wandb'; got {backend!r}.")
 
 
 def log_metrics(logger: Logger | None, metrics: Mapping[str, float], step: int) -> None:
@@ -111,9 +107,7 @@ def _read_scalar_csv(path: Path) -> tuple[list[float], list[float]]:
     return xs, ys
 
 
-def plot_learning_curve(
-    scalars_dir: str | os.PathLike, out_png: str | os.PathLike, *, title: str
-) -> Path:
+def plot_learning_curve(scalars_dir: str | os.PathLike, out_png: str | os.PathLike, *, title: str) -> Path:
     """Plots ``train/reward`` and ``eval/reward`` from a TorchRL CSV logger folder to a PNG.
 
     Args:

@@ -63,17 +63,13 @@ class TestMultiCALFTransform:
         self._check_same_as_module(ro, seed=4, steps=12)
 
     def test_in_compose_with_other_transforms(self):
-        env = TransformedEnv(
-            MockEnv(LENGTHS), Compose(StepCounter(), InitTracker(), make_transform())
-        )
+        env = TransformedEnv(MockEnv(LENGTHS), Compose(StepCounter(), InitTracker(), make_transform()))
         check_env_specs(env)
         ro = env.rollout(7, ConstantActor([1.0]), break_when_any_done=False)
         assert torch.equal(ro["multicalf", "step"], ro["step_count"])
 
     def test_same_decisions_as_module(self):
-        ro = wrap(MockEnv(LENGTHS), make_transform(seed=9)).rollout(
-            15, ConstantActor([1.0]), break_when_any_done=False
-        )
+        ro = wrap(MockEnv(LENGTHS), make_transform(seed=9)).rollout(15, ConstantActor([1.0]), break_when_any_done=False)
         self._check_same_as_module(ro, seed=9, steps=15)
 
     def _check_same_as_module(self, ro, seed, steps):
@@ -86,9 +82,7 @@ class TestMultiCALFTransform:
             nu=0.05,
             generator=torch.Generator().manual_seed(seed),
         )
-        env = TransformedEnv(
-            MockEnv(LENGTHS), Compose(InitTracker(), module.make_tensordict_primer())
-        )
+        env = TransformedEnv(MockEnv(LENGTHS), Compose(InitTracker(), module.make_tensordict_primer()))
         ref = env.rollout(steps, module, break_when_any_done=False)
         assert torch.equal(ro["action"], ref["action"])
         for key in (
@@ -105,9 +99,7 @@ class TestMultiCALFTransform:
             assert torch.equal(ro["next", "multicalf", key], ref["next", "multicalf", key]), key
 
     def test_executed_action_is_recorded(self):
-        ro = wrap(MockEnv(LENGTHS), make_transform(seed=2)).rollout(
-            10, ConstantActor([1.0]), break_when_any_done=False
-        )
+        ro = wrap(MockEnv(LENGTHS), make_transform(seed=2)).rollout(10, ConstantActor([1.0]), break_when_any_done=False)
         use = ro["multicalf", "use_base"]
         assert use.any() and not use.all()
         assert torch.equal(ro["action"], torch.where(use, 1.0, -1.0))
@@ -119,31 +111,23 @@ class TestMultiCALFTransform:
     def test_collector_and_td3_loss_train_on_executed(self):
         env = wrap(MockEnv(LENGTHS), make_transform(seed=1))
         actor = make_td3_actor(2, env.action_spec_unbatched, hidden_sizes=(8,))
-        collector = Collector(
-            env, actor, frames_per_batch=30, total_frames=30, auto_register_policy_transforms=False
-        )
+        collector = Collector(env, actor, frames_per_batch=30, total_frames=30, auto_register_policy_transforms=False)
         batch = next(iter(collector))
         collector.shutdown()
         use = batch["multicalf", "use_base"]
-        expected = torch.where(
-            use, batch["multicalf", "action_base"], batch["multicalf", "action_alt"]
-        )
+        expected = torch.where(use, batch["multicalf", "action_base"], batch["multicalf", "action_alt"])
         assert torch.equal(batch["action"], expected)
         assert not torch.equal(batch["action"], batch["multicalf", "action_base"])
         buffer = ReplayBuffer(storage=LazyTensorStorage(100), batch_size=8)
         buffer.extend(batch.reshape(-1))
-        loss, _ = make_td3_loss(
-            actor, make_td3_qvalue(2, 1, hidden_sizes=(8,)), env.action_spec_unbatched
-        )
+        loss, _ = make_td3_loss(actor, make_td3_qvalue(2, 1, hidden_sizes=(8,)), env.action_spec_unbatched)
         stored = buffer.storage[:30]
         assert torch.equal(stored["action"], expected.reshape(-1, 1))
         q_loss, _ = loss.value_loss(stored)
         assert torch.isfinite(q_loss)
 
     def test_reset_per_env(self):
-        ro = wrap(MockEnv(LENGTHS), make_transform()).rollout(
-            9, ConstantActor([1.0]), break_when_any_done=False
-        )
+        ro = wrap(MockEnv(LENGTHS), make_transform()).rollout(9, ConstantActor([1.0]), break_when_any_done=False)
         assert ro["multicalf", "step"].squeeze(-1).tolist() == [
             [0, 1, 2, 0, 1, 2, 0, 1, 2],
             [0, 1, 2, 3, 4, 0, 1, 2, 3],
@@ -180,6 +164,4 @@ class TestMultiCALFTransform:
 
     def test_invalid_hyperparameters(self):
         with pytest.raises(ValueError, match="nu must be a finite float >= 0"):
-            MultiCALFTransform(
-                ConstantActor([1.0]), LinearValue(**Q_BASE), LinearValue(**V_ALT), nu=-1.0
-            )
+            MultiCALFTransform(ConstantActor([1.0]), LinearValue(**Q_BASE), LinearValue(**V_ALT), nu=-1.0)

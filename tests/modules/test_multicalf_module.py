@@ -46,9 +46,7 @@ def reference_rollout(lengths, steps, seed=None, coins=None, p_relax=0.9, decay=
     """
     if coins is None:
         gen = torch.Generator().manual_seed(seed)
-        coins = [
-            torch.rand((len(lengths), 1), generator=gen).flatten().tolist() for _ in range(steps)
-        ]
+        coins = [torch.rand((len(lengths), 1), generator=gen).flatten().tolist() for _ in range(steps)]
     else:
         coins = coins.T.tolist()
     f32 = lambda x: float(torch.tensor(x, dtype=torch.float32))  # noqa: E731
@@ -129,9 +127,7 @@ class TestMultiCALFModule:
     def test_collector_across_batches(self):
         policy = make_policy(seed=7)
         env = wrap(MockEnv(LENGTHS), policy)
-        collector = Collector(
-            env, policy, frames_per_batch=15, total_frames=45, auto_register_policy_transforms=False
-        )
+        collector = Collector(env, policy, frames_per_batch=15, total_frames=45, auto_register_policy_transforms=False)
         batches = [b.clone() for b in collector]
         collector.shutdown()
         ro = torch.cat(batches, dim=-1)
@@ -215,9 +211,7 @@ class TestMultiCALFModule:
     def test_missing_primer(self):
         policy = make_policy()
         env = TransformedEnv(MockEnv(LENGTHS), InitTracker())
-        with pytest.raises(
-            KeyError, match=r"Add InitTracker\(\) and policy.make_tensordict_primer\(\)"
-        ):
+        with pytest.raises(KeyError, match=r"Add InitTracker\(\) and policy.make_tensordict_primer\(\)"):
             env.rollout(2, policy)
 
     def test_primer_found_by_torchrl(self):
@@ -233,12 +227,8 @@ class TestMultiCALFModule:
 
     def test_value_with_several_out_keys(self):
         two = TensorDictModule(lambda x: (x, x), in_keys=["observation"], out_keys=["a", "b"])
-        with pytest.raises(
-            ValueError, match=r"base_value must write exactly one out_key .*\['a', 'b'\]"
-        ):
-            MultiCALFModule(
-                ConstantActor([1.0]), two, ConstantActor([1.0]), LinearValue([1.0, 1.0])
-            )
+        with pytest.raises(ValueError, match=r"base_value must write exactly one out_key .*\['a', 'b'\]"):
+            MultiCALFModule(ConstantActor([1.0]), two, ConstantActor([1.0]), LinearValue([1.0, 1.0]))
 
     def test_action_shapes_differ(self):
         policy = MultiCALFModule(
@@ -269,12 +259,8 @@ class TestMultiCALFModule:
             make_policy(**kwargs)
 
     def test_non_module_actor(self):
-        with pytest.raises(
-            TypeError, match="base_actor must be a tensordict.nn.TensorDictModuleBase"
-        ):
-            MultiCALFModule(
-                lambda td: td, LinearValue([1.0]), ConstantActor([1.0]), LinearValue([1.0])
-            )
+        with pytest.raises(TypeError, match="base_actor must be a tensordict.nn.TensorDictModuleBase"):
+            MultiCALFModule(lambda td: td, LinearValue([1.0]), ConstantActor([1.0]), LinearValue([1.0]))
 
     def test_nan_critic_falls_back(self):
         nan_value = LinearValue([float("nan"), 0.0])
@@ -352,11 +338,7 @@ class TestMultiCALFModule:
             td = TensorDict(
                 observation=obs,
                 is_init=torch.ones(4, 1, dtype=torch.bool),
-                multicalf=make_policy()
-                .make_tensordict_primer()
-                .primers["multicalf"]
-                .expand(4)
-                .zero(),
+                multicalf=make_policy().make_tensordict_primer().primers["multicalf"].expand(4).zero(),
                 batch_size=[4],
             )
             with set_exploration_type(ExplorationType.DETERMINISTIC):

@@ -200,9 +200,7 @@ def read_checkpoint(path: str | os.PathLike, *, algo: str | None = None) -> dict
             f"{type(err).__name__}: {err}"
         ) from err
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(
-            f"{str(path)!r} is not a torchrl-multicalf checkpoint (no 'format': {FORMAT!r} entry)."
-        )
+        raise CheckpointError(f"{str(path)!r} is not a torchrl-multicalf checkpoint (no 'format': {FORMAT!r} entry).")
     if payload.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(
             f"checkpoint {str(path)!r} has format_version {payload.get('format_version')!r}; "
@@ -212,9 +210,7 @@ def read_checkpoint(path: str | os.PathLike, *, algo: str | None = None) -> dict
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks required entries {missing}.")
     if algo is not None and payload["algo"] != algo:
-        raise CheckpointError(
-            f"checkpoint {str(path)!r} holds a {payload['algo']!r} agent; expected {algo!r}."
-        )
+        raise CheckpointError(f"checkpoint {str(path)!r} holds a {payload['algo']!r} agent; expected {algo!r}.")
     return payload
 
 
@@ -225,7 +221,7 @@ def rng_state() -> dict[str, Any]:
         >>> s = rng_state(); a = torch.rand(1); set_rng_state(s); bool(torch.rand(1) == a)
         True
     """
-    np_state = np.random.get_state()
+    np_state: Any = np.random.get_state()
     return {
         "torch": torch.get_rng_state(),
         "numpy": {

@@ -68,9 +68,7 @@ def load_td3(
     spec = _action_spec(payload)
     net = payload["network"]
     actor_sd, q_sd = _weights(payload, path, "actor", "qvalue")
-    actor = make_td3_actor(
-        payload["obs_dim"], spec, hidden_sizes=net["hidden_sizes"], activation=net["activation"]
-    )
+    actor = make_td3_actor(payload["obs_dim"], spec, hidden_sizes=net["hidden_sizes"], activation=net["activation"])
     _load_state(actor, actor_sd, path, "actor")
     n_critics = next(iter(q_sd.values())).shape[0]
     critics = []
@@ -132,5 +130,5 @@ def load_ppo(
         actor_parts.insert(0, ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"]))
         value_parts.insert(0, ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"]))
     actor = TensorDictSequential(*actor_parts)
-    value = TensorDictSequential(*value_parts)
+    value = TensorDictSequential(*value_parts, selected_out_keys=["state_value"])
     return actor.to(device).eval(), value.to(device).eval()

@@ -67,9 +67,7 @@ def make_ppo_actor(
         device=device,
     )
     _orthogonal_(mlp, 1.0)
-    net = nn.Sequential(
-        mlp, AddStateIndependentNormalScale(action_dim, scale_lb=1e-8, device=device)
-    )
+    net = nn.Sequential(mlp, AddStateIndependentNormalScale(action_dim, scale_lb=1e-8, device=device))
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=[observation_key], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],

@@ -130,9 +130,7 @@ def make_td3_exploration(
         >>> len(explore)
         2
     """
-    noise = AdditiveGaussianModule(
-        spec=action_spec, sigma_init=1.0, sigma_end=1.0, mean=0.0, std=float(sigma)
-    )
+    noise = AdditiveGaussianModule(spec=action_spec, sigma_init=1.0, sigma_end=1.0, mean=0.0, std=float(sigma))
     return TensorDictSequential(actor, noise)
 
 

@@ -133,9 +133,7 @@ class MultiCALFTransform(Transform):
         self.state_key = state_key
         produced = set(alt_actor.out_keys)
         self._alt_inputs = list(
-            dict.fromkeys(
-                [*alt_actor.in_keys, *[k for k in alt_value.in_keys if k not in produced]]
-            )
+            dict.fromkeys([*alt_actor.in_keys, *[k for k in alt_value.in_keys if k not in produced]])
         )
         self._base_inputs = list(dict.fromkeys([*base_value.in_keys, action_key]))
 
@@ -155,13 +153,9 @@ class MultiCALFTransform(Transform):
         scalar = {"use_base": torch.bool, "nonfinite": torch.bool}
         for name in DIAGNOSTIC_KEYS:
             if name in ("action_base", "action_alt"):
-                specs[name] = Unbounded(
-                    shape=action_spec.shape, dtype=action_spec.dtype, device=device
-                )
+                specs[name] = Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device)
             else:
-                specs[name] = Unbounded(
-                    shape=(*batch_size, 1), dtype=scalar.get(name, torch.float32), device=device
-                )
+                specs[name] = Unbounded(shape=(*batch_size, 1), dtype=scalar.get(name, torch.float32), device=device)
         return Composite(specs, shape=batch_size, device=device)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -172,21 +166,15 @@ class MultiCALFTransform(Transform):
         )
         return observation_spec
 
-    def _reset(
-        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
-    ) -> TensorDictBase:
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         parent = self._require_parent()
-        spec = self._state_composite(
-            parent.batch_size, parent.device, parent.full_action_spec[self.action_key]
-        )
+        spec = self._state_composite(parent.batch_size, parent.device, parent.full_action_spec[self.action_key])
         fresh = spec.zero()
         previous = tensordict.get(self.state_key, None) if tensordict is not None else None
         reset = tensordict.get("_reset", None) if tensordict is not None else None
         if previous is not None and reset is not None:
             fresh = fresh.apply(
-                lambda new, old: torch.where(
-                    reset.reshape(reset.shape + (1,) * (new.dim() - reset.dim())), new, old
-                ),
+                lambda new, old: torch.where(reset.reshape(reset.shape + (1,) * (new.dim() - reset.dim())), new, old),
                 previous.select(*fresh.keys()),
             )
         tensordict_reset.set(self.state_key, fresh)

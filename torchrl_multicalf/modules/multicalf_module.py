@@ -134,9 +134,7 @@ class MultiCALFModule(TensorDictModuleBase):
             _check_module(module, name)
         _validate_options(relax, nu, improvement)
         if generator is not None and not isinstance(generator, torch.Generator):
-            raise TypeError(
-                f"generator must be a torch.Generator or None; got {type(generator).__name__}."
-            )
+            raise TypeError(f"generator must be a torch.Generator or None; got {type(generator).__name__}.")
         self.base_actor = base_actor
         self.base_value = base_value
         self.alt_actor = alt_actor
@@ -154,15 +152,10 @@ class MultiCALFModule(TensorDictModuleBase):
         self._base_inputs = self._branch_inputs(base_actor, base_value)
         self._alt_inputs = self._branch_inputs(alt_actor, alt_value)
         state_in = [self._key(name) for name in STATE_KEYS]
-        self.in_keys = list(
-            dict.fromkeys([*self._base_inputs, *self._alt_inputs, is_init_key, *state_in])
-        )
+        self.in_keys = list(dict.fromkeys([*self._base_inputs, *self._alt_inputs, is_init_key, *state_in]))
         self.out_keys = [
             action_key,
-            *[
-                self._key(n)
-                for n in ("use_base", "nonfinite", "rho", "value_base", "value_alt", "uniform")
-            ],
+            *[self._key(n) for n in ("use_base", "nonfinite", "rho", "value_base", "value_alt", "uniform")],
             self._key("action_base"),
             self._key("action_alt"),
             *[("next", *self._key(name)) for name in STATE_KEYS],
@@ -172,9 +165,7 @@ class MultiCALFModule(TensorDictModuleBase):
         prefix = self.state_key if isinstance(self.state_key, tuple) else (self.state_key,)
         return (*prefix, name)
 
-    def _branch_inputs(
-        self, actor: TensorDictModuleBase, value: TensorDictModuleBase
-    ) -> list[NestedKey]:
+    def _branch_inputs(self, actor: TensorDictModuleBase, value: TensorDictModuleBase) -> list[NestedKey]:
         produced = set(actor.out_keys)
         keys = list(actor.in_keys) + [k for k in value.in_keys if k not in produced]
         return list(dict.fromkeys(keys))

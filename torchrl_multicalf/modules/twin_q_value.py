@@ -70,9 +70,7 @@ class TwinQValue(TensorDictModuleBase):
                     f"critic {i} reads {list(net.in_keys)}."
                 )
             if len(net.out_keys) != 1:
-                raise ValueError(
-                    f"each critic must write exactly one out_key; critic {i} writes {net.out_keys}."
-                )
+                raise ValueError(f"each critic must write exactly one out_key; critic {i} writes {net.out_keys}.")
         self.qvalue_networks = nn.ModuleList(nets)
         self.reduce = reduce
         self.in_keys = in_keys
@@ -113,7 +111,7 @@ class TwinQValue(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         inputs = [tensordict.get(key) for key in self.in_keys]
-        values = torch.stack([net.module(*inputs) for net in self.qvalue_networks], dim=0)
+        values = torch.stack([net.module(*inputs) for net in self.qvalue_networks], dim=0)  # type: ignore[operator]
         if self.reduce == "min":
             value = values.amin(0)
         elif self.reduce == "max":

@@ -1,0 +1,105 @@
+"""Checkpoint files: atomic writes, weights_only reads, hash checks and clear errors."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+
+from torchrl_multicalf.agents.checkpoint import (
+    CheckpointError,
+    read_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    sha256_of,
+    verify_sha256,
+)
+
+
+def minimal(algo="td3"):
+    return {
+        "algo": algo,
+        "env_id": "X-v0",
+        "frames": 3,
+        "obs_dim": 2,
+        "action_low": -torch.ones(1),
+        "action_high": torch.ones(1),
+        "network": {"hidden_sizes": [4], "activation": "relu"},
+        "weights": {},
+    }
+
+
+class TestCheckpointIO:
+    def test_round_trip(self, tmp_path):
+        path = save_checkpoint(tmp_path / "a.pt", minimal())
+        payload = read_checkpoint(path, algo="td3")
+        assert payload["frames"] == 3 and payload["format_version"] == 1
+
+    def test_atomic_write_keeps_previous_on_failure(self, tmp_path):
+        path = save_checkpoint(tmp_path / "a.pt", minimal())
+        before = path.read_bytes()
+
+        class Boom:
+            def __reduce__(self):
+                raise RuntimeError("disk full")
+
+        with pytest.raises(RuntimeError, match="disk full"):
+            save_checkpoint(path, {**minimal(), "bad": Boom()})
+        assert path.read_bytes() == before
+        assert os.listdir(tmp_path) == ["a.pt"]  # no temp file left behind
+
+    def test_missing_file(self, tmp_path):
+        with pytest.raises(CheckpointError, match=r"nope.pt' does not exist"):
+            read_checkpoint(tmp_path / "nope.pt")
+
+    def test_corrupt_file(self, tmp_path):
+        path = save_checkpoint(tmp_path / "a.pt", minimal())
+        path.write_bytes(path.read_bytes()[:100])
+        with pytest.raises(CheckpointError, match=r"a.pt' could not be read with torch.load\(weights_only=True\)"):
+            read_checkpoint(path)
+
+    def test_foreign_file(self, tmp_path):
+        torch.save({"state_dict": {}}, tmp_path / "f.pt")
+        with pytest.raises(CheckpointError, match="is not a torchrl-multicalf checkpoint"):
+            read_checkpoint(tmp_path / "f.pt")
+
+    def test_code_is_never_loaded(self, tmp_path):
+        torch.save({"format": "torchrl-multicalf-checkpoint", "obj": torch.nn.Linear(1, 1)}, tmp_path / "m.pt")
+        with pytest.raises(CheckpointError, match="weights_only=True"):
+            read_checkpoint(tmp_path / "m.pt")
+
+    def test_wrong_algo(self, tmp_path):
+        path = save_checkpoint(tmp_path / "a.pt", minimal("ppo"))
+        with pytest.raises(CheckpointError, match="holds a 'ppo' agent; expected 'td3'"):
+            read_checkpoint(path, algo="td3")
+
+    def test_missing_entries(self, tmp_path):
+        payload = minimal()
+        del payload["weights"], payload["obs_dim"]
+        path = save_checkpoint(tmp_path / "a.pt", payload)
+        with pytest.raises(CheckpointError, match=r"lacks required entries \['obs_dim', 'weights'\]"):
+            read_checkpoint(path)
+
+    def test_hash_mismatch(self, tmp_path):
+        path = save_checkpoint(tmp_path / "a.pt", minimal())
+        (tmp_path / "SHA256SUMS").write_text("0" * 64 + "  a.pt\n")
+        with pytest.raises(CheckpointError, match="does not match .*SHA256SUMS"):
+            read_checkpoint(path)
+
+    def test_hash_match(self, tmp_path):
+        path = save_checkpoint(tmp_path / "a.pt", minimal())
+        (tmp_path / "SHA256SUMS").write_text(f"{sha256_of(path)}  a.pt\n")
+        assert verify_sha256(path) is True
+        assert read_checkpoint(path)["frames"] == 3
+
+    def test_rng_round_trip(self, tmp_path):
+        import numpy as np
+
+        state = rng_state()
+        path = save_checkpoint(tmp_path / "r.pt", {**minimal(), "rng": state})
+        a = (torch.rand(3), np.random.rand(3))
+        set_rng_state(read_checkpoint(path)["rng"])
+        b = (torch.rand(3), np.random.rand(3))
+        assert torch.equal(a[0], b[0]) and (a[1] == b[1]).all()

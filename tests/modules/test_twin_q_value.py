@@ -1,0 +1,77 @@
+"""TwinQValue: reductions, construction from a trained TD3Loss, validation."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_multicalf.agents import make_td3_actor, make_td3_loss, make_td3_qvalue
+from torchrl_multicalf.modules import TwinQValue
+from torchrl_multicalf.testing import LinearValue
+from torchrl.data import Bounded
+
+Q_KEYS = ["action", "observation"]
+
+
+def twin():
+    return [
+        LinearValue([1.0, 1.0, 0.0], in_keys=Q_KEYS, out_key="q"),
+        LinearValue([3.0, 0.0, 1.0], in_keys=Q_KEYS, out_key="q"),
+    ]
+
+
+def data():
+    # q1 = a + o0 = 3, q2 = 3a + o1 = 7
+    return TensorDict(action=torch.tensor([[1.0]]), observation=torch.tensor([[2.0, 4.0]]), batch_size=[1])
+
+
+class TestTwinQValue:
+    @pytest.mark.parametrize("reduce, expected", [("min", 3.0), ("mean", 5.0), ("max", 7.0)])
+    def test_reduce(self, reduce, expected):
+        out = TwinQValue(twin(), reduce=reduce)(data())
+        assert out["state_action_value"].tolist() == [[expected]]
+
+    def test_default_is_min(self):
+        # the authors' research code used max; the TD3 convention (clipped double-Q) is min
+        assert TwinQValue(twin()).reduce == "min"
+
+    def test_from_td3_loss_reads_trained_copies(self):
+        spec = Bounded(-1.0, 1.0, shape=(1,))
+        torch.manual_seed(0)
+        qvalue = make_td3_qvalue(2, 1, hidden_sizes=(4,))
+        loss, _ = make_td3_loss(make_td3_actor(2, spec, hidden_sizes=(4,)), qvalue, spec)
+        with torch.no_grad():  # "train": change the loss's copies only
+            loss.qvalue_network_params.apply_(lambda p: p.add_(torch.arange(2.0).reshape(2, *[1] * (p.dim() - 1))))
+        value = TwinQValue.from_td3_loss(loss, reduce="max")
+        td = data()
+        manual = []
+        for i in range(2):
+            with loss.qvalue_network_params[i].to_module(loss.qvalue_network):
+                manual.append(loss.qvalue_network(td.clone())["state_action_value"])
+        assert torch.allclose(value(td.clone())["state_action_value"], torch.maximum(*manual))
+        original = qvalue(td.clone())["state_action_value"]
+        assert not torch.allclose(value(td.clone())["state_action_value"], original)
+
+    def test_from_td3_loss_is_a_snapshot(self):
+        spec = Bounded(-1.0, 1.0, shape=(1,))
+        loss, _ = make_td3_loss(
+            make_td3_actor(2, spec, hidden_sizes=(4,)), make_td3_qvalue(2, 1, hidden_sizes=(4,)), spec
+        )
+        value = TwinQValue.from_td3_loss(loss)
+        before = value(data())["state_action_value"].clone()
+        with torch.no_grad():
+            loss.qvalue_network_params.apply_(lambda p: p.add_(1.0))
+        assert torch.equal(value(data())["state_action_value"], before)
+
+    def test_invalid_reduce(self):
+        with pytest.raises(ValueError, match=r"reduce must be one of \('min', 'mean', 'max'\); got 'sum'"):
+            TwinQValue(twin(), reduce="sum")
+
+    def test_mismatched_in_keys(self):
+        with pytest.raises(ValueError, match="all critics must read the same in_keys"):
+            TwinQValue([twin()[0], LinearValue([1.0, 1.0])])
+
+    def test_empty(self):
+        with pytest.raises(ValueError, match="at least one critic"):
+            TwinQValue([])
