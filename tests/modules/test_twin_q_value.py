@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.data import Bounded
 
 from torchrl_multicalf.agents import make_td3_actor, make_td3_loss, make_td3_qvalue
 from torchrl_multicalf.modules import TwinQValue
 from torchrl_multicalf.testing import LinearValue
-from torchrl.data import Bounded
 
 Q_KEYS = ["action", "observation"]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torchrl.envs import Compose, ExplorationType, InitTracker, set_exploration_type
+from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_multicalf import MultiCALFModule
 from torchrl_multicalf.agents.checkpoint import read_checkpoint
