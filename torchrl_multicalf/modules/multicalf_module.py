@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Literal
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.envs import TensorDictPrimer
@@ -224,30 +224,30 @@ class MultiCALFModule(TensorDictModuleBase):
             monotone_guard=self.monotone_guard,
         )
         tensordict.set(self.action_key, out.action)
-        state.update(
+        # set() per entry: update() with a dict goes through TensorDict.from_any, which is slow here
+        for name, value in (
+            ("use_base", out.use_base),
+            ("nonfinite", out.nonfinite),
+            ("rho", out.rho),
+            ("value_base", value_base),
+            ("value_alt", value_alt),
+            ("uniform", uniform),
+            ("action_base", action_base),
+            ("action_alt", action_alt),
+        ):
+            state.set(name, value)
+        next_state = TensorDict(
             {
-                "use_base": out.use_base,
-                "nonfinite": out.nonfinite,
-                "rho": out.rho,
-                "value_base": value_base,
-                "value_alt": value_alt,
-                "uniform": uniform,
-                "action_base": action_base,
-                "action_alt": action_alt,
-            }
+                "v_dagger_base": out.next_v_dagger_base,
+                "v_dagger_alt": out.next_v_dagger_alt,
+                "step": out.next_step,
+                "base_count": out.next_base_count,
+                "value_base_init": out.value_base_init,
+            },
+            batch_size=state.batch_size,
+            device=state.device,
         )
-        tensordict.set(
-            ("next", self.state_key),
-            state.empty().update(
-                {
-                    "v_dagger_base": out.next_v_dagger_base,
-                    "v_dagger_alt": out.next_v_dagger_alt,
-                    "step": out.next_step,
-                    "base_count": out.next_base_count,
-                    "value_base_init": out.value_base_init,
-                }
-            ),
-        )
+        tensordict.set(("next", self.state_key), next_state)
         return tensordict
 
     def extra_repr(self) -> str:

@@ -1,0 +1,34 @@
+# Evaluate TD3 alone, PPO alone and Multi-CALF (TD3 base, PPO alternative) on the same episodes.
+env:
+  name: Hopper-v5              # Gymnasium id, or "mock" for the package's MockEnv (no MuJoCo)
+  seed: 0                      # seed of the batched eval env: every policy sees the same initial states
+  max_episode_steps: 1000      # episode horizon (StepCounter truncation)
+  num_envs: 10                 # episodes per policy = sub-envs of one batched env (one episode each)
+  batch_mode: serial           # serial | parallel
+agents:
+  base: checkpoints/hopper-v5/td3.pt   # base policy checkpoint (TD3); relative to the repository root
+  alt: checkpoints/hopper-v5/ppo.pt    # alternative policy checkpoint (PPO)
+  base_reduce: min             # twin-critic reduction for V_b(s) = Q(s, pi_b(s)): min | mean | max
+multicalf:
+  p_relax: 0.8                 # rho_0 of the geometric schedule rho_t = p_relax * decay**t
+  decay: 0.99                  # lambda of that schedule, in [0, 1)
+  nu: 0.01                     # threshold for updating the best-seen values v†
+  improvement: relative        # relative | paper (see docs: concepts)
+  monotone_guard: false        # Theorem 2's condition: rho = 0 where V_b(s) < V_b(S_0)
+  seed: 0                      # seed of the acceptance-coin generator
+stats:
+  bootstrap_resamples: 10_000  # resamples of the percentile bootstrap CI of the mean return
+  level: 0.95                  # confidence level
+  seed: 0                      # bootstrap seed
+output:
+  dir: null                    # where tables and figures go (null: the Hydra run folder)
+  figures: true                # write PNG figures
+num_threads: 1                 # torch intra-op threads
+hydra:
+  run:
+    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

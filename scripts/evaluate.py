@@ -1,0 +1,231 @@
+"""Evaluate TD3 alone, PPO alone and Multi-CALF on the same episodes; write the paper's Table 1.
+
+Run ``python scripts/evaluate.py`` (shipped Hopper-v5 checkpoints, 10 episodes each, 1000 steps).
+Every policy runs on a batched env seeded identically, so episode ``i`` starts from the same
+state for all three; actors are deterministic and the acceptance coin is seeded. Outputs, in the
+run folder: ``results.{md,csv,json}``, ``returns.png``, ``base_fraction.png``, ``base_count.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import get_original_cwd
+from omegaconf import DictConfig
+from torchrl.envs import (
+    Compose,
+    EnvBase,
+    ExplorationType,
+    InitTracker,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+    set_exploration_type,
+)
+
+from torchrl_multicalf import GeometricRelax, MultiCALFModule
+from torchrl_multicalf.agents.loaders import load_ppo, load_td3
+from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.evaluation import first_episode_mask, first_episode_stats
+from torchrl_multicalf.stats import bootstrap_ci, paired_sign_flip_test
+from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
+
+
+def make_env(cfg: DictConfig, primer) -> EnvBase:
+    extra = [primer] if primer is not None else []
+    if cfg.env.name == "mock":
+        lengths = [cfg.env.max_episode_steps - (i % 3) for i in range(cfg.env.num_envs)]
+        return TransformedEnv(MockEnv(lengths), Compose(StepCounter(), InitTracker(), RewardSum(), *extra))
+    return make_gym_env(
+        cfg.env.name,
+        num_envs=cfg.env.num_envs,
+        batch_mode=cfg.env.batch_mode,
+        max_episode_steps=cfg.env.max_episode_steps,
+        seed=cfg.env.seed,
+        extra_transforms=extra,
+    )
+
+
+def make_agents(cfg: DictConfig):
+    if cfg.env.name == "mock":  # base pushes x up (reward +0.5), alternative gives reward 0.2
+        base = (ConstantActor([0.5]), LinearValue([0.0, 1.0, 1.0], in_keys=["observation", "action"]))
+        alt = (ConstantActor([0.2]), LinearValue([0.1, 0.0], bias=1.0))
+        return base, alt
+    root = Path(get_original_cwd())
+    base = load_td3(root / cfg.agents.base, reduce=cfg.agents.base_reduce)
+    alt = load_ppo(root / cfg.agents.alt)
+    return base, alt
+
+
+def make_multicalf(cfg: DictConfig, base, alt) -> MultiCALFModule:
+    m = cfg.multicalf
+    return MultiCALFModule(
+        *base,
+        *alt,
+        relax=GeometricRelax(p_relax=m.p_relax, decay=m.decay),
+        nu=m.nu,
+        improvement=m.improvement,
+        monotone_guard=m.monotone_guard,
+        generator=torch.Generator().manual_seed(m.seed),
+    )
+
+
+@torch.no_grad()
+def run_policy(cfg: DictConfig, policy, primer=None):
+    env = make_env(cfg, primer)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(cfg.env.max_episode_steps, policy, break_when_any_done=False)
+    env.close()
+    return rollout
+
+
+def summarize(name: str, returns: torch.Tensor, lengths: torch.Tensor, cfg: DictConfig) -> dict:
+    lo, hi = bootstrap_ci(returns, level=cfg.stats.level, resamples=cfg.stats.bootstrap_resamples, seed=cfg.stats.seed)
+    return {
+        "policy": name,
+        "episodes": int(returns.numel()),
+        "mean_return": float(returns.mean()),
+        "std_return": float(returns.std()) if returns.numel() > 1 else 0.0,
+        "ci_low": lo,
+        "ci_high": hi,
+        "mean_length": float(lengths.float().mean()),
+        "returns": [float(r) for r in returns],
+    }
+
+
+def write_tables(out: Path, rows: list[dict], comparison: dict, extra: dict) -> str:
+    level = int(round(100 * extra["level"]))
+    lines = [
+        f"| policy | mean return | std | {level}% bootstrap CI | mean episode length | episodes |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['policy']} | {r['mean_return']:.1f} | {r['std_return']:.1f} | "
+            f"[{r['ci_low']:.1f}, {r['ci_high']:.1f}] | {r['mean_length']:.1f} | {r['episodes']} |"
+        )
+    lines += [
+        "",
+        f"Paired comparison (same initial states): Multi-CALF - {comparison['against']} = "
+        f"{comparison['mean_difference']:.1f} per episode, sign-flip permutation p = {comparison['p_value']:.4f} "
+        f"({comparison['pairs']} pairs).",
+        f"Multi-CALF base actions per episode: mean {extra['base_count_mean']:.2f}, max {extra['base_count_max']}, "
+        f"bound relax.total() = {extra['relax_total']:.2f}.",
+    ]
+    md = "\n".join(lines) + "\n"
+    (out / "results.md").write_text(md)
+    with open(out / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=[k for k in rows[0] if k != "returns"])
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({k: v for k, v in r.items() if k != "returns"})
+    (out / "results.json").write_text(json.dumps({"rows": rows, "comparison": comparison, **extra}, indent=2))
+    return md
+
+
+def write_figures(out: Path, rows: list[dict], use_base: torch.Tensor, alive: torch.Tensor, counts, relax) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for i, r in enumerate(rows):
+        ys = r["returns"]
+        ax.scatter([i + 0.08 * (j % 5 - 2) for j in range(len(ys))], ys, s=12, alpha=0.7)
+        ax.errorbar(
+            i + 0.3,
+            r["mean_return"],
+            yerr=[[r["mean_return"] - r["ci_low"]], [r["ci_high"] - r["mean_return"]]],
+            fmt="ks",
+            capsize=3,
+        )
+    ax.set_xticks(range(len(rows)), [r["policy"] for r in rows])
+    ax.set_ylabel("episode return")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "returns.png", dpi=120)
+    plt.close(fig)
+
+    alive_n = alive.sum(0).clamp_min(1)
+    frac = (use_base & alive).sum(0) / alive_n
+    steps = torch.arange(frac.numel())
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(steps, frac, lw=1, label="fraction of base actions (episodes alive at t)")
+    ax.plot(steps, relax(steps).flatten(), "--", label=r"$\rho_t$")
+    ax.set_xlabel("step t")
+    ax.set_ylabel("probability")
+    ax.set_yscale("symlog", linthresh=1e-3)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "base_fraction.png", dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.hist(counts.tolist(), bins=max(5, int(counts.max()) + 1), alpha=0.8)
+    ax.axvline(relax.total(), color="r", ls="--", label=f"relax.total() = {relax.total():.1f}")
+    ax.axvline(float(counts.float().mean()), color="k", ls=":", label=f"mean = {float(counts.float().mean()):.1f}")
+    ax.set_xlabel("base actions per episode")
+    ax.set_ylabel("episodes")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "base_count.png", dpi=120)
+    plt.close(fig)
+
+
+@hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    torch.set_num_threads(cfg.num_threads)
+    out = Path(cfg.output.dir) if cfg.output.dir else Path(HydraConfig.get().runtime.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    base, alt = make_agents(cfg)
+    multicalf = make_multicalf(cfg, base, alt)
+    names = {"base": "TD3", "alt": "PPO"} if cfg.env.name != "mock" else {"base": "base", "alt": "alternative"}
+
+    rows, per_policy = [], {}
+    for name, policy, primer in (
+        (names["base"], base[0], None),
+        (names["alt"], alt[0], None),
+        ("Multi-CALF", multicalf, multicalf.make_tensordict_primer()),
+    ):
+        rollout = run_policy(cfg, policy, primer)
+        returns, lengths, finished = first_episode_stats(rollout)
+        returns, lengths = returns.reshape(-1), lengths.reshape(-1)
+        per_policy[name] = (returns, rollout)
+        rows.append(summarize(name, returns, lengths, cfg))
+
+    best = max(rows[:2], key=lambda r: r["mean_return"])["policy"]
+    mc_returns, mc_rollout = per_policy["Multi-CALF"]
+    comparison = {
+        "against": best,
+        "pairs": int(mc_returns.numel()),
+        "mean_difference": float((mc_returns - per_policy[best][0]).mean()),
+        "p_value": paired_sign_flip_test(mc_returns, per_policy[best][0]),
+    }
+    alive = first_episode_mask(mc_rollout["next", "done"]).squeeze(-1).reshape(-1, mc_rollout.shape[-1])
+    use_base = mc_rollout["multicalf", "use_base"].squeeze(-1).reshape(-1, mc_rollout.shape[-1])
+    counts = (use_base & alive).sum(-1)
+    extra = {
+        "level": cfg.stats.level,
+        "base_count_mean": float(counts.float().mean()),
+        "base_count_max": int(counts.max()),
+        "base_count_per_episode": counts.tolist(),
+        "last_base_step": [int(torch.nonzero(r).max()) if r.any() else -1 for r in (use_base & alive)],
+        "relax_total": multicalf.relax.total(),
+        "config": {"env": cfg.env.name, "seed": cfg.env.seed, **{k: cfg.multicalf[k] for k in cfg.multicalf}},
+    }
+    md = write_tables(out, rows, comparison, extra)
+    if cfg.output.figures:
+        write_figures(out, rows, use_base, alive, counts, multicalf.relax)
+    print(md)
+    return {"rows": rows, "comparison": comparison, **extra}
+
+
+if __name__ == "__main__":
+    main()
