@@ -95,8 +95,8 @@ def main() -> None:
                 bare(obs)
             t_mod, t_bare = [], []
             for _ in range(args.rounds):
-                t_bare.append(time_it(lambda: bare(obs), args.iters))
-                t_mod.append(time_it(lambda: module(td.clone(False)), args.iters))
+                t_bare.append(time_it(lambda obs=obs: bare(obs), args.iters))
+                t_mod.append(time_it(lambda td=td: module(td.clone(False)), args.iters))
             b, m = statistics.median(t_bare) * 1e6, statistics.median(t_mod) * 1e6
             print(f"{batch:>5} {b:>10.1f} {m:>12.1f} {m / b:>6.2f}")
 

@@ -99,7 +99,7 @@ def summarize(name: str, returns: torch.Tensor, lengths: torch.Tensor, cfg: Dict
 
 
 def write_tables(out: Path, rows: list[dict], comparison: dict, extra: dict) -> str:
-    level = int(round(100 * extra["level"]))
+    level = round(100 * extra["level"])
     lines = [
         f"| policy | mean return | std | {level}% bootstrap CI | mean episode length | episodes |",
         "|---|---|---|---|---|---|",
@@ -195,7 +195,7 @@ def main(cfg: DictConfig) -> dict:
         ("Multi-CALF", multicalf, multicalf.make_tensordict_primer()),
     ):
         rollout = run_policy(cfg, policy, primer)
-        returns, lengths, finished = first_episode_stats(rollout)
+        returns, lengths, _finished = first_episode_stats(rollout)
         returns, lengths = returns.reshape(-1), lengths.reshape(-1)
         per_policy[name] = (returns, rollout)
         rows.append(summarize(name, returns, lengths, cfg))

@@ -86,6 +86,6 @@ def test_switching_flags_are_tensordict_entries_not_info_dicts():
 def test_returns_are_per_episode():
     # research code: "total reward" summed over 1000 steps across auto-resets
     ro = MockEnv([2, 3]).rollout(6, ConstantActor([1.0]), break_when_any_done=False)
-    returns, lengths, _ = first_episode_stats(ro)
+    returns, _lengths, _ = first_episode_stats(ro)
     assert returns.tolist() == [2.0, 3.0]
     assert float(ro["next", "reward"].sum()) == 12.0
