@@ -1,0 +1,55 @@
+"""scripts/evaluate.py on the mock env and on the shipped checkpoints."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+MOCK = ["env.name=mock", "env.max_episode_steps=25", "env.num_envs=4", "stats.bootstrap_resamples=500"]
+
+
+def results(run: Path) -> dict:
+    return json.loads((run / "results.json").read_text())
+
+
+def test_mock_table_and_reproducibility(tmp_path, script_runner):
+    script_runner("evaluate.py", *MOCK, f"hydra.run.dir={tmp_path}/a")
+    script_runner("evaluate.py", *MOCK, f"hydra.run.dir={tmp_path}/b")
+    a, b = results(tmp_path / "a"), results(tmp_path / "b")
+    assert [r["policy"] for r in a["rows"]] == ["base", "alternative", "Multi-CALF"]
+    for row in a["rows"]:
+        assert row["ci_low"] <= row["mean_return"] <= row["ci_high"]
+        assert row["episodes"] == 4
+    assert a == b  # same seeds, same numbers
+    md = (tmp_path / "a" / "results.md").read_text()
+    assert "95% bootstrap CI" in md and "Paired comparison" in md
+    for name in ("returns.png", "base_fraction.png", "base_count.png", "results.csv"):
+        assert (tmp_path / "a" / name).is_file()
+    # the mock base always shows the larger improvement early on: it acts, but finitely often
+    assert 0 < a["base_count_mean"] <= a["relax_total"]
+
+
+def test_coin_seed_changes_multicalf_only(tmp_path, script_runner):
+    script_runner("evaluate.py", *MOCK, "multicalf.seed=1", "multicalf.p_relax=0.5", f"hydra.run.dir={tmp_path}/c")
+    script_runner("evaluate.py", *MOCK, "multicalf.seed=2", "multicalf.p_relax=0.5", f"hydra.run.dir={tmp_path}/d")
+    c, d = results(tmp_path / "c"), results(tmp_path / "d")
+    assert c["rows"][:2] == d["rows"][:2]
+    assert c["base_count_per_episode"] != d["base_count_per_episode"]
+
+
+@pytest.mark.mujoco
+@pytest.mark.skipif(not (ROOT / "checkpoints/hopper-v5/SHA256SUMS").is_file(), reason="no shipped checkpoints yet")
+def test_shipped_checkpoints(tmp_path, script_runner):
+    script_runner(
+        "evaluate.py",
+        "env.num_envs=2",
+        "env.max_episode_steps=50",
+        "stats.bootstrap_resamples=200",
+        f"hydra.run.dir={tmp_path}",
+    )
+    r = results(tmp_path)
+    assert [row["policy"] for row in r["rows"]] == ["TD3", "PPO", "Multi-CALF"]
+    assert all(row["episodes"] == 2 for row in r["rows"])
