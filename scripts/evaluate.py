@@ -98,7 +98,7 @@ def summarize(name: str, returns: torch.Tensor, lengths: torch.Tensor, cfg: Dict
     }
 
 
-def write_tables(out: Path, rows: list[dict], comparison: dict, extra: dict) -> str:
+def write_tables(out: Path, rows: list[dict], comparison: dict | None, extra: dict) -> str:
     level = round(100 * extra["level"])
     lines = [
         f"| policy | mean return | std | {level}% bootstrap CI | mean episode length | episodes |",
@@ -109,11 +109,14 @@ def write_tables(out: Path, rows: list[dict], comparison: dict, extra: dict) -> 
             f"| {r['policy']} | {r['mean_return']:.1f} | {r['std_return']:.1f} | "
             f"[{r['ci_low']:.1f}, {r['ci_high']:.1f}] | {r['mean_length']:.1f} | {r['episodes']} |"
         )
+    lines.append("")
+    if comparison is not None:
+        lines.append(
+            f"Paired comparison (same initial states): Multi-CALF - {comparison['against']} = "
+            f"{comparison['mean_difference']:.1f} per episode, sign-flip permutation p = {comparison['p_value']:.4f} "
+            f"({comparison['pairs']} pairs)."
+        )
     lines += [
-        "",
-        f"Paired comparison (same initial states): Multi-CALF - {comparison['against']} = "
-        f"{comparison['mean_difference']:.1f} per episode, sign-flip permutation p = {comparison['p_value']:.4f} "
-        f"({comparison['pairs']} pairs).",
         f"Multi-CALF base actions per episode: mean {extra['base_count_mean']:.2f}, max {extra['base_count_max']}, "
         f"bound relax.total() = {extra['relax_total']:.2f}.",
     ]
@@ -181,33 +184,52 @@ def write_figures(out: Path, rows: list[dict], use_base: torch.Tensor, alive: to
 
 @hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    torch.set_num_threads(cfg.num_threads)
     out = Path(cfg.output.dir) if cfg.output.dir else Path(HydraConfig.get().runtime.output_dir)
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        return evaluate(cfg, out)
+    except Exception as err:  # recorded for scripts/aggregate.py, then re-raised
+        (out / "error.txt").write_text(f"{type(err).__name__}: {err}\n")
+        raise
+
+
+def evaluate(cfg: DictConfig, out: Path) -> dict:
+    torch.set_num_threads(cfg.num_threads)
     base, alt = make_agents(cfg)
     multicalf = make_multicalf(cfg, base, alt)
     names = {"base": "TD3", "alt": "PPO"} if cfg.env.name != "mock" else {"base": "base", "alt": "alternative"}
 
+    unknown = set(cfg.policies) - {"base", "alt", "multicalf"}
+    if unknown or "multicalf" not in cfg.policies:
+        raise ValueError(
+            f"policies must be a subset of [base, alt, multicalf] that includes multicalf; got {list(cfg.policies)}."
+        )
     rows, per_policy = [], {}
-    for name, policy, primer in (
-        (names["base"], base[0], None),
-        (names["alt"], alt[0], None),
-        ("Multi-CALF", multicalf, multicalf.make_tensordict_primer()),
-    ):
+    candidates = (
+        ("base", names["base"], base[0], None),
+        ("alt", names["alt"], alt[0], None),
+        ("multicalf", "Multi-CALF", multicalf, multicalf.make_tensordict_primer()),
+    )
+    for key, name, policy, primer in candidates:
+        if key not in cfg.policies:
+            continue
         rollout = run_policy(cfg, policy, primer)
-        returns, lengths, _finished = first_episode_stats(rollout)
+        returns, lengths, _ = first_episode_stats(rollout)
         returns, lengths = returns.reshape(-1), lengths.reshape(-1)
         per_policy[name] = (returns, rollout)
         rows.append(summarize(name, returns, lengths, cfg))
 
-    best = max(rows[:2], key=lambda r: r["mean_return"])["policy"]
     mc_returns, mc_rollout = per_policy["Multi-CALF"]
-    comparison = {
-        "against": best,
-        "pairs": int(mc_returns.numel()),
-        "mean_difference": float((mc_returns - per_policy[best][0]).mean()),
-        "p_value": paired_sign_flip_test(mc_returns, per_policy[best][0]),
-    }
+    singles = [r for r in rows if r["policy"] != "Multi-CALF"]
+    comparison = None
+    if singles:
+        best = max(singles, key=lambda r: r["mean_return"])["policy"]
+        comparison = {
+            "against": best,
+            "pairs": int(mc_returns.numel()),
+            "mean_difference": float((mc_returns - per_policy[best][0]).mean()),
+            "p_value": paired_sign_flip_test(mc_returns, per_policy[best][0]),
+        }
     alive = first_episode_mask(mc_rollout["next", "done"]).squeeze(-1).reshape(-1, mc_rollout.shape[-1])
     use_base = mc_rollout["multicalf", "use_base"].squeeze(-1).reshape(-1, mc_rollout.shape[-1])
     counts = (use_base & alive).sum(-1)

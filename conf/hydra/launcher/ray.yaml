@@ -1,0 +1,8 @@
+# Ray (needs `pip install hydra-ray-launcher`): python scripts/evaluate.py -m +sweep=grid hydra/launcher=ray
+defaults:
+  - ray
+ray:
+  init:
+    address: null               # null: start Ray locally; "auto" or ray://host:10001 for a cluster
+  remote:
+    num_cpus: 1                 # CPU cores per job

@@ -1,0 +1,10 @@
+# @package _global_
+# "relative" vs the paper's printed ratio: python scripts/evaluate.py -m +sweep=improvement
+defaults:
+  - override /hydra/launcher: local
+policies: [multicalf]           # evaluate Multi-CALF only
+hydra:
+  sweeper:
+    params:
+      multicalf.improvement: relative,paper
+      multicalf.nu: 0.001,0.01,0.1

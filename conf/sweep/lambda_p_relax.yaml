@@ -1,0 +1,10 @@
+# @package _global_
+# lambda x p_relax at the default nu: python scripts/evaluate.py -m +sweep=lambda_p_relax
+defaults:
+  - override /hydra/launcher: local
+policies: [multicalf]           # evaluate Multi-CALF only
+hydra:
+  sweeper:
+    params:
+      multicalf.decay: 0.9,0.95,0.99,0.999
+      multicalf.p_relax: 0.2,0.5,0.8,1.0
