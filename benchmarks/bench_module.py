@@ -55,7 +55,13 @@ def build():
         v = v_mlp(n)
         return a_b, q, a_a, v
 
-    return module, bare
+    def wrapped(td):
+        """The same four TensorDictModules, called one after the other with no switching logic."""
+        b = module.base_value(module.base_actor(td.select("observation")))
+        a = module.alt_value(module.alt_actor(td.select("observation")))
+        return b, a
+
+    return module, bare, wrapped
 
 
 def make_td(batch: int) -> TensorDict:
@@ -83,22 +89,27 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=7)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    module, bare = build()
+    module, bare, wrapped = build()
     print(f"torch {torch.__version__}, threads={args.threads}, iters={args.iters}, rounds={args.rounds}")
-    print(f"{'batch':>5} {'bare (us)':>10} {'module (us)':>12} {'ratio':>6}")
+    print(
+        f"{'batch':>5} {'bare nets (us)':>14} {'TD modules (us)':>15} {'MultiCALF (us)':>14} "
+        f"{'MultiCALF/bare':>14} {'MultiCALF/TD modules':>20}"
+    )
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for batch in (1, 64):
             td = make_td(batch)
             obs = td["observation"]
             for _ in range(50):
                 module(td.clone(False))
+                wrapped(td)
                 bare(obs)
-            t_mod, t_bare = [], []
+            t_mod, t_bare, t_wrap = [], [], []
             for _ in range(args.rounds):
                 t_bare.append(time_it(lambda obs=obs: bare(obs), args.iters))
+                t_wrap.append(time_it(lambda td=td: wrapped(td), args.iters))
                 t_mod.append(time_it(lambda td=td: module(td.clone(False)), args.iters))
-            b, m = statistics.median(t_bare) * 1e6, statistics.median(t_mod) * 1e6
-            print(f"{batch:>5} {b:>10.1f} {m:>12.1f} {m / b:>6.2f}")
+            b, w, m = (statistics.median(t) * 1e6 for t in (t_bare, t_wrap, t_mod))
+            print(f"{batch:>5} {b:>14.1f} {w:>15.1f} {m:>14.1f} {m / b:>14.2f} {m / w:>20.2f}")
 
 
 if __name__ == "__main__":

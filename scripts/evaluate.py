@@ -3,7 +3,9 @@
 Run ``python scripts/evaluate.py`` (shipped Hopper-v5 checkpoints, 10 episodes each, 1000 steps).
 Every policy runs on a batched env seeded identically, so episode ``i`` starts from the same
 state for all three; actors are deterministic and the acceptance coin is seeded. Outputs, in the
-run folder: ``results.{md,csv,json}``, ``returns.png``, ``base_fraction.png``, ``base_count.png``.
+run folder: ``results.{md,csv,json}``, ``returns.png``, ``base_fraction.png`` (fraction of base
+actions against the step index, beside ``rho_t``), ``base_count.png`` (base actions per episode
+against ``relax.total()``) and ``policy_states.png`` (which policy acted in which states).
 """
 
 from __future__ import annotations
@@ -131,7 +133,9 @@ def write_tables(out: Path, rows: list[dict], comparison: dict | None, extra: di
     return md
 
 
-def write_figures(out: Path, rows: list[dict], use_base: torch.Tensor, alive: torch.Tensor, counts, relax) -> None:
+def write_figures(
+    out: Path, rows: list[dict], use_base: torch.Tensor, alive: torch.Tensor, counts, relax, observations: torch.Tensor
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -168,6 +172,23 @@ def write_figures(out: Path, rows: list[dict], use_base: torch.Tensor, alive: to
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(out / "base_fraction.png", dpi=120)
+    plt.close(fig)
+
+    obs = observations.reshape(-1, observations.shape[-1])
+    mask = alive.reshape(-1)
+    used = use_base.reshape(-1)
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for sel, label, kw in (
+        (mask & ~used, "alternative acted", {"s": 2, "alpha": 0.2}),
+        (mask & used, "base acted", {"s": 8, "alpha": 0.9}),
+    ):
+        ax.scatter(obs[sel, 0], obs[sel, 1], label=label, **kw)
+    ax.set_xlabel("observation[0]")
+    ax.set_ylabel("observation[1]")
+    ax.set_title("Multi-CALF: which policy acted where")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "policy_states.png", dpi=120)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -244,7 +265,8 @@ def evaluate(cfg: DictConfig, out: Path) -> dict:
     }
     md = write_tables(out, rows, comparison, extra)
     if cfg.output.figures:
-        write_figures(out, rows, use_base, alive, counts, multicalf.relax)
+        observations = mc_rollout["observation"].reshape(-1, mc_rollout.shape[-1], mc_rollout["observation"].shape[-1])
+        write_figures(out, rows, use_base, alive, counts, multicalf.relax, observations)
     print(md)
     return {"rows": rows, "comparison": comparison, **extra}
 

@@ -26,7 +26,7 @@ def test_mock_table_and_reproducibility(tmp_path, script_runner):
     assert a == b  # same seeds, same numbers
     md = (tmp_path / "a" / "results.md").read_text()
     assert "95% bootstrap CI" in md and "Paired comparison" in md
-    for name in ("returns.png", "base_fraction.png", "base_count.png", "results.csv"):
+    for name in ("returns.png", "base_fraction.png", "base_count.png", "policy_states.png", "results.csv"):
         assert (tmp_path / "a" / name).is_file()
     # the mock base always shows the larger improvement early on: it acts, but finitely often
     assert 0 < a["base_count_mean"] <= a["relax_total"]
