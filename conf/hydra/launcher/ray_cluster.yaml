@@ -1,4 +1,4 @@
-# Ray (needs `pip install hydra-ray-launcher`): python scripts/evaluate.py -m +sweep=grid hydra/launcher=ray
+# Ray (needs `pip install -e ".[ray]"`): python scripts/evaluate.py -m +sweep=grid hydra/launcher=ray_cluster
 defaults:
   - ray
 ray:
