@@ -14,7 +14,7 @@ __all__ = ["BoxGoalDistance"]
 
 
 class BoxGoalDistance(Transform):
-    r"""Writes :math:`d_G(s) = \|\max(|s - c| - h, 0)\|_2`, the distance to the box goal set :math:`G = \{|s - c| \le h\}`.
+    r"""Writes the distance :math:`d_G(s) = \|\max(|s - c| - h, 0)\|_2` to the box :math:`G = \{|s - c| \le h\}`.
 
     Args:
         center (sequence of float): box centre :math:`c`.
