@@ -54,7 +54,7 @@ class TestLQRCertificate:
         A_cl = A - B @ K
         for t in (1, 5, 20):
             P = torch.linalg.matrix_power(A_cl, t)
-            u, s, vh = torch.linalg.svd(P)
+            _u, _s, vh = torch.linalg.svd(P)
             x0 = 1.6 * vh[0]  # |x0| = 1.5 + r_G along the top right-singular vector
             assert float((P @ x0).norm()) - 0.1 == pytest.approx(cert.beta(1.5, t), rel=1e-9)
 
