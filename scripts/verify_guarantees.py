@@ -1,0 +1,265 @@
+"""Check the paper's guarantees against observed runs on a linear system with bounded noise.
+
+``x' = A x + B u + w`` (a double integrator, ``|w|_inf <= w_max``), goal set ``G = {|x| <= r_G}``.
+The alternative is LQR, whose goal-reaching certificate ``beta(d, t)`` (and so ``tau_f`` and
+Theorem 2's overshoot bound ``delta``) is computed in closed form
+(:class:`~torchrl_multicalf.modules.lqr.LQRCertificate`). The base is an LQR controller steering to
+a wrong point ``c`` with critic ``-(x-c)'P(x-c)``, so it keeps looking better to the rule while it
+pulls away from G: a stress case. Runs base alone, alternative alone, and Multi-CALF with
+``monotone_guard`` off and on, over ``env.num_envs`` episodes, and writes ``report.md``,
+``report.json`` and figures. Run ``python scripts/verify_guarantees.py``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+from torchrl.envs import Compose, InitTracker, TransformedEnv
+
+from torchrl_multicalf import GeometricRelax, MultiCALFModule
+from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
+from torchrl_multicalf.guarantees import reaching_times
+from torchrl_multicalf.modules.lqr import LQRCertificate, LQRController, QuadraticValue, lqr_gain
+from torchrl_multicalf.stats import clopper_pearson
+
+
+class _Shifted(LQRController):
+    """LQR towards a target point: u = -K (x - c)."""
+
+    def __init__(self, K, target):
+        super().__init__(K)
+        self.register_buffer("target", torch.as_tensor(target, dtype=torch.float32))
+
+    def forward(self, tensordict):
+        u = -((tensordict.get(self.in_keys[0]) - self.target) @ self.K.T)
+        tensordict.set(self.out_keys[0], u)
+        return tensordict
+
+
+def build(cfg: DictConfig):
+    A, B = double_integrator(cfg.env.dt)
+    R = torch.eye(1, dtype=torch.float64) * cfg.env.r
+    K, P = lqr_gain(A, B, R=R)
+    alt = (LQRController(K), QuadraticValue(P))
+    base = (_Shifted(K, cfg.base.target), QuadraticValue(P, center=torch.tensor(list(cfg.base.target))))
+    cert = LQRCertificate(A, B, K, w_max=cfg.env.w_max, goal_radius=cfg.env.goal_radius, horizon=cfg.env.horizon + 1)
+    return A, B, K, base, alt, cert
+
+
+def make_env(cfg: DictConfig, primer=None):
+    env = LinearSystemEnv(
+        *double_integrator(cfg.env.dt),
+        w_max=cfg.env.w_max,
+        x0_max=cfg.env.x0_max,
+        goal_radius=cfg.env.goal_radius,
+        u_max=cfg.env.u_max,
+        r=cfg.env.r,
+        batch_size=[cfg.env.num_envs],
+    )
+    transforms = [InitTracker()] + ([primer] if primer is not None else [])
+    env = TransformedEnv(env, Compose(*transforms))
+    env.set_seed(cfg.env.seed)
+    return env
+
+
+@torch.no_grad()
+def run(cfg: DictConfig, policy, primer=None):
+    return make_env(cfg, primer).rollout(cfg.env.horizon, policy)
+
+
+def d_max_guarded(cfg, A, B, K, x0: torch.Tensor) -> torch.Tensor:
+    """Theorem 2's d_max per episode when the base may act only where V_b(x) >= V_b(x0).
+
+    V_b(x) >= V_b(x0) means |x - c| <= |x0 - c|; one base step from there lands within
+    |(A - BK)| |x0 - c| + |A c| + w_bar of the origin.
+    """
+    A, B, K = (m.double() for m in (A, B, K))
+    c = torch.tensor(list(cfg.base.target), dtype=torch.float64)
+    rho0 = (x0.double() - c).norm(dim=-1)
+    w_bar = (2**0.5) * cfg.env.w_max
+    reach = torch.linalg.matrix_norm(A - B @ K, ord=2) * rho0 + (A @ c).norm() + w_bar
+    d_tbar = (reach - cfg.env.goal_radius).clamp_min(0.0)
+    d0 = (x0.double().norm(dim=-1) - cfg.env.goal_radius).clamp_min(0.0)
+    return torch.maximum(d0, d_tbar)
+
+
+def summarize(name, ro, cfg, relax=None):
+    d = torch.cat([ro["goal_distance"], ro["next", "goal_distance"][:, -1:]], 1).squeeze(-1)  # t = 0..T
+    in_g = reaching_times(d, 0.0)
+    reached = int((in_g >= 0).sum())
+    lo, hi = clopper_pearson(reached, d.shape[0], level=cfg.check.level)
+    out = {
+        "policy": name,
+        "episodes": d.shape[0],
+        "reached_G": reached,
+        "rate": reached / d.shape[0],
+        "ci_low": lo,
+        "ci_high": hi,
+        "max_distance_mean": float(d.amax(1).mean()),
+        "reaching_time_d_star": reaching_times(d, cfg.check.d_star).tolist(),
+        "max_distance": d.amax(1).tolist(),
+    }
+    if relax is not None:
+        use = ro["multicalf", "use_base"].squeeze(-1)
+        counts = use.sum(1)
+        last = torch.where(use, torch.arange(use.shape[1]), torch.full_like(use, -1, dtype=torch.long)).amax(1)
+        out.update(
+            base_count_mean=float(counts.double().mean()),
+            base_count_max=int(counts.max()),
+            base_count_p99=float(torch.quantile(counts.double(), 0.99)),
+            relax_total=relax.total(),
+            last_base_step_max=int(last.max()),
+            last_base_step_mean=float(last[last >= 0].double().mean()) if (last >= 0).any() else -1.0,
+            base_count=counts.tolist(),
+        )
+    return out, d
+
+
+def write_figures(out: Path, cfg, results, distances, use_guarded, cdf_rows, relax):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = distances["Multi-CALF (guard on)"]
+    use = use_guarded
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for i in range(6):
+        t = torch.arange(d.shape[1] - 1)
+        ax.plot(t, d[i, :-1], lw=0.8, color="C0", alpha=0.7)
+        ax.scatter(t[use[i]], d[i, :-1][use[i]], s=6, color="C3", zorder=3)
+    ax.scatter([], [], s=6, color="C3", label="base acted")
+    ax.plot([], [], color="C0", label="goal distance (6 episodes)")
+    ax.set_xlim(0, 200)
+    ax.set_xlabel("step")
+    ax.set_ylabel(r"$d_G(x_t)$")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "goal_distance.png", dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ms = [r["t"] for r in cdf_rows]
+    ax.plot(ms, [r["observed"] for r in cdf_rows], "o-", label=r"observed $P(T \leq t\,\tau_f)$")
+    ax.plot(ms, [r["bound"] for r in cdf_rows], "s--", label="Corollary 1 lower bound")
+    ax.set_xlabel(r"$t$ (multiples of $\tau_f$)")
+    ax.set_ylim(0, 1.05)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "reaching_time_cdf.png", dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    counts = results["Multi-CALF (guard off)"]["base_count"]
+    ax.hist(counts, bins=30, alpha=0.8)
+    ax.axvline(relax.total(), color="r", ls="--", label=f"relax.total() = {relax.total():.0f}")
+    ax.set_xlabel("base actions per episode (guard off)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "base_count.png", dpi=120)
+    plt.close(fig)
+
+
+@hydra.main(config_path="../conf", config_name="verify_guarantees", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    out = Path(cfg.output.dir) if cfg.output.dir else Path(HydraConfig.get().runtime.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    A, B, K, base, alt, cert = build(cfg)
+    relax = GeometricRelax(cfg.multicalf.p_relax, cfg.multicalf.decay)
+    results, distances = {}, {}
+    for name, policy, primer, guard in [
+        ("base alone", base[0], None, None),
+        ("alternative alone", alt[0], None, None),
+        ("Multi-CALF (guard off)", False, True, False),
+        ("Multi-CALF (guard on)", False, True, True),
+    ]:
+        if guard is not None:
+            policy = MultiCALFModule(
+                *base,
+                *alt,
+                relax=relax,
+                nu=cfg.multicalf.nu,
+                improvement=cfg.multicalf.improvement,
+                monotone_guard=guard,
+                generator=torch.Generator().manual_seed(cfg.multicalf.seed),
+            )
+            primer = policy.make_tensordict_primer()
+        ro = run(cfg, policy, primer)
+        results[name], distances[name] = summarize(name, ro, cfg, relax if guard is not None else None)
+        if guard:
+            use_guarded = ro["multicalf", "use_base"].squeeze(-1)
+            x0 = ro["observation"][:, 0]
+
+    # Theorem 2 / Corollary 1 with the guard on: per-episode d_max, delta and tau_f in closed form
+    d_max = d_max_guarded(cfg, A, B, K, x0)
+    delta = torch.tensor([float(cert.betas(float(dm)).max()) for dm in d_max])
+    tau_f = torch.tensor([cert.tau_f(float(dm), cfg.check.d_star) for dm in d_max])
+    guarded = results["Multi-CALF (guard on)"]
+    T = torch.tensor(guarded["reaching_time_d_star"])
+    ratio = torch.where(T >= 0, T.double() / tau_f.double(), torch.full_like(T, -1, dtype=torch.float64))
+    cdf_rows = []
+    for m in range(1, cfg.check.multiples + 1):
+        observed = float(((ratio >= 0) & (ratio <= m)).double().mean())
+        cdf_rows.append(
+            {"t": m, "observed": observed, "bound": relax.corollary1_bound(m), "survival": relax.survival(m)}
+        )
+    max_d = torch.tensor(guarded["max_distance"])
+    overshoot = {
+        "violations": int((max_d > delta + 1e-5).sum()),
+        "max_ratio": float((max_d / delta.clamp_min(1e-12)).max()),
+        "mean_ratio": float((max_d / delta.clamp_min(1e-12)).mean()),
+        "tau_f_min": int(tau_f.min()),
+        "tau_f_max": int(tau_f.max()),
+    }
+    report = {
+        "results": {k: {kk: vv for kk, vv in v.items() if not isinstance(vv, list)} for k, v in results.items()},
+        "corollary1": cdf_rows,
+        "overshoot": overshoot,
+        "relax_total": relax.total(),
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    lines = [
+        "| policy | reached G | rate | 95% Clopper-Pearson | mean max d_G | base actions mean / p99 / max | last base step (max) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in report["results"].values():
+        extra = (
+            f"{r['base_count_mean']:.1f} / {r['base_count_p99']:.0f} / {r['base_count_max']}"
+            if "base_count_mean" in r
+            else "-"
+        )
+        last = str(r.get("last_base_step_max", "-"))
+        lines.append(
+            f"| {r['policy']} | {r['reached_G']}/{r['episodes']} | {r['rate']:.3f} | "
+            f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}] | {r['max_distance_mean']:.3f} | {extra} | {last} |"
+        )
+    lines += [
+        "",
+        f"relax.total() = {relax.total():.1f}",
+        "",
+        "| t | observed P(T <= t tau_f) | prod_{k>=t}(1 - rho_k) | Corollary 1 bound |",
+        "|---|---|---|---|",
+    ]
+    lines += [f"| {r['t']} | {r['observed']:.3f} | {r['survival']:.3f} | {r['bound']:.3f} |" for r in cdf_rows]
+    lines += [
+        "",
+        f"Overshoot (guard on): max_t d_G vs delta(d0): {overshoot['violations']} violations in "
+        f"{len(max_d)} episodes; max d/delta = {overshoot['max_ratio']:.3f}, mean {overshoot['mean_ratio']:.3f}; "
+        f"tau_f ranges {overshoot['tau_f_min']}..{overshoot['tau_f_max']} steps.",
+    ]
+    md = "\n".join(lines) + "\n"
+    (out / "report.md").write_text(md)
+    if cfg.output.figures:
+        write_figures(out, cfg, results, distances, use_guarded, cdf_rows, relax)
+    print(md)
+    return report
+
+
+if __name__ == "__main__":
+    main()

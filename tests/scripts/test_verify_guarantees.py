@@ -1,0 +1,33 @@
+"""The guarantee checks at CI size (64 episodes of the linear system)."""
+
+from __future__ import annotations
+
+import json
+
+
+def test_linear_system_guarantees(tmp_path, script_runner):
+    script_runner(
+        "verify_guarantees.py",
+        "env.num_envs=64",
+        "env.horizon=600",
+        "multicalf.decay=0.9",
+        "output.figures=false",
+        f"hydra.run.dir={tmp_path}",
+    )
+    report = json.loads((tmp_path / "report.json").read_text())
+    res = report["results"]
+    # Theorem 1: Multi-CALF reaches G as the alternative does (eps = 0 here: bounded noise); the base alone does not
+    assert res["alternative alone"]["reached_G"] == 64
+    assert res["Multi-CALF (guard off)"]["reached_G"] == 64
+    assert res["Multi-CALF (guard on)"]["reached_G"] == 64
+    assert res["base alone"]["reached_G"] == 0
+    # finitely many base actions, on average below sum_t rho_t (= 8 for p_relax 0.8, lambda 0.9)
+    for name in ("Multi-CALF (guard off)", "Multi-CALF (guard on)"):
+        assert res[name]["base_count_mean"] <= report["relax_total"]
+        assert res[name]["last_base_step_max"] < 600
+    # Theorem 2 (C1): the closed-form overshoot bound holds in every episode with the guard on
+    assert report["overshoot"]["violations"] == 0
+    # Corollary 1: the observed reaching-time CDF lies above the bound at every multiple of tau_f
+    for row in report["corollary1"]:
+        assert row["observed"] >= row["bound"] - 1e-12
+        assert row["survival"] >= row["bound"] - 1e-12
