@@ -225,7 +225,8 @@ def main(cfg: DictConfig) -> dict:
     }
     (out / "report.json").write_text(json.dumps(report, indent=2))
     lines = [
-        "| policy | reached G | rate | 95% Clopper-Pearson | mean max d_G | base actions mean / p99 / max | last base step (max) |",
+        "| policy | reached G | rate | 95% Clopper-Pearson | mean max d_G | base actions mean / p99 / max "
+        "| last base step (max) |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in report["results"].values():
