@@ -17,8 +17,10 @@ from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 
 policy = MultiCALFModule(
-    ConstantActor([1.0]), LinearValue([1.0, 0.0], bias=1.0),   # base actor, base critic
-    ConstantActor([-1.0]), LinearValue([0.0, 0.0], bias=1.0),  # alternative actor, its critic
+    ConstantActor([1.0]),
+    LinearValue([1.0, 0.0], bias=1.0),  # base actor, base critic
+    ConstantActor([-1.0]),
+    LinearValue([0.0, 0.0], bias=1.0),  # alternative actor, its critic
     relax=GeometricRelax(p_relax=0.8, decay=0.7),
     generator=torch.Generator().manual_seed(0),
 )
