@@ -1,0 +1,43 @@
+"""
+The env-side transform: a safety layer around any policy
+========================================================
+
+:class:`~torchrl_multicalf.MultiCALFTransform` applies the Multi-CALF rule inside the env. The
+collector's policy stays whatever you train (here a fixed "reckless" actor); the transform runs the
+alternative actor and both critics before every step, executes the base proposal or the
+alternative's action, and records the *executed* action under ``"action"`` (so an off-policy
+learner trains on what really happened) with the proposal under ``("multicalf", "action_base")``.
+"""
+
+import torch
+from torchrl.envs import Compose, InitTracker, TransformedEnv, check_env_specs
+
+from torchrl_multicalf import GeometricRelax, MultiCALFTransform
+from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
+
+safety = MultiCALFTransform(
+    ConstantActor([-1.0]),  # alternative actor
+    LinearValue([1.0, 0.0, 0.0], bias=1.0, in_keys=["observation", "action"]),  # base critic Q(s, a)
+    LinearValue([0.0, 0.0], bias=1.0),  # alternative critic V(s)
+    relax=GeometricRelax(p_relax=0.9, decay=0.6),
+    generator=torch.Generator().manual_seed(1),
+)
+env = TransformedEnv(MockEnv([5, 8]), Compose(InitTracker(), safety))
+check_env_specs(env)
+
+reckless = ConstantActor([1.0])
+rollout = env.rollout(8, reckless, break_when_any_done=False)
+print("proposed:", rollout["multicalf", "action_base"][0].flatten().tolist())
+print("executed:", rollout["action"][0].flatten().tolist())
+print("rho_t:   ", [round(r, 3) for r in rollout["multicalf", "rho"][0].flatten().tolist()])
+
+# %%
+# The state (``v_dagger_*``, ``step``, ``base_count``) lives under ``("next", "multicalf")`` and
+# resets with each sub-env's episode; the second env's episode is longer, so its counter keeps going:
+print(rollout["next", "multicalf", "step"].squeeze(-1).tolist())
+
+# %%
+# Unlike :class:`~torchrl.envs.ConditionalPolicySwitch`, which plays extra env steps with another
+# policy when a deterministic condition holds on the *next* observation (turn-taking), this
+# transform chooses *before* the step, stochastically, with per-episode state, and records the
+# executed action.

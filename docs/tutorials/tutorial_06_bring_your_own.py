@@ -1,0 +1,66 @@
+"""
+Bring your own policies: plain PyTorch actor-critics
+=====================================================
+
+Multi-CALF needs, per policy, a TensorDict actor (``"observation"`` to ``"action"``) and a critic
+with one out-key. Agents trained elsewhere (Stable-Baselines3, CleanRL, your own loop) are usually
+plain ``nn.Module`` state dicts; wrapping them takes one
+:class:`~tensordict.nn.TensorDictModule` each. Here two small CleanRL-style networks stand in for
+loaded weights (``module.load_state_dict(torch.load(path, weights_only=True))`` in practice).
+"""
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, set_exploration_type
+
+from torchrl_multicalf import MultiCALFModule
+from torchrl_multicalf.modules import TwinQValue
+from torchrl_multicalf.testing import MockEnv
+
+torch.manual_seed(0)
+
+
+class Actor(nn.Module):  # CleanRL's deterministic TD3 actor shape: obs -> tanh(action)
+    def __init__(self, obs_dim, act_dim):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(obs_dim, 32), nn.ReLU(), nn.Linear(32, act_dim), nn.Tanh())
+
+    def forward(self, obs):
+        return self.net(obs)
+
+
+class QNet(nn.Module):  # Q(s, a) on the concatenation, as CleanRL and SB3 do
+    def __init__(self, obs_dim, act_dim):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(obs_dim + act_dim, 32), nn.ReLU(), nn.Linear(32, 1))
+
+    def forward(self, action, obs):
+        return self.net(torch.cat([obs, action], -1))
+
+
+base_actor = TensorDictModule(Actor(2, 1), in_keys=["observation"], out_keys=["action"])
+twin = [TensorDictModule(QNet(2, 1), in_keys=["action", "observation"], out_keys=["q"]) for _ in range(2)]
+base_value = TwinQValue(twin, reduce="min")  # SB3's TD3 keeps two critics: use both, take the min
+
+alt_actor = TensorDictModule(Actor(2, 1), in_keys=["observation"], out_keys=["action"])
+alt_value = TensorDictModule(
+    nn.Sequential(nn.Linear(2, 32), nn.Tanh(), nn.Linear(32, 1)), in_keys=["observation"], out_keys=["state_value"]
+)
+
+policy = MultiCALFModule(base_actor, base_value, alt_actor, alt_value)
+env = TransformedEnv(MockEnv([6, 6]), Compose(InitTracker(), policy.make_tensordict_primer()))
+with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+    rollout = env.rollout(6, policy)
+print(rollout["multicalf", "use_base"].squeeze(-1).int().tolist())
+
+# %%
+# Notes for real agents:
+#
+# * SB3 normalises observations with ``VecNormalize``: put the same affine map in front of both
+#   modules (:class:`~torchrl_multicalf.agents.observation_normalizer.ObservationNormalizer` with
+#   its ``obs_rms.mean`` and ``sqrt(obs_rms.var + eps)``), as ``load_ppo`` does for our PPO.
+# * A stochastic SB3/CleanRL PPO actor's deterministic action is its (squashed) mean; wrap the mean
+#   head for evaluation, or a :class:`~torchrl.modules.ProbabilisticActor` to honour the exploration type.
+# * The value must be the critic of the policy it belongs to: ``Q(s, pi_b(s))`` for TD3 (the module
+#   runs the actor first, so the critic sees that action), ``V(s)`` for PPO.
