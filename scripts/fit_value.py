@@ -3,8 +3,8 @@
 Collects ``env.num_envs * env.rounds`` episodes of :class:`EnergySwingUpController` on
 ``Pendulum-v1`` (its own start distribution), computes the discounted Monte-Carlo return of every
 visited state (truncated at the episode end), and regresses a small MLP on them. The result is a
-checkpoint with the MLP's weights and the fit statistics; :func:`load_energy_value` in this script
-rebuilds the ``ValueOperator``. Run ``python scripts/fit_value.py``.
+checkpoint with the MLP's weights and the fit statistics;
+:func:`torchrl_multicalf.agents.loaders.load_value` rebuilds the ``ValueOperator``. Run ``python scripts/fit_value.py``.
 """
 
 from __future__ import annotations

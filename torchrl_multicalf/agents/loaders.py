@@ -15,7 +15,7 @@ from torchrl_multicalf.agents.ppo import make_ppo_actor, make_ppo_value
 from torchrl_multicalf.agents.td3 import make_td3_actor, make_td3_qvalue
 from torchrl_multicalf.modules.twin_q_value import TwinQValue
 
-__all__ = ["load_ppo", "load_td3"]
+__all__ = ["load_ppo", "load_td3", "load_value"]
 
 NORMALIZED_KEY = "observation_normalized"
 
@@ -132,3 +132,28 @@ def load_ppo(
     actor = TensorDictSequential(*actor_parts)
     value = TensorDictSequential(*value_parts, selected_out_keys=["state_value"])
     return actor.to(device).eval(), value.to(device).eval()
+
+
+def load_value(path: str | os.PathLike, *, device: torch.device | str | None = None) -> TensorDictModuleBase:
+    """Loads a value network written by ``scripts/fit_value.py`` (``"observation"`` -> ``"state_value"``).
+
+    Args:
+        path (path-like): the checkpoint.
+
+    Keyword Args:
+        device (torch.device, optional): where to put the module. Defaults to ``None`` (CPU).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> value = load_value("checkpoints/pendulum-v1/energy_value.pt")
+        >>> up, down = torch.tensor([1.0, 0.0, 0.0]), torch.tensor([-1.0, 0.0, 0.0])
+        >>> v = value(TensorDict(observation=torch.stack([up, down]), batch_size=[2]))["state_value"]
+        >>> bool(v[0] > v[1])   # upright at rest is worth more than hanging
+        True
+    """
+    payload = read_checkpoint(path, algo="value")
+    net = payload["network"]
+    (value_sd,) = _weights(payload, path, "value")
+    value = make_ppo_value(payload["obs_dim"], hidden_sizes=net["hidden_sizes"], activation=net["activation"])
+    _load_state(value, value_sd, path, "value")
+    return value.to(device).eval()
