@@ -1,4 +1,13 @@
 # Check Theorems 1-2 and Corollary 1 on observed runs: the linear system with bounded noise (closed-form bounds).
+task: linear                   # linear | pendulum
+pendulum:
+  num_envs: 256                # Pendulum-v1 episodes (Gymnasium's own start distribution)
+  horizon: 400                 # steps per episode (Gymnasium's 200-step limit is lifted)
+  seed: 0                      # env seed
+  goal_center: [1.0, 0.0, 0.0] # goal box centre in observation space (upright, at rest)
+  goal_half_widths: [0.05, 0.05, 0.3]  # goal box half-widths
+  value: checkpoints/pendulum-v1/energy_value.pt  # the energy controller's fitted value (scripts/fit_value.py)
+  base_gain: 2.0               # torque of the bad base, which pumps energy away from upright
 env:
   num_envs: 1000               # episodes (one per sub-env of the batched env)
   horizon: 800                 # steps per episode

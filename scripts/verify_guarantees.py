@@ -8,6 +8,12 @@ a wrong point ``c`` with critic ``-(x-c)'P(x-c)``, so it keeps looking better to
 pulls away from G: a stress case. Runs base alone, alternative alone, and Multi-CALF with
 ``monotone_guard`` off and on, over ``env.num_envs`` episodes, and writes ``report.md``,
 ``report.json`` and figures. Run ``python scripts/verify_guarantees.py``.
+
+``task=pendulum`` runs ``Pendulum-v1`` instead: the alternative is the energy swing-up controller
+with its fitted value (``scripts/fit_value.py``), the goal set a box around upright, and the base a
+deliberately bad controller that pumps energy *away* from upright while its critic (the negated
+alternative value) reports progress. No closed-form ``tau_f`` exists there; the report gives the
+goal-reaching rates, base-action counts and observed reaching times.
 """
 
 from __future__ import annotations
@@ -18,12 +24,18 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
+from torchrl_multicalf.agents.loaders import load_value
+from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.envs.goal_distance import BoxGoalDistance
 from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
 from torchrl_multicalf.guarantees import reaching_times
+from torchrl_multicalf.modules.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.modules.lqr import LQRCertificate, LQRController, QuadraticValue, lqr_gain
 from torchrl_multicalf.stats import clopper_pearson
 
@@ -166,10 +178,103 @@ def write_figures(out: Path, cfg, results, distances, use_guarded, cdf_rows, rel
     plt.close(fig)
 
 
+class _AntiSwing(EnergySwingUpController):
+    """Pumps energy away from upright: the opposite of the swing-up law, never catching."""
+
+    def forward(self, tensordict):
+        obs = tensordict.get(self.in_keys[0])
+        thdot = obs[..., 2:3]
+        torque = self.gain * torch.sign(thdot * self.energy(obs) + 1e-6)
+        tensordict.set(self.out_keys[0], torque.clamp(-self.max_torque, self.max_torque))
+        return tensordict
+
+
+class _Negated(TensorDictModuleBase):
+    def __init__(self, value):
+        super().__init__()
+        self.value = value
+        self.in_keys = list(value.in_keys)
+        self.out_keys = list(value.out_keys)
+
+    def forward(self, tensordict):
+        tensordict = self.value(tensordict)
+        tensordict.set(self.out_keys[0], -tensordict.get(self.out_keys[0]))
+        return tensordict
+
+
+def pendulum(cfg: DictConfig, out: Path) -> dict:
+    pc = cfg.pendulum
+    alt = (EnergySwingUpController(), load_value(Path(get_original_cwd()) / pc.value))
+    base = (_AntiSwing(gain=pc.base_gain), _Negated(load_value(Path(get_original_cwd()) / pc.value)))
+    relax = GeometricRelax(cfg.multicalf.p_relax, cfg.multicalf.decay)
+    goal = BoxGoalDistance(list(pc.goal_center), list(pc.goal_half_widths))
+    results = {}
+    for name, guard in [
+        ("base alone", None),
+        ("alternative alone", None),
+        ("Multi-CALF (guard off)", False),
+        ("Multi-CALF (guard on)", True),
+    ]:
+        if guard is None:
+            policy, extra = (base if name.startswith("base") else alt)[0], [goal.clone()]
+        else:
+            policy = MultiCALFModule(
+                *base,
+                *alt,
+                relax=relax,
+                nu=cfg.multicalf.nu,
+                improvement=cfg.multicalf.improvement,
+                monotone_guard=guard,
+                generator=torch.Generator().manual_seed(cfg.multicalf.seed),
+            )
+            extra = [goal.clone(), policy.make_tensordict_primer()]
+        env = make_gym_env(
+            "Pendulum-v1",
+            num_envs=pc.num_envs,
+            max_episode_steps=pc.horizon,
+            seed=pc.seed,
+            extra_transforms=extra,
+            gym_kwargs={"max_episode_steps": pc.horizon},
+        )
+        with torch.no_grad():
+            ro = env.rollout(pc.horizon, policy, break_when_any_done=False)
+        env.close()
+        summary, _ = summarize(name, ro, cfg, relax if guard is not None else None)
+        results[name] = summary
+    report = {
+        "task": "pendulum",
+        "relax_total": relax.total(),
+        "results": {k: {kk: vv for kk, vv in v.items() if not isinstance(vv, list)} for k, v in results.items()},
+    }
+    for v in report["results"].values():
+        times = torch.tensor(results[v["policy"]]["reaching_time_d_star"])
+        v["reaching_time_median"] = float(times[times >= 0].double().median()) if (times >= 0).any() else -1.0
+        v["reaching_time_max"] = int(times.max())
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    lines = [
+        "| policy | reached G | rate | 95% Clopper-Pearson | reaching time median / max | base actions mean / max |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in report["results"].values():
+        extra = f"{r['base_count_mean']:.1f} / {r['base_count_max']}" if "base_count_mean" in r else "-"
+        lines.append(
+            f"| {r['policy']} | {r['reached_G']}/{r['episodes']} | {r['rate']:.3f} | [{r['ci_low']:.3f}, "
+            f"{r['ci_high']:.3f}] | {r['reaching_time_median']:.0f} / {r['reaching_time_max']} | {extra} |"
+        )
+    md = "\n".join([*lines, "", f"relax.total() = {relax.total():.1f}"]) + "\n"
+    (out / "report.md").write_text(md)
+    print(md)
+    return report
+
+
 @hydra.main(config_path="../conf", config_name="verify_guarantees", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     out = Path(cfg.output.dir) if cfg.output.dir else Path(HydraConfig.get().runtime.output_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if cfg.task == "pendulum":
+        return pendulum(cfg, out)
+    if cfg.task != "linear":
+        raise ValueError(f"task must be 'linear' or 'pendulum'; got {cfg.task!r}.")
     A, B, K, base, alt, cert = build(cfg)
     relax = GeometricRelax(cfg.multicalf.p_relax, cfg.multicalf.decay)
     results, distances = {}, {}

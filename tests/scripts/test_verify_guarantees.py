@@ -31,3 +31,17 @@ def test_linear_system_guarantees(tmp_path, script_runner):
     for row in report["corollary1"]:
         assert row["observed"] >= row["bound"] - 1e-12
         assert row["survival"] >= row["bound"] - 1e-12
+
+
+def test_pendulum_guarantees(tmp_path, script_runner):
+    script_runner("verify_guarantees.py", "task=pendulum", "pendulum.num_envs=32", f"hydra.run.dir={tmp_path}")
+    report = json.loads((tmp_path / "report.json").read_text())
+    res = report["results"]
+    # the energy controller reaches the goal box from every tested start of Pendulum-v1's distribution
+    assert res["alternative alone"]["reached_G"] == 32
+    assert res["base alone"]["reached_G"] == 0  # the bad base never does
+    for name in ("Multi-CALF (guard off)", "Multi-CALF (guard on)"):
+        assert res[name]["reached_G"] == 32  # the combination inherits the guarantee
+        # one-sided: the mean of 32 counts stays below sum_t rho_t = 80 (it is about 30-50 here)
+        assert res[name]["base_count_mean"] <= report["relax_total"]
+        assert res[name]["base_count_mean"] > 0  # the bad base did act: this is a real stress case

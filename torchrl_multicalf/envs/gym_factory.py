@@ -25,8 +25,8 @@ __all__ = ["make_gym_env"]
 BatchMode = Literal["serial", "parallel"]
 
 
-def _single_gym_env(env_name: str, device: torch.device | str | None) -> EnvBase:
-    return GymEnv(env_name, device=device)
+def _single_gym_env(env_name: str, device: torch.device | str | None, gym_kwargs: dict) -> EnvBase:
+    return GymEnv(env_name, device=device, **gym_kwargs)
 
 
 def make_gym_env(
@@ -37,6 +37,7 @@ def make_gym_env(
     max_episode_steps: int | None = 1000,
     seed: int | None = None,
     extra_transforms: Sequence[Transform] = (),
+    gym_kwargs: dict | None = None,
     device: torch.device | str | None = None,
 ) -> TransformedEnv:
     """Builds a (batched) Gymnasium env with the project's standard transforms.
@@ -57,6 +58,8 @@ def make_gym_env(
         seed (int or None): seed passed to ``env.set_seed``. Defaults to ``None`` (unseeded).
         extra_transforms (sequence of Transform): appended after the standard ones.
             Defaults to ``()``.
+        gym_kwargs (dict, optional): passed to ``gymnasium.make`` (e.g. ``{"max_episode_steps": 400}``
+            to lift Gymnasium's own time limit). Defaults to ``None``.
         device (torch.device, optional): env device. Defaults to ``None``.
 
     Examples:
@@ -70,7 +73,7 @@ def make_gym_env(
         raise ValueError(f"num_envs must be a positive int; got {num_envs!r}.")
     if batch_mode not in ("serial", "parallel"):
         raise ValueError(f"batch_mode must be 'serial' or 'parallel'; got {batch_mode!r}.")
-    make_one = functools.partial(_single_gym_env, env_name, device)
+    make_one = functools.partial(_single_gym_env, env_name, device, dict(gym_kwargs or {}))
     base: EnvBase
     if num_envs == 1:
         base = make_one()
