@@ -16,6 +16,13 @@ import sys
 import tempfile
 from pathlib import Path
 
+import torch
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from torchrl_multicalf import GeometricRelax, MultiCALFModule
+from torchrl_multicalf.agents.loaders import load_ppo, load_td3
+from torchrl_multicalf.envs import make_gym_env
+
 root = Path.cwd()
 while not (root / "scripts" / "evaluate.py").is_file():  # the build runs from docs/
     root = root.parent
@@ -36,13 +43,6 @@ print((out / "results.md").read_text())
 
 # %%
 # The same objects in Python: load the agents, build the module, and look at where the base acted.
-import torch
-from torchrl.envs import ExplorationType, set_exploration_type
-
-from torchrl_multicalf import GeometricRelax, MultiCALFModule
-from torchrl_multicalf.agents.loaders import load_ppo, load_td3
-from torchrl_multicalf.envs import make_gym_env
-
 base = load_td3(root / "checkpoints/hopper-v5/td3.pt")
 alt = load_ppo(root / "checkpoints/hopper-v5/ppo.pt")
 policy = MultiCALFModule(
