@@ -11,12 +11,12 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
-from torchrl_multicalf.functional import multicalf_step
 from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, STATE_KEYS, state_specs
 from torchrl_multicalf.modules.multicalf_module import (
     _check_module,
     _single_out_key,
     _validate_options,
+    apply_rule,
 )
 from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
 
@@ -206,42 +206,12 @@ class MultiCALFTransform(Transform):
             value_base = base.get(self.base_value_key)
             alt = self.alt_value(self.alt_actor(tensordict.select(*self._alt_inputs, strict=False)))
             action_alt, value_alt = alt.get(self.action_key), alt.get(self.alt_value_key)
-            uniform = torch.rand(
-                is_init.shape,
-                generator=self.generator,
-                device=value_base.device,
-                dtype=value_base.dtype,
-            )
             action_base = proposal.clone()
-            out = multicalf_step(
-                action_base=action_base,
-                action_alt=action_alt,
-                value_base=value_base,
-                value_alt=value_alt,
-                is_init=is_init,
-                step=state.get("step"),
-                base_count=state.get("base_count"),
-                v_dagger_base=state.get("v_dagger_base"),
-                v_dagger_alt=state.get("v_dagger_alt"),
-                value_base_init=state.get("value_base_init"),
-                rho_fn=self.relax,
-                uniform=uniform,
-                nu=self.nu,
-                improvement=self.improvement,
-                monotone_guard=self.monotone_guard,
+            action, diagnostics, next_state = apply_rule(
+                self, state, is_init, action_base, action_alt, value_base, value_alt
             )
-            diagnostics = {
-                "use_base": out.use_base,
-                "nonfinite": out.nonfinite,
-                "rho": out.rho,
-                "value_base": value_base,
-                "value_alt": value_alt,
-                "uniform": uniform,
-                "action_base": action_base,
-                "action_alt": action_alt,
-            }
             try:
-                proposal.copy_(out.action)
+                proposal.copy_(action)
                 for name, value in diagnostics.items():
                     state.get(name).copy_(value)
             except RuntimeError as err:
@@ -250,19 +220,9 @@ class MultiCALFTransform(Transform):
                     f"{self.action_key!r} tensor in place, and that failed ({err}). Make the policy "
                     "return a fresh, writable tensor (e.g. .clone() an expanded constant)."
                 ) from err
-        tensordict.set(
-            _STASH,
-            state.empty().update(
-                {
-                    "v_dagger_base": out.next_v_dagger_base,
-                    "v_dagger_alt": out.next_v_dagger_alt,
-                    "step": out.next_step,
-                    "base_count": out.next_base_count,
-                    "value_base_init": out.value_base_init,
-                    **{name: value.clone() for name, value in diagnostics.items()},
-                }
-            ),
-        )
+        for name, value in diagnostics.items():
+            next_state.set(name, value.clone())
+        tensordict.set(_STASH, next_state)
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

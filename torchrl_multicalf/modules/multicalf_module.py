@@ -14,7 +14,7 @@ from torchrl_multicalf.functional import _check_improvement, _check_nu, multical
 from torchrl_multicalf.keys import STATE_KEYS, make_state_primer
 from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
 
-__all__ = ["MultiCALFModule"]
+__all__ = ["MultiCALFModule", "apply_rule"]
 
 
 def _single_out_key(value: TensorDictModuleBase, name: str) -> NestedKey:
@@ -43,6 +43,63 @@ def _validate_options(relax, nu, improvement) -> None:
         )
     _check_nu(nu)
     _check_improvement(improvement)
+
+
+def apply_rule(
+    owner,
+    state: TensorDictBase,
+    is_init: torch.Tensor,
+    action_base: torch.Tensor,
+    action_alt: torch.Tensor,
+    value_base: torch.Tensor,
+    value_alt: torch.Tensor,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor], TensorDictBase]:
+    """Draws the coins and runs :func:`multicalf_step` with ``owner``'s options and per-env ``state``.
+
+    Shared by :class:`MultiCALFModule` and :class:`~torchrl_multicalf.MultiCALFTransform`. Returns
+    the executed action, the per-step diagnostics and the next state (a tensordict shaped like
+    ``state``).
+    """
+    uniform = torch.rand(is_init.shape, generator=owner.generator, device=value_base.device, dtype=value_base.dtype)
+    out = multicalf_step(
+        action_base=action_base,
+        action_alt=action_alt,
+        value_base=value_base,
+        value_alt=value_alt,
+        is_init=is_init,
+        step=state.get("step"),
+        base_count=state.get("base_count"),
+        v_dagger_base=state.get("v_dagger_base"),
+        v_dagger_alt=state.get("v_dagger_alt"),
+        value_base_init=state.get("value_base_init"),
+        rho_fn=owner.relax,
+        uniform=uniform,
+        nu=owner.nu,
+        improvement=owner.improvement,
+        monotone_guard=owner.monotone_guard,
+    )
+    diagnostics = {
+        "use_base": out.use_base,
+        "nonfinite": out.nonfinite,
+        "rho": out.rho,
+        "value_base": value_base,
+        "value_alt": value_alt,
+        "uniform": uniform,
+        "action_base": action_base,
+        "action_alt": action_alt,
+    }
+    next_state = TensorDict(
+        {
+            "v_dagger_base": out.next_v_dagger_base,
+            "v_dagger_alt": out.next_v_dagger_alt,
+            "step": out.next_step,
+            "base_count": out.next_base_count,
+            "value_base_init": out.value_base_init,
+        },
+        batch_size=state.batch_size,
+        device=state.device,
+    )
+    return out.action, diagnostics, next_state
 
 
 class MultiCALFModule(TensorDictModuleBase):
@@ -200,53 +257,13 @@ class MultiCALFModule(TensorDictModuleBase):
         action_alt, value_alt = self._run_branch(
             tensordict, self._alt_inputs, self.alt_actor, self.alt_value, self.alt_value_key
         )
-        uniform = torch.rand(
-            is_init.shape,
-            generator=self.generator,
-            device=value_base.device,
-            dtype=value_base.dtype,
+        action, diagnostics, next_state = apply_rule(
+            self, state, is_init, action_base, action_alt, value_base, value_alt
         )
-        out = multicalf_step(
-            action_base=action_base,
-            action_alt=action_alt,
-            value_base=value_base,
-            value_alt=value_alt,
-            is_init=is_init,
-            step=state.get("step"),
-            base_count=state.get("base_count"),
-            v_dagger_base=state.get("v_dagger_base"),
-            v_dagger_alt=state.get("v_dagger_alt"),
-            value_base_init=state.get("value_base_init"),
-            rho_fn=self.relax,
-            uniform=uniform,
-            nu=self.nu,
-            improvement=self.improvement,
-            monotone_guard=self.monotone_guard,
-        )
-        tensordict.set(self.action_key, out.action)
+        tensordict.set(self.action_key, action)
         # set() per entry: update() with a dict goes through TensorDict.from_any, which is slow here
-        for name, value in (
-            ("use_base", out.use_base),
-            ("nonfinite", out.nonfinite),
-            ("rho", out.rho),
-            ("value_base", value_base),
-            ("value_alt", value_alt),
-            ("uniform", uniform),
-            ("action_base", action_base),
-            ("action_alt", action_alt),
-        ):
+        for name, value in diagnostics.items():
             state.set(name, value)
-        next_state = TensorDict(
-            {
-                "v_dagger_base": out.next_v_dagger_base,
-                "v_dagger_alt": out.next_v_dagger_alt,
-                "step": out.next_step,
-                "base_count": out.next_base_count,
-                "value_base_init": out.value_base_init,
-            },
-            batch_size=state.batch_size,
-            device=state.device,
-        )
         tensordict.set(("next", self.state_key), next_state)
         return tensordict
 
