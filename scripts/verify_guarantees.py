@@ -126,6 +126,7 @@ def summarize(name, ro, cfg, relax=None):
             base_count_p99=float(torch.quantile(counts.double(), 0.99)),
             relax_total=relax.total(),
             last_base_step_max=int(last.max()),
+            last_base_step=last.tolist(),
             last_base_step_mean=float(last[last >= 0].double().mean()) if (last >= 0).any() else -1.0,
             base_count=counts.tolist(),
         )
@@ -314,6 +315,13 @@ def main(cfg: DictConfig) -> dict:
         cdf_rows.append(
             {"t": m, "observed": observed, "bound": relax.corollary1_bound(m), "survival": relax.survival(m)}
         )
+    # the mechanism behind both bounds, where it is tight: P(no base action from step t on) >= prod_{k>=t}(1 - rho_k)
+    last = torch.tensor(results["Multi-CALF (guard off)"]["last_base_step"])
+    horizon = cfg.env.horizon
+    grid = sorted({0, 1, 2, 5, 10, 20, 50, 100, 200, 300, 500} & set(range(horizon)))
+    survival_rows = [
+        {"t": t, "observed": float((last < t).double().mean()), "survival": relax.survival(t)} for t in grid
+    ]
     max_d = torch.tensor(guarded["max_distance"])
     overshoot = {
         "violations": int((max_d > delta + 1e-5).sum()),
@@ -325,6 +333,7 @@ def main(cfg: DictConfig) -> dict:
     report = {
         "results": {k: {kk: vv for kk, vv in v.items() if not isinstance(vv, list)} for k, v in results.items()},
         "corollary1": cdf_rows,
+        "no_base_after": survival_rows,
         "overshoot": overshoot,
         "relax_total": relax.total(),
     }
@@ -353,6 +362,12 @@ def main(cfg: DictConfig) -> dict:
         "|---|---|---|---|",
     ]
     lines += [f"| {r['t']} | {r['observed']:.3f} | {r['survival']:.3f} | {r['bound']:.3f} |" for r in cdf_rows]
+    lines += [
+        "",
+        "| t | observed P(no base action at or after t), guard off | prod_{k>=t}(1 - rho_k) |",
+        "|---|---|---|",
+    ]
+    lines += [f"| {r['t']} | {r['observed']:.3f} | {r['survival']:.3f} |" for r in survival_rows]
     lines += [
         "",
         f"Overshoot (guard on): max_t d_G vs delta(d0): {overshoot['violations']} violations in "

@@ -31,6 +31,11 @@ def test_linear_system_guarantees(tmp_path, script_runner):
     for row in report["corollary1"]:
         assert row["observed"] >= row["bound"] - 1e-12
         assert row["survival"] >= row["bound"] - 1e-12
+    # the mechanism: P(no base action from t on) >= prod_{k>=t} (1 - rho_k), up to sampling error
+    # (64 episodes: a 4-sigma binomial margin, false-failure rate < 1e-4 per row)
+    for row in report["no_base_after"]:
+        p = row["survival"]
+        assert row["observed"] >= p - 4 * (p * (1 - p) / 64) ** 0.5 - 1e-12
 
 
 def test_pendulum_guarantees(tmp_path, script_runner):
