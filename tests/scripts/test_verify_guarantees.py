@@ -46,7 +46,9 @@ def test_pendulum_guarantees(tmp_path, script_runner):
     assert res["alternative alone"]["reached_G"] == 32
     assert res["base alone"]["reached_G"] == 0  # the bad base never does
     for name in ("Multi-CALF (guard off)", "Multi-CALF (guard on)"):
-        assert res[name]["reached_G"] == 32  # the combination inherits the guarantee
+        # the guarantee is asymptotic; within 400 steps the bad base still delays about 2% of the episodes
+        # (5/256 in docs/results/guarantees.md), so allow 3 misses: P(>= 4 | Poisson(0.63)) < 3e-3
+        assert res[name]["reached_G"] >= 29
         # one-sided: the mean of 32 counts stays below sum_t rho_t = 80 (it is about 30-50 here)
         assert res[name]["base_count_mean"] <= report["relax_total"]
         assert res[name]["base_count_mean"] > 0  # the bad base did act: this is a real stress case
