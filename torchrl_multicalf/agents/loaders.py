@@ -62,7 +62,11 @@ def load_td3(
         device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
 
     Examples:
-        >>> actor, value = load_td3("checkpoints/hopper-v5/td3.pt")  # doctest: +SKIP
+        >>> from tensordict import TensorDict
+        >>> actor, value = load_td3("checkpoints/hopper-v5/td3.pt")
+        >>> td = actor(TensorDict(observation=torch.zeros(2, 11), batch_size=[2]))
+        >>> td["action"].shape, value(td)["state_action_value"].shape
+        (torch.Size([2, 3]), torch.Size([2, 1]))
     """
     payload = read_checkpoint(path, algo="td3")
     spec = _action_spec(payload)
@@ -101,7 +105,13 @@ def load_ppo(
         device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
 
     Examples:
-        >>> actor, value = load_ppo("checkpoints/hopper-v5/ppo.pt")  # doctest: +SKIP
+        >>> from tensordict import TensorDict
+        >>> from torchrl.envs import ExplorationType, set_exploration_type
+        >>> actor, value = load_ppo("checkpoints/hopper-v5/ppo.pt")
+        >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
+        ...     td = actor(TensorDict(observation=torch.zeros(2, 11), batch_size=[2]))
+        >>> td["action"].shape, value(td)["state_value"].shape
+        (torch.Size([2, 3]), torch.Size([2, 1]))
     """
     payload = read_checkpoint(path, algo="ppo")
     spec = _action_spec(payload)
