@@ -1,6 +1,6 @@
 """
-The guarantees, observed: a linear system with a closed-form certificate
-========================================================================
+The guarantees, observed: a linear system and Pendulum
+======================================================
 
 The alternative policy carries the guarantee; Multi-CALF lets the base act only finitely often.
 On a double integrator with bounded noise and an LQR alternative, the certificate
@@ -10,12 +10,19 @@ observed runs. The base here steers to a *wrong* point, and its critic keeps tel
 that it is improving: the stress case.
 """
 
+from pathlib import Path
+
 import torch
+from tensordict.nn import TensorDictModule
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
+from torchrl_multicalf.agents.loaders import load_value
+from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.envs.goal_distance import BoxGoalDistance
 from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
 from torchrl_multicalf.guarantees import reaching_times
+from torchrl_multicalf.modules.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.modules.lqr import LQRCertificate, LQRController, QuadraticValue, lqr_gain
 
 A, B = double_integrator(0.1)
@@ -70,4 +77,57 @@ T = reaching_times(d, 0.02)
 print(
     f"tau_f(d_max=1.5, d*=0.02) = {cert.tau_f(1.5, 0.02)} steps; observed reaching times "
     f"(Multi-CALF, d*=0.02): median {int(T.median())}, max {int(T.max())}"
+)
+
+# %%
+# Pendulum-v1: the energy swing-up controller as the alternative
+# --------------------------------------------------------------
+# On Pendulum there is no closed-form certificate, but the mechanism is the same. The alternative is
+# :class:`~torchrl_multicalf.modules.energy_swing_up.EnergySwingUpController` with its fitted value
+# (shipped, ``scripts/fit_value.py``); the base is a controller that pumps energy *away* from upright,
+# with a critic that praises exactly that. ``BoxGoalDistance`` logs the distance to the goal box.
+
+
+root = Path.cwd()
+while not (root / "checkpoints").is_dir():  # the build runs from docs/
+    root = root.parent
+value = load_value(root / "checkpoints/pendulum-v1/energy_value.pt")
+
+
+class AntiSwing(EnergySwingUpController):
+    def forward(self, td):
+        obs = td.get("observation")
+        td.set("action", self.gain * torch.sign(obs[..., 2:3] * self.energy(obs) + 1e-6))
+        return td
+
+
+class Praise(torch.nn.Module):  # the bad base's critic: the negated alternative value
+    def forward(self, obs):
+        return -value.module(obs)
+
+
+pendulum_policy = MultiCALFModule(
+    AntiSwing(gain=2.0),
+    TensorDictModule(Praise(), in_keys=["observation"], out_keys=["state_value"]),
+    EnergySwingUpController(),
+    value,
+    relax=GeometricRelax(0.8, 0.99),
+    monotone_guard=True,
+    generator=torch.Generator().manual_seed(0),
+)
+goal = BoxGoalDistance([1.0, 0.0, 0.0], [0.05, 0.05, 0.3])
+penv = make_gym_env(
+    "Pendulum-v1",
+    num_envs=8,
+    max_episode_steps=400,
+    seed=0,
+    extra_transforms=[goal, pendulum_policy.make_tensordict_primer()],
+    gym_kwargs={"max_episode_steps": 400},
+)
+with torch.no_grad():
+    pro = penv.rollout(400, pendulum_policy, break_when_any_done=False)
+pd = pro["next", "goal_distance"].squeeze(-1)
+print(
+    f"in G at step 400: {int((pd[:, -1] == 0).sum())}/8; base actions per episode:",
+    pro["multicalf", "use_base"].sum((1, 2)).tolist(),
 )
