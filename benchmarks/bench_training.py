@@ -120,6 +120,10 @@ def main() -> None:
     parser.add_argument("--td3-frames", type=int, nargs=2, default=[2000, 5000])
     parser.add_argument("--ppo-frames", type=int, nargs=2, default=[4096, 16384])
     args = parser.parse_args()
+    for name, frames, batch in (("--td3-frames", args.td3_frames, 1000), ("--ppo-frames", args.ppo_frames, 2048)):
+        if any(n % batch for n in frames):
+            # TorchRL collectors round total_frames up to a whole batch; SB3 does not: keep the budgets comparable
+            raise ValueError(f"{name} must be multiples of the collector batch ({batch}); got {frames}.")
     import torch
 
     print(f"torch {torch.__version__}, threads={args.threads}, cpu count={os.cpu_count()}")
