@@ -165,3 +165,7 @@ class TestMultiCALFTransform:
     def test_invalid_hyperparameters(self):
         with pytest.raises(ValueError, match="nu must be a finite float >= 0"):
             MultiCALFTransform(ConstantActor([1.0]), LinearValue(**Q_BASE), LinearValue(**V_ALT), nu=-1.0)
+
+    def test_invalid_generator(self):
+        with pytest.raises(TypeError, match="generator must be a torch.Generator"):
+            MultiCALFTransform(ConstantActor([1.0]), LinearValue(**Q_BASE), LinearValue(**V_ALT), generator=3)

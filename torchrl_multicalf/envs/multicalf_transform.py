@@ -15,10 +15,11 @@ from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, STATE_KEYS, state_specs
 from torchrl_multicalf.modules.multicalf_module import (
     _check_module,
     _single_out_key,
-    _validate_options,
     apply_rule,
+    branch_inputs,
+    set_rule_options,
 )
-from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
+from torchrl_multicalf.schedules import RelaxSchedule
 
 __all__ = ["MultiCALFTransform"]
 
@@ -110,31 +111,29 @@ class MultiCALFTransform(Transform):
         state_key: NestedKey = "multicalf",
     ) -> None:
         super().__init__(in_keys=[], out_keys=[])
-        relax = GeometricRelax() if relax is None else relax
         for module, name in (
             (alt_actor, "alt_actor"),
             (base_value, "base_value"),
             (alt_value, "alt_value"),
         ):
             _check_module(module, name)
-        _validate_options(relax, nu, improvement)
+        set_rule_options(
+            self,
+            relax=relax,
+            nu=nu,
+            improvement=improvement,
+            monotone_guard=monotone_guard,
+            generator=generator,
+            action_key=action_key,
+            is_init_key=is_init_key,
+            state_key=state_key,
+        )
         self.alt_actor = alt_actor
         self.base_value = base_value
         self.alt_value = alt_value
         self.base_value_key = _single_out_key(base_value, "base_value")
         self.alt_value_key = _single_out_key(alt_value, "alt_value")
-        self.relax = relax
-        self.nu = float(nu)
-        self.improvement = improvement
-        self.monotone_guard = bool(monotone_guard)
-        self.generator = generator
-        self.action_key = action_key
-        self.is_init_key = is_init_key
-        self.state_key = state_key
-        produced = set(alt_actor.out_keys)
-        self._alt_inputs = list(
-            dict.fromkeys([*alt_actor.in_keys, *[k for k in alt_value.in_keys if k not in produced]])
-        )
+        self._alt_inputs = branch_inputs(alt_actor, alt_value)
         self._base_inputs = list(dict.fromkeys([*base_value.in_keys, action_key]))
 
     # ------------------------------------------------------------------ specs and reset

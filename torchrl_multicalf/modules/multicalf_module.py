@@ -35,7 +35,20 @@ def _check_module(module, name: str) -> None:
         )
 
 
-def _validate_options(relax, nu, improvement) -> None:
+def set_rule_options(
+    owner,
+    *,
+    relax: RelaxSchedule | None,
+    nu: float,
+    improvement: str,
+    monotone_guard: bool,
+    generator: torch.Generator | None,
+    action_key: NestedKey,
+    is_init_key: NestedKey,
+    state_key: NestedKey,
+) -> None:
+    """Validates the options shared by the module and the transform and stores them on ``owner``."""
+    relax = GeometricRelax() if relax is None else relax
     if not isinstance(relax, RelaxSchedule):
         raise TypeError(
             "relax must be a torchrl_multicalf.schedules.RelaxSchedule (e.g. GeometricRelax()); "
@@ -43,6 +56,22 @@ def _validate_options(relax, nu, improvement) -> None:
         )
     _check_nu(nu)
     _check_improvement(improvement)
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise TypeError(f"generator must be a torch.Generator or None; got {type(generator).__name__}.")
+    owner.relax = relax
+    owner.nu = float(nu)
+    owner.improvement = improvement
+    owner.monotone_guard = bool(monotone_guard)
+    owner.generator = generator
+    owner.action_key = action_key
+    owner.is_init_key = is_init_key
+    owner.state_key = state_key
+
+
+def branch_inputs(actor: TensorDictModuleBase, value: TensorDictModuleBase) -> list[NestedKey]:
+    """The keys a branch reads: the actor's inputs, then the value's inputs the actor does not produce."""
+    produced = set(actor.out_keys)
+    return list(dict.fromkeys([*actor.in_keys, *[k for k in value.in_keys if k not in produced]]))
 
 
 def apply_rule(
@@ -181,7 +210,6 @@ class MultiCALFModule(TensorDictModuleBase):
         state_key: NestedKey = "multicalf",
     ) -> None:
         super().__init__()
-        relax = GeometricRelax() if relax is None else relax
         for module, name in (
             (base_actor, "base_actor"),
             (base_value, "base_value"),
@@ -189,25 +217,25 @@ class MultiCALFModule(TensorDictModuleBase):
             (alt_value, "alt_value"),
         ):
             _check_module(module, name)
-        _validate_options(relax, nu, improvement)
-        if generator is not None and not isinstance(generator, torch.Generator):
-            raise TypeError(f"generator must be a torch.Generator or None; got {type(generator).__name__}.")
+        set_rule_options(
+            self,
+            relax=relax,
+            nu=nu,
+            improvement=improvement,
+            monotone_guard=monotone_guard,
+            generator=generator,
+            action_key=action_key,
+            is_init_key=is_init_key,
+            state_key=state_key,
+        )
         self.base_actor = base_actor
         self.base_value = base_value
         self.alt_actor = alt_actor
         self.alt_value = alt_value
         self.base_value_key = _single_out_key(base_value, "base_value")
         self.alt_value_key = _single_out_key(alt_value, "alt_value")
-        self.relax = relax
-        self.nu = float(nu)
-        self.improvement = improvement
-        self.monotone_guard = bool(monotone_guard)
-        self.generator = generator
-        self.action_key = action_key
-        self.is_init_key = is_init_key
-        self.state_key = state_key
-        self._base_inputs = self._branch_inputs(base_actor, base_value)
-        self._alt_inputs = self._branch_inputs(alt_actor, alt_value)
+        self._base_inputs = branch_inputs(base_actor, base_value)
+        self._alt_inputs = branch_inputs(alt_actor, alt_value)
         state_in = [self._key(name) for name in STATE_KEYS]
         self.in_keys = list(dict.fromkeys([*self._base_inputs, *self._alt_inputs, is_init_key, *state_in]))
         self.out_keys = [
@@ -221,11 +249,6 @@ class MultiCALFModule(TensorDictModuleBase):
     def _key(self, name: str) -> tuple[str, ...]:
         prefix = self.state_key if isinstance(self.state_key, tuple) else (self.state_key,)
         return (*prefix, name)
-
-    def _branch_inputs(self, actor: TensorDictModuleBase, value: TensorDictModuleBase) -> list[NestedKey]:
-        produced = set(actor.out_keys)
-        keys = list(actor.in_keys) + [k for k in value.in_keys if k not in produced]
-        return list(dict.fromkeys(keys))
 
     def make_tensordict_primer(self) -> TensorDictPrimer:
         """The ``TensorDictPrimer`` that registers and resets this module's per-env state.
