@@ -100,6 +100,11 @@ def d_max_guarded(cfg, A, B, K, x0: torch.Tensor) -> torch.Tensor:
     return torch.maximum(d0, d_tbar)
 
 
+def scalar_summaries(results: dict) -> dict:
+    """The per-policy summaries without their per-episode lists (those stay out of report.json)."""
+    return {k: {kk: vv for kk, vv in v.items() if not isinstance(vv, list)} for k, v in results.items()}
+
+
 def summarize(name, ro, cfg, relax=None):
     d = torch.cat([ro["goal_distance"], ro["next", "goal_distance"][:, -1:]], 1).squeeze(-1)  # t = 0..T
     in_g = reaching_times(d, 0.0)
@@ -245,7 +250,7 @@ def pendulum(cfg: DictConfig, out: Path) -> dict:
     report = {
         "task": "pendulum",
         "relax_total": relax.total(),
-        "results": {k: {kk: vv for kk, vv in v.items() if not isinstance(vv, list)} for k, v in results.items()},
+        "results": scalar_summaries(results),
     }
     for v in report["results"].values():
         times = torch.tensor(results[v["policy"]]["reaching_time_d_star"])
@@ -331,7 +336,7 @@ def main(cfg: DictConfig) -> dict:
         "tau_f_max": int(tau_f.max()),
     }
     report = {
-        "results": {k: {kk: vv for kk, vv in v.items() if not isinstance(vv, list)} for k, v in results.items()},
+        "results": scalar_summaries(results),
         "corollary1": cdf_rows,
         "no_base_after": survival_rows,
         "overshoot": overshoot,

@@ -34,6 +34,19 @@ def make_policy(seed=0, **kw):
     )
 
 
+def always_better_base(relax, seed):
+    """The base always shows the larger relative improvement (V_b = 10 t + 1, V_a = 1)."""
+    return MultiCALFModule(
+        ConstantActor([1.0]),
+        LinearValue([10.0, 0.0], bias=1.0),
+        ConstantActor([-1.0]),
+        LinearValue([0.0, 0.0], bias=1.0),
+        relax=relax,
+        nu=0.0,
+        generator=torch.Generator().manual_seed(seed),
+    )
+
+
 def wrap(env, policy):
     return TransformedEnv(env, Compose(InitTracker(), policy.make_tensordict_primer()))
 
@@ -148,15 +161,7 @@ class TestMultiCALFModule:
     def test_base_frequency_matches_rho(self):
         # The base always shows the larger improvement (V_b = 10 t, V_a flat), so P(base at t) = rho_t.
         relax = GeometricRelax(p_relax=0.8, decay=0.7)
-        policy = MultiCALFModule(
-            ConstantActor([1.0]),
-            LinearValue([10.0, 0.0], bias=1.0),
-            ConstantActor([-1.0]),
-            LinearValue([0.0, 0.0], bias=1.0),
-            relax=relax,
-            nu=0.0,
-            generator=torch.Generator().manual_seed(11),
-        )
+        policy = always_better_base(relax, seed=11)
         n_envs, horizon = 4000, 6
         env = wrap(MockEnv([100] * n_envs), policy)
         ro = env.rollout(horizon, policy)
@@ -170,15 +175,7 @@ class TestMultiCALFModule:
     @pytest.mark.parametrize("relax", [GeometricRelax(0.8, 0.9), PolynomialRelax(1.0, 1.5)])
     def test_base_count_below_total(self, relax):
         # Theorem 1's mechanism: E[base_count] <= sum_t rho_t, even when the base always looks better.
-        policy = MultiCALFModule(
-            ConstantActor([1.0]),
-            LinearValue([10.0, 0.0], bias=1.0),
-            ConstantActor([-1.0]),
-            LinearValue([0.0, 0.0], bias=1.0),
-            relax=relax,
-            nu=0.0,
-            generator=torch.Generator().manual_seed(2),
-        )
+        policy = always_better_base(relax, seed=2)
         n_envs = 2000
         ro = wrap(MockEnv([60] * n_envs), policy).rollout(60, policy)
         counts = ro["next", "multicalf", "base_count"][:, -1].double()
