@@ -1,10 +1,12 @@
 """Per-step cost of MultiCALFModule against calling its four networks as plain nn.Modules.
 
-Run: ``python benchmarks/bench_module.py [--threads 1] [--iters 2000]``. Both variants run
+Run: ``python benchmarks/bench_module.py [--threads 1] [--iters 2000]``. All variants run
 side by side in this process, interleaved in rounds, and the script prints the median per-step
-time of each and their ratio for batch sizes 1 and 64. Networks are the Hopper shapes of the
-shipped agents (TD3 256x256 actor and twin critics, PPO 64x64 actor and value with observation
-normalisation), randomly initialised.
+time of each and the ratios for batch sizes 1 and 64: the bare networks, the four TensorDict
+modules called one after the other, MultiCALFModule with ``fast_path=False`` (it calls those
+modules) and with its default fast path (the branches replayed as tensor programs).
+Networks are the Hopper shapes of the shipped agents (TD3 256x256 actor and twin critics, PPO
+64x64 actor and value with observation normalisation), randomly initialised.
 """
 
 from __future__ import annotations
@@ -35,12 +37,15 @@ def build():
     norm = dict(loc=torch.zeros(OBS), scale=torch.ones(OBS))
     ppo_actor = make_ppo_actor(OBS, spec, observation_key="observation_normalized")
     ppo_value = make_ppo_value(OBS, observation_key="observation_normalized")
-    module = MultiCALFModule(
+    branches = (
         td3_actor,
         TwinQValue(critics),
         TensorDictSequential(ObservationNormalizer(**norm), ppo_actor),
         TensorDictSequential(ObservationNormalizer(**norm), ppo_value, selected_out_keys=["state_value"]),
     )
+    module = MultiCALFModule(*branches)
+    slow = MultiCALFModule(*branches, fast_path=False)
+    assert module.fast_path == {"base": True, "alt": True}, module.fast_path_declined
     td3_mlp = td3_actor[0].module
     q_mlps = [c.module for c in critics]
     ppo_mlp = ppo_actor.module[0].module[0]  # Sequential(MLP, scale)
@@ -61,7 +66,7 @@ def build():
         a = module.alt_value(module.alt_actor(td.select("observation")))
         return b, a
 
-    return module, bare, wrapped
+    return module, slow, bare, wrapped
 
 
 def make_td(batch: int) -> TensorDict:
@@ -89,11 +94,11 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=7)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    module, bare, wrapped = build()
+    module, slow, bare, wrapped = build()
     print(f"torch {torch.__version__}, threads={args.threads}, iters={args.iters}, rounds={args.rounds}")
     print(
-        f"{'batch':>5} {'bare nets (us)':>14} {'TD modules (us)':>15} {'MultiCALF (us)':>14} "
-        f"{'MultiCALF/bare':>14} {'MultiCALF/TD modules':>20}"
+        f"{'batch':>5} {'bare nets (us)':>14} {'TD modules (us)':>15} {'fast_path=False (us)':>20} "
+        f"{'MultiCALF (us)':>14} {'False/bare':>10} {'MultiCALF/bare':>14} {'MultiCALF/TD modules':>20}"
     )
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for batch in (1, 64):
@@ -101,15 +106,19 @@ def main() -> None:
             obs = td["observation"]
             for _ in range(50):
                 module(td.clone(False))
+                slow(td.clone(False))
                 wrapped(td)
                 bare(obs)
-            t_mod, t_bare, t_wrap = [], [], []
+            times: dict[str, list[float]] = {"bare": [], "wrapped": [], "slow": [], "module": []}
             for _ in range(args.rounds):
-                t_bare.append(time_it(lambda obs=obs: bare(obs), args.iters))
-                t_wrap.append(time_it(lambda td=td: wrapped(td), args.iters))
-                t_mod.append(time_it(lambda td=td: module(td.clone(False)), args.iters))
-            b, w, m = (statistics.median(t) * 1e6 for t in (t_bare, t_wrap, t_mod))
-            print(f"{batch:>5} {b:>14.1f} {w:>15.1f} {m:>14.1f} {m / b:>14.2f} {m / w:>20.2f}")
+                times["bare"].append(time_it(lambda obs=obs: bare(obs), args.iters))
+                times["wrapped"].append(time_it(lambda td=td: wrapped(td), args.iters))
+                times["slow"].append(time_it(lambda td=td: slow(td.clone(False)), args.iters))
+                times["module"].append(time_it(lambda td=td: module(td.clone(False)), args.iters))
+            b, w, sl, m = (statistics.median(times[k]) * 1e6 for k in ("bare", "wrapped", "slow", "module"))
+            print(
+                f"{batch:>5} {b:>14.1f} {w:>15.1f} {sl:>20.1f} {m:>14.1f} {sl / b:>10.2f} {m / b:>14.2f} {m / w:>20.2f}"
+            )
 
 
 if __name__ == "__main__":

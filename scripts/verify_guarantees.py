@@ -10,10 +10,12 @@ pulls away from G: a stress case. Runs base alone, alternative alone, and Multi-
 ``report.json`` and figures. Run ``python scripts/verify_guarantees.py``.
 
 ``task=pendulum`` runs ``Pendulum-v1`` instead: the alternative is the energy swing-up controller
-with its fitted value (``scripts/fit_value.py``), the goal set a box around upright, and the base a
+with its fitted value (``scripts/fit_value.py``) and the goal set a box around upright. Two bases
+(``pendulum.bases``): the shipped TD3 agent trained briefly on the task with the project's own
+builder (its critic the min of its twin Q-functions at its own action), and, as a stress case, a
 deliberately bad controller that pumps energy *away* from upright while its critic (the negated
 alternative value) reports progress. No closed-form ``tau_f`` exists there; the report gives the
-goal-reaching rates, base-action counts and observed reaching times.
+goal-reaching rates, base-action counts, observed reaching times and the 200-step returns.
 """
 
 from __future__ import annotations
@@ -27,10 +29,10 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import Compose, InitTracker, TransformedEnv
+from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, set_exploration_type
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
-from torchrl_multicalf.agents.loaders import load_value
+from torchrl_multicalf.agents.loaders import load_td3, load_value
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.envs.goal_distance import BoxGoalDistance
 from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
@@ -47,10 +49,8 @@ class _Shifted(LQRController):
         super().__init__(K)
         self.register_buffer("target", torch.as_tensor(target, dtype=torch.float32))
 
-    def forward(self, tensordict):
-        u = -((tensordict.get(self.in_keys[0]) - self.target) @ self.K.T)
-        tensordict.set(self.out_keys[0], u)
-        return tensordict
+    def tensor_forward(self, x):
+        return -((x - self.target) @ self.K.T)
 
 
 def build(cfg: DictConfig):
@@ -187,12 +187,9 @@ def write_figures(out: Path, cfg, results, distances, use_guarded, cdf_rows, rel
 class _AntiSwing(EnergySwingUpController):
     """Pumps energy away from upright: the opposite of the swing-up law, never catching."""
 
-    def forward(self, tensordict):
-        obs = tensordict.get(self.in_keys[0])
-        thdot = obs[..., 2:3]
-        torque = self.gain * torch.sign(thdot * self.energy(obs) + 1e-6)
-        tensordict.set(self.out_keys[0], torque.clamp(-self.max_torque, self.max_torque))
-        return tensordict
+    def tensor_forward(self, obs):
+        torque = self.gain * torch.sign(obs[..., 2:3] * self.energy(obs) + 1e-6)
+        return torque.clamp(-self.max_torque, self.max_torque)
 
 
 class _Negated(TensorDictModuleBase):
@@ -208,22 +205,32 @@ class _Negated(TensorDictModuleBase):
         return tensordict
 
 
+def pendulum_bases(cfg: DictConfig, root: Path) -> dict:
+    """The base policies named in ``pendulum.bases``, each as ``(actor, critic)``."""
+    pc = cfg.pendulum
+    bases = {}
+    for name in pc.bases:
+        if name == "td3":
+            bases["TD3"] = load_td3(root / pc.td3, reduce=pc.td3_reduce)
+        elif name == "bad":
+            bases["bad"] = (_AntiSwing(gain=pc.base_gain), _Negated(load_value(root / pc.value)))
+        else:
+            raise ValueError(f"pendulum.bases: expected entries from ['td3', 'bad']; got {name!r}.")
+    if not bases:
+        raise ValueError("pendulum.bases: expected at least one of ['td3', 'bad']; got an empty list.")
+    return bases
+
+
 def pendulum(cfg: DictConfig, out: Path) -> dict:
     pc = cfg.pendulum
-    alt = (EnergySwingUpController(), load_value(Path(get_original_cwd()) / pc.value))
-    base = (_AntiSwing(gain=pc.base_gain), _Negated(load_value(Path(get_original_cwd()) / pc.value)))
+    root = Path(get_original_cwd())
+    alt = (EnergySwingUpController(), load_value(root / pc.value))
     relax = GeometricRelax(cfg.multicalf.p_relax, cfg.multicalf.decay)
     goal = BoxGoalDistance(list(pc.goal_center), list(pc.goal_half_widths))
-    results = {}
-    for name, guard in [
-        ("base alone", None),
-        ("alternative alone", None),
-        ("Multi-CALF (guard off)", False),
-        ("Multi-CALF (guard on)", True),
-    ]:
-        if guard is None:
-            policy, extra = (base if name.startswith("base") else alt)[0], [goal.clone()]
-        else:
+    runs = [("alternative alone", alt[0], None)]
+    for label, base in pendulum_bases(cfg, root).items():
+        runs.append((f"{label} base alone", base[0], None))
+        for guard in (False, True):
             policy = MultiCALFModule(
                 *base,
                 *alt,
@@ -233,7 +240,10 @@ def pendulum(cfg: DictConfig, out: Path) -> dict:
                 monotone_guard=guard,
                 generator=torch.Generator().manual_seed(cfg.multicalf.seed),
             )
-            extra = [goal.clone(), policy.make_tensordict_primer()]
+            runs.append((f"Multi-CALF, {label} base (guard {'on' if guard else 'off'})", policy, guard))
+    results = {}
+    for name, policy, guard in runs:
+        extra = [goal.clone()] if guard is None else [goal.clone(), policy.make_tensordict_primer()]
         env = make_gym_env(
             "Pendulum-v1",
             num_envs=pc.num_envs,
@@ -242,10 +252,13 @@ def pendulum(cfg: DictConfig, out: Path) -> dict:
             extra_transforms=extra,
             gym_kwargs={"max_episode_steps": pc.horizon},
         )
-        with torch.no_grad():
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             ro = env.rollout(pc.horizon, policy, break_when_any_done=False)
         env.close()
         summary, _ = summarize(name, ro, cfg, relax if guard is not None else None)
+        # the return over Gymnasium's own 200-step episode, comparable with published Pendulum-v1 scores
+        ret = ro["next", "reward"][:, : min(200, pc.horizon)].sum((1, 2)).double()
+        summary.update(return_200_mean=float(ret.mean()), return_200_std=float(ret.std()))
         results[name] = summary
     report = {
         "task": "pendulum",
@@ -258,14 +271,16 @@ def pendulum(cfg: DictConfig, out: Path) -> dict:
         v["reaching_time_max"] = int(times.max())
     (out / "report.json").write_text(json.dumps(report, indent=2))
     lines = [
-        "| policy | reached G | rate | 95% Clopper-Pearson | reaching time median / max | base actions mean / max |",
-        "|---|---|---|---|---|---|",
+        "| policy | reached G | rate | 95% Clopper-Pearson | reaching time median / max | base actions mean / max "
+        "| return, first 200 steps |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in report["results"].values():
         extra = f"{r['base_count_mean']:.1f} / {r['base_count_max']}" if "base_count_mean" in r else "-"
         lines.append(
             f"| {r['policy']} | {r['reached_G']}/{r['episodes']} | {r['rate']:.3f} | [{r['ci_low']:.3f}, "
-            f"{r['ci_high']:.3f}] | {r['reaching_time_median']:.0f} / {r['reaching_time_max']} | {extra} |"
+            f"{r['ci_high']:.3f}] | {r['reaching_time_median']:.0f} / {r['reaching_time_max']} | {extra} "
+            f"| {r['return_200_mean']:.1f} +/- {r['return_200_std']:.1f} |"
         )
     md = "\n".join([*lines, "", f"relax.total() = {relax.total():.1f}"]) + "\n"
     (out / "report.md").write_text(md)

@@ -92,16 +92,31 @@ def multicalf_select(
     """
     _check_nu(nu)
     _check_improvement(improvement)
+    finite = (_finite(value_base), _finite(value_alt))
+    return _select(value_base, value_alt, v_dagger_base, v_dagger_alt, rho, uniform, *finite, nu, improvement, eps)
+
+
+def _finite(value: torch.Tensor) -> torch.Tensor:
+    # == torch.isfinite for floating tensors (inf - inf and nan - nan are nan), in two cheap kernels
+    # instead of isfinite's composite: this runs on every env step
+    return (value - value) == 0
+
+
+def _select(
+    value_base, value_alt, v_dagger_base, v_dagger_alt, rho, uniform, finite_base, finite_alt, nu, improvement, eps
+):
+    """:func:`multicalf_select` without validation, with the finite masks given."""
     delta_base = value_base - v_dagger_base
     delta_alt = value_alt - v_dagger_alt
-    finite_base = torch.isfinite(value_base)
-    finite_alt = torch.isfinite(value_alt)
     r_base = _ratio(delta_base, v_dagger_base, improvement, eps)
     r_alt = _ratio(delta_alt, v_dagger_alt, improvement, eps)
     use_base = (uniform < rho) & (r_base > r_alt) & finite_base & finite_alt
     new_v_dagger_base = torch.where((delta_base >= nu) & finite_base, value_base, v_dagger_base)
     new_v_dagger_alt = torch.where((delta_alt >= nu) & finite_alt, value_alt, v_dagger_alt)
-    shape = torch.broadcast_shapes(use_base.shape, new_v_dagger_base.shape, new_v_dagger_alt.shape)
+    shapes = {use_base.shape, new_v_dagger_base.shape, new_v_dagger_alt.shape}
+    if len(shapes) == 1:
+        return use_base, new_v_dagger_base, new_v_dagger_alt
+    shape = torch.broadcast_shapes(*shapes)
     return use_base.expand(shape), new_v_dagger_base.expand(shape), new_v_dagger_alt.expand(shape)
 
 
@@ -116,7 +131,11 @@ def safe_reference(value: torch.Tensor) -> torch.Tensor:
         >>> safe_reference(torch.tensor([1.0, float("nan"), float("inf")])).tolist()
         [1.0, -inf, -inf]
     """
-    return torch.where(torch.isfinite(value), value, torch.full_like(value, float("-inf")))
+    return _safe_reference(value, _finite(value))
+
+
+def _safe_reference(value: torch.Tensor, finite: torch.Tensor) -> torch.Tensor:
+    return torch.where(finite, value, float("-inf"))
 
 
 class MultiCALFStep(NamedTuple):
@@ -178,26 +197,24 @@ def multicalf_step(
             "the base and alternative actions must have the same shape; got "
             f"{tuple(action_base.shape)} (base) and {tuple(action_alt.shape)} (alternative)."
         )
-    step = torch.where(is_init, torch.zeros_like(step), step)
-    base_count = torch.where(is_init, torch.zeros_like(base_count), base_count)
-    v_dagger_base = torch.where(is_init, safe_reference(value_base), v_dagger_base)
-    v_dagger_alt = torch.where(is_init, safe_reference(value_alt), v_dagger_alt)
+    _check_nu(nu)
+    _check_improvement(improvement)
+    finite_base, finite_alt = _finite(value_base), _finite(value_alt)
+    step = torch.where(is_init, 0, step)
+    base_count = torch.where(is_init, 0, base_count)
+    v_dagger_base = torch.where(is_init, _safe_reference(value_base, finite_base), v_dagger_base)
+    v_dagger_alt = torch.where(is_init, _safe_reference(value_alt, finite_alt), v_dagger_alt)
     value_base_init = torch.where(is_init, value_base, value_base_init)
-    rho = rho_fn(step).to(value_base.dtype)
+    rho = rho_fn(step)
+    if rho.dtype != value_base.dtype:
+        rho = rho.to(value_base.dtype)
     if monotone_guard:
-        rho = torch.where(value_base < value_base_init, torch.zeros_like(rho), rho)
-    use_base, new_vdb, new_vda = multicalf_select(
-        value_base,
-        value_alt,
-        v_dagger_base,
-        v_dagger_alt,
-        rho,
-        uniform,
-        nu=nu,
-        improvement=improvement,
-        eps=eps,
+        rho = torch.where(value_base < value_base_init, 0.0, rho)
+    finite = (finite_base, finite_alt)
+    use_base, new_vdb, new_vda = _select(
+        value_base, value_alt, v_dagger_base, v_dagger_alt, rho, uniform, *finite, nu, improvement, eps
     )
-    nonfinite = ~(torch.isfinite(value_base) & torch.isfinite(value_alt))
+    nonfinite = ~(finite_base & finite_alt)
     extra = max(action_base.dim() - use_base.dim(), -1)
     mask = use_base.reshape(use_base.shape[:-1] + (1,) * (extra + 1))
     action = torch.where(mask, action_base, action_alt)

@@ -95,8 +95,8 @@ class GeometricRelax(RelaxSchedule):
         self.decay = float(decay)
 
     def rho(self, step: torch.Tensor) -> torch.Tensor:
-        dtype = torch.get_default_dtype()
-        return self.p_relax * torch.pow(torch.tensor(self.decay, dtype=dtype, device=step.device), step.to(dtype))
+        # the float base is cast to the exponent's dtype: the same as pow(tensor(decay), step), without the tensor
+        return self.p_relax * torch.pow(self.decay, step.to(torch.get_default_dtype()))
 
     def total(self) -> float:
         return self.p_relax / (1.0 - self.decay)

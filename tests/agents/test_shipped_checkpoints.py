@@ -1,4 +1,4 @@
-"""The shipped Hopper-v5 TD3/PPO pair: hash-checked, the right shapes, reproducible actions."""
+"""The shipped checkpoints (Hopper-v5 TD3/PPO pair, Pendulum-v1 TD3): hash-checked, right shapes, reproducible."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from torchrl_multicalf.agents.checkpoint import CheckpointError, read_checkpoint
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "hopper-v5"
+PENDULUM_TD3 = SHIPPED.parent / "pendulum-v1" / "td3.pt"
 OBS = torch.tensor([[1.25, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0]])
 
 
@@ -59,3 +60,19 @@ def test_corrupted_copy_fails_the_hash(tmp_path):
     (tmp_path / "td3.pt").write_bytes(bytes(data))
     with pytest.raises(CheckpointError, match="does not match .*SHA256SUMS"):
         load_td3(tmp_path / "td3.pt")
+
+
+def test_pendulum_td3_base():
+    # the TD3 base of scripts/verify_guarantees.py task=pendulum: 20k frames of the project's own TD3 recipe
+    assert verify_sha256(PENDULUM_TD3) is True
+    payload = read_checkpoint(PENDULUM_TD3, algo="td3")
+    assert payload["env_id"] == "Pendulum-v1" and payload["obs_dim"] == 3 and payload["frames"] == 20_000
+    assert payload["train_state"]["eval_history"][-1][0] == 20_000
+    actor, value = load_td3(PENDULUM_TD3)
+    upright_and_down = TensorDict(observation=torch.tensor([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]), batch_size=[2])
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        out = value(actor(upright_and_down))
+    assert out["action"].shape == (2, 1) and bool((out["action"].abs() <= 2).all())  # Pendulum-v1 torque bound
+    q = out["state_action_value"].squeeze(-1)
+    # a trained critic: upright at rest is worth more than hanging at rest (about 5 vs -250 here)
+    assert q[0] > q[1] + 100

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import re
+
+import pytest
 
 
 def test_linear_system_guarantees(tmp_path, script_runner):
@@ -44,11 +47,26 @@ def test_pendulum_guarantees(tmp_path, script_runner):
     res = report["results"]
     # the energy controller reaches the goal box from every tested start of Pendulum-v1's distribution
     assert res["alternative alone"]["reached_G"] == 32
-    assert res["base alone"]["reached_G"] == 0  # the bad base never does
-    for name in ("Multi-CALF (guard off)", "Multi-CALF (guard on)"):
+    # the briefly trained TD3 base reaches it too, faster and with a better return than the alternative
+    assert res["TD3 base alone"]["reached_G"] == 32
+    assert res["TD3 base alone"]["reaching_time_median"] < res["alternative alone"]["reaching_time_median"]
+    assert res["TD3 base alone"]["return_200_mean"] > res["alternative alone"]["return_200_mean"]
+    assert res["bad base alone"]["reached_G"] == 0  # the bad base never does
+    for guard in ("off", "on"):
+        with_td3 = res[f"Multi-CALF, TD3 base (guard {guard})"]
+        assert with_td3["reached_G"] == 32
+        # the combination earns more than the alternative alone: the base's actions are used, not only tolerated
+        assert with_td3["return_200_mean"] > res["alternative alone"]["return_200_mean"]
+        with_bad = res[f"Multi-CALF, bad base (guard {guard})"]
         # the guarantee is asymptotic; within 400 steps the bad base still delays about 2% of the episodes
         # (5/256 in docs/results/guarantees.md), so allow 3 misses: P(>= 4 | Poisson(0.63)) < 3e-3
-        assert res[name]["reached_G"] >= 29
-        # one-sided: the mean of 32 counts stays below sum_t rho_t = 80 (it is about 30-50 here)
-        assert res[name]["base_count_mean"] <= report["relax_total"]
-        assert res[name]["base_count_mean"] > 0  # the bad base did act: this is a real stress case
+        assert with_bad["reached_G"] >= 29
+        for r in (with_td3, with_bad):
+            # one-sided: the mean of 32 counts stays below sum_t rho_t = 80 (it is about 30-60 here)
+            assert 0 < r["base_count_mean"] <= report["relax_total"]  # > 0: the base did act
+
+
+def test_pendulum_rejects_unknown_base(tmp_path, script_runner):
+    expected = "pendulum.bases: expected entries from ['td3', 'bad']; got 'sac'"
+    with pytest.raises(AssertionError, match=re.escape(expected)):
+        script_runner("verify_guarantees.py", "task=pendulum", "pendulum.bases=[sac]", f"hydra.run.dir={tmp_path}")

@@ -17,6 +17,8 @@ from torchrl_multicalf.modules.multicalf_module import (
     _single_out_key,
     apply_rule,
     branch_inputs,
+    compile_branch,
+    run_branch,
     set_rule_options,
 )
 from torchrl_multicalf.schedules import RelaxSchedule
@@ -76,6 +78,10 @@ class MultiCALFTransform(Transform):
         action_key (NestedKey): the action entry. Defaults to ``"action"``.
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
+        fast_path (bool): run the critics and the alternative actor as
+            :class:`~torchrl_multicalf.modules.tensor_program.TensorProgram` where they compile, as
+            :class:`~torchrl_multicalf.MultiCALFModule` does (:attr:`fast_path_declined`,
+            :attr:`fast_path_fallbacks`). Defaults to ``True``.
 
     Examples:
         >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -109,6 +115,7 @@ class MultiCALFTransform(Transform):
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         state_key: NestedKey = "multicalf",
+        fast_path: bool = True,
     ) -> None:
         super().__init__(in_keys=[], out_keys=[])
         for module, name in (
@@ -135,6 +142,10 @@ class MultiCALFTransform(Transform):
         self.alt_value_key = _single_out_key(alt_value, "alt_value")
         self._alt_inputs = branch_inputs(alt_actor, alt_value)
         self._base_inputs = list(dict.fromkeys([*base_value.in_keys, action_key]))
+        self.fast_path_declined: dict[str, str] = {}
+        self.fast_path_fallbacks = 0
+        self._base_program = compile_branch(self, fast_path, "base", base_value)
+        self._alt_program = compile_branch(self, fast_path, "alt", alt_actor, alt_value)
 
     # ------------------------------------------------------------------ specs and reset
     def _require_parent(self):
@@ -201,10 +212,10 @@ class MultiCALFTransform(Transform):
                 "been reset, and the policy must write the action."
             )
         with torch.no_grad():
-            base = self.base_value(tensordict.select(*self._base_inputs, strict=False))
-            value_base = base.get(self.base_value_key)
-            alt = self.alt_value(self.alt_actor(tensordict.select(*self._alt_inputs, strict=False)))
-            action_alt, value_alt = alt.get(self.action_key), alt.get(self.alt_value_key)
+            _, value_base = run_branch(self, tensordict, self._base_program, self._base_inputs, self.base_value)
+            action_alt, value_alt = run_branch(
+                self, tensordict, self._alt_program, self._alt_inputs, self.alt_actor, self.alt_value
+            )
             action_base = proposal.clone()
             action, diagnostics, next_state = apply_rule(
                 self, state, is_init, action_base, action_alt, value_base, value_alt

@@ -79,13 +79,15 @@ class EnergySwingUpController(TensorDictModuleBase):
         cos, thdot = observation[..., :1], observation[..., 2:3]
         return 0.5 * thdot**2 + self.omega2 * (cos - 1.0)
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs = tensordict.get(self.in_keys[0])
+    def tensor_forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The torque for observations ``obs`` (``forward`` without the tensordict)."""
         cos, sin, thdot = obs[..., :1], obs[..., 1:2], obs[..., 2:3]
         pump = -self.gain * torch.sign(thdot * self.energy(obs))
         pump = torch.where(pump == 0, torch.full_like(pump, self.gain), pump)
         catch = (cos > self.cos_catch) & (thdot.abs() <= self.catch_speed)
         pd = -self.kp * sin - self.kd * thdot
-        torque = torch.where(catch, pd, pump).clamp(-self.max_torque, self.max_torque)
-        tensordict.set(self.out_keys[0], torque)
+        return torch.where(catch, pd, pump).clamp(-self.max_torque, self.max_torque)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(self.out_keys[0], self.tensor_forward(tensordict.get(self.in_keys[0])))
         return tensordict

@@ -7,14 +7,15 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.envs import TensorDictPrimer
 
 from torchrl_multicalf.functional import _check_improvement, _check_nu, multicalf_step
 from torchrl_multicalf.keys import STATE_KEYS, make_state_primer
+from torchrl_multicalf.modules.tensor_program import TensorProgram, UnsupportedModule
 from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
 
-__all__ = ["MultiCALFModule", "apply_rule"]
+__all__ = ["MultiCALFModule", "apply_rule", "compile_branch", "run_branch"]
 
 
 def _single_out_key(value: TensorDictModuleBase, name: str) -> NestedKey:
@@ -68,10 +69,58 @@ def set_rule_options(
     owner.state_key = state_key
 
 
-def branch_inputs(actor: TensorDictModuleBase, value: TensorDictModuleBase) -> list[NestedKey]:
-    """The keys a branch reads: the actor's inputs, then the value's inputs the actor does not produce."""
-    produced = set(actor.out_keys)
-    return list(dict.fromkeys([*actor.in_keys, *[k for k in value.in_keys if k not in produced]]))
+def branch_inputs(*modules: TensorDictModuleBase) -> list[NestedKey]:
+    """The keys a branch (``modules`` run in order) reads before one of its modules writes them."""
+    produced: set = set()
+    keys: list = []
+    for module in modules:
+        keys += [k for k in module.in_keys if k not in produced]
+        produced.update(module.out_keys)
+    return list(dict.fromkeys(keys))
+
+
+def compile_branch(owner, enabled: bool, name: str, *modules: TensorDictModuleBase) -> TensorProgram | None:
+    """``modules`` as a :class:`TensorProgram` that writes ``owner``'s action and the last module's value.
+
+    ``None`` where the fast path is off or the modules cannot be replayed on tensors; the reason
+    goes to ``owner.fast_path_declined[name]``.
+    """
+    if not enabled:
+        owner.fast_path_declined[name] = "fast_path=False"
+        return None
+    try:
+        program = TensorProgram.compile(*modules)
+    except UnsupportedModule as err:
+        owner.fast_path_declined[name] = str(err)
+        return None
+    declared = {unravel_key(k) for k in branch_inputs(*modules)}
+    undeclared = [k for k in program.in_keys if k not in declared]
+    produced = {k for _, _, writes in program.steps for k in writes} | declared
+    missing = [k for k in (owner.action_key, modules[-1].out_keys[0]) if unravel_key(k) not in produced]
+    if undeclared or missing:
+        owner.fast_path_declined[name] = (
+            f"the program reads {undeclared}, not declared as in_keys" if undeclared else f"nothing writes {missing}"
+        )
+        return None
+    return program
+
+
+def run_branch(owner, tensordict: TensorDictBase, program: TensorProgram | None, inputs, *modules):
+    """The action and value of one branch: its program where it can run, else its modules.
+
+    A program that cannot run this call (see :meth:`TensorProgram.try_call`) counts one in
+    ``owner.fast_path_fallbacks``.
+    """
+    value_key = modules[-1].out_keys[0]
+    if program is not None:
+        out = program.try_call({k: tensordict.get(k) for k in program.in_keys})
+        if out is not None:
+            return out[unravel_key(owner.action_key)], out[unravel_key(value_key)]
+        owner.fast_path_fallbacks += 1
+    branch = tensordict.select(*inputs, strict=False)
+    for module in modules:
+        branch = module(branch)
+    return branch.get(owner.action_key), branch.get(value_key)
 
 
 def apply_rule(
@@ -172,6 +221,13 @@ class MultiCALFModule(TensorDictModuleBase):
         action_key (NestedKey): action entry of both actors and of the output. Defaults to ``"action"``.
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
+        fast_path (bool): run each branch as a
+            :class:`~torchrl_multicalf.modules.tensor_program.TensorProgram` on plain tensors
+            where it can (same outputs, a fraction of the TensorDict overhead; see
+            ``docs/benchmarks.md``). A branch it cannot compile runs its modules, with the reason in
+            :attr:`fast_path_declined`; a call it cannot replay (a distribution sampling under
+            ``RANDOM`` exploration, ``set_skip_existing``) runs the modules and counts one in
+            :attr:`fast_path_fallbacks`. Defaults to ``True``.
 
     Examples:
         >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -208,6 +264,7 @@ class MultiCALFModule(TensorDictModuleBase):
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         state_key: NestedKey = "multicalf",
+        fast_path: bool = True,
     ) -> None:
         super().__init__()
         for module, name in (
@@ -236,6 +293,10 @@ class MultiCALFModule(TensorDictModuleBase):
         self.alt_value_key = _single_out_key(alt_value, "alt_value")
         self._base_inputs = branch_inputs(base_actor, base_value)
         self._alt_inputs = branch_inputs(alt_actor, alt_value)
+        self.fast_path_declined: dict[str, str] = {}
+        self.fast_path_fallbacks = 0
+        self._base_program = compile_branch(self, fast_path, "base", base_actor, base_value)
+        self._alt_program = compile_branch(self, fast_path, "alt", alt_actor, alt_value)
         state_in = [self._key(name) for name in STATE_KEYS]
         self.in_keys = list(dict.fromkeys([*self._base_inputs, *self._alt_inputs, is_init_key, *state_in]))
         self.out_keys = [
@@ -258,11 +319,10 @@ class MultiCALFModule(TensorDictModuleBase):
         """
         return make_state_primer(self.state_key)
 
-    def _run_branch(self, tensordict: TensorDictBase, inputs, actor, value, value_key):
-        branch = tensordict.select(*inputs, strict=False)
-        branch = actor(branch)
-        branch = value(branch)
-        return branch.get(self.action_key), branch.get(value_key)
+    @property
+    def fast_path(self) -> dict[str, bool]:
+        """Whether each branch (``"base"``, ``"alt"``) runs as a tensor program."""
+        return {"base": self._base_program is not None, "alt": self._alt_program is not None}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         is_init = tensordict.get(self.is_init_key, None)
@@ -274,11 +334,11 @@ class MultiCALFModule(TensorDictModuleBase):
                 "InitTracker() and policy.make_tensordict_primer() to the env, e.g. "
                 "env.append_transform(Compose(InitTracker(), policy.make_tensordict_primer()))."
             )
-        action_base, value_base = self._run_branch(
-            tensordict, self._base_inputs, self.base_actor, self.base_value, self.base_value_key
+        action_base, value_base = run_branch(
+            self, tensordict, self._base_program, self._base_inputs, self.base_actor, self.base_value
         )
-        action_alt, value_alt = self._run_branch(
-            tensordict, self._alt_inputs, self.alt_actor, self.alt_value, self.alt_value_key
+        action_alt, value_alt = run_branch(
+            self, tensordict, self._alt_program, self._alt_inputs, self.alt_actor, self.alt_value
         )
         action, diagnostics, next_state = apply_rule(
             self, state, is_init, action_base, action_alt, value_base, value_alt

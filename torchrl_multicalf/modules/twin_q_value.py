@@ -109,14 +109,15 @@ class TwinQValue(TensorDictModuleBase):
             nets.append(net)
         return cls(nets, reduce=reduce, out_key=out_key)
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        inputs = [tensordict.get(key) for key in self.in_keys]
+    def tensor_forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        """The combined critic value from the ``in_keys`` tensors (``forward`` without the tensordict)."""
         values = torch.stack([net.module(*inputs) for net in self.qvalue_networks], dim=0)  # type: ignore[operator]
         if self.reduce == "min":
-            value = values.amin(0)
-        elif self.reduce == "max":
-            value = values.amax(0)
-        else:
-            value = values.mean(0)
-        tensordict.set(self.out_keys[0], value)
+            return values.amin(0)
+        if self.reduce == "max":
+            return values.amax(0)
+        return values.mean(0)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(self.out_keys[0], self.tensor_forward(*[tensordict.get(key) for key in self.in_keys]))
         return tensordict
