@@ -138,29 +138,51 @@ def summarize(name, ro, cfg, relax=None):
     return out, d
 
 
-def write_figures(out: Path, cfg, results, distances, use_guarded, cdf_rows, relax):
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    d = distances["Multi-CALF (guard on)"]
-    use = use_guarded
+    return plt
+
+
+def plot_goal_distance(path: Path, d: torch.Tensor, use: torch.Tensor, xlim: int, title: str = "") -> None:
+    """Goal distance over time of the first 6 episodes, a red dot wherever the base acted."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    for i in range(6):
+    for i in range(min(6, d.shape[0])):
         t = torch.arange(d.shape[1] - 1)
         ax.plot(t, d[i, :-1], lw=0.8, color="C0", alpha=0.7)
         ax.scatter(t[use[i]], d[i, :-1][use[i]], s=6, color="C3", zorder=3)
     ax.scatter([], [], s=6, color="C3", label="base acted")
     ax.plot([], [], color="C0", label="goal distance (6 episodes)")
-    ax.set_xlim(0, 200)
+    ax.set_xlim(0, xlim)
     ax.set_xlabel("step")
-    ax.set_ylabel(r"$d_G(x_t)$")
+    ax.set_ylabel(r"$d_G(s_t)$")
+    ax.set_title(title, fontsize=9)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "goal_distance.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
 
+
+def plot_base_count(path: Path, counts: list, relax, label: str) -> None:
+    """Histogram of the base actions per episode against ``relax.total()``."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.hist(counts, bins=30, alpha=0.8)
+    ax.axvline(relax.total(), color="r", ls="--", label=f"relax.total() = {relax.total():.0f}")
+    ax.set_xlabel(f"base actions per episode ({label})")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_figures(out: Path, cfg, results, distances, use_guarded, cdf_rows, relax):
+    plot_goal_distance(out / "goal_distance.png", distances["Multi-CALF (guard on)"], use_guarded, 200)
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.5))
     ms = [r["t"] for r in cdf_rows]
     ax.plot(ms, [r["observed"] for r in cdf_rows], "o-", label=r"observed $P(T \leq t\,\tau_f)$")
@@ -172,16 +194,7 @@ def write_figures(out: Path, cfg, results, distances, use_guarded, cdf_rows, rel
     fig.tight_layout()
     fig.savefig(out / "reaching_time_cdf.png", dpi=120)
     plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    counts = results["Multi-CALF (guard off)"]["base_count"]
-    ax.hist(counts, bins=30, alpha=0.8)
-    ax.axvline(relax.total(), color="r", ls="--", label=f"relax.total() = {relax.total():.0f}")
-    ax.set_xlabel("base actions per episode (guard off)")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "base_count.png", dpi=120)
-    plt.close(fig)
+    plot_base_count(out / "base_count.png", results["Multi-CALF (guard off)"]["base_count"], relax, "guard off")
 
 
 class _AntiSwing(EnergySwingUpController):
@@ -255,7 +268,11 @@ def pendulum(cfg: DictConfig, out: Path) -> dict:
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             ro = env.rollout(pc.horizon, policy, break_when_any_done=False)
         env.close()
-        summary, _ = summarize(name, ro, cfg, relax if guard is not None else None)
+        summary, d = summarize(name, ro, cfg, relax if guard is not None else None)
+        if guard is not None and cfg.output.figures:
+            slug = name.split(", ")[1].split(" ")[0].lower() + ("_guard" if guard else "")
+            plot_goal_distance(out / f"goal_distance_{slug}.png", d, ro["multicalf", "use_base"].squeeze(-1), 200, name)
+            plot_base_count(out / f"base_count_{slug}.png", summary["base_count"], relax, name)
         # the return over Gymnasium's own 200-step episode, comparable with published Pendulum-v1 scores
         ret = ro["next", "reward"][:, : min(200, pc.horizon)].sum((1, 2)).double()
         summary.update(return_200_mean=float(ret.mean()), return_200_std=float(ret.std()))

@@ -131,3 +131,39 @@ print(
     f"in G at step 400: {int((pd[:, -1] == 0).sum())}/8; base actions per episode:",
     pro["multicalf", "use_base"].sum((1, 2)).tolist(),
 )
+
+# %%
+# A trained base: TD3 after 20k frames
+# ------------------------------------
+# The shipped ``checkpoints/pendulum-v1/td3.pt`` was trained with this package's own TD3 script
+# (``docs/results/guarantees.md`` has the command). ``load_td3`` returns its actor and the critic
+# ``V_b(s) = min_i Q_i(s, pi_b(s))``. Combined with the same energy controller, the guarantee is the
+# controller's, and the return is better than the controller's alone over Gymnasium's 200-step
+# episode. Both policies start from the same 8 states (same env seed).
+
+from torchrl_multicalf.agents.loaders import load_td3  # noqa: E402
+
+
+def returns(policy, extra=()):
+    env = make_gym_env("Pendulum-v1", num_envs=8, max_episode_steps=200, seed=0, extra_transforms=[*extra])
+    with torch.no_grad():
+        ro = env.rollout(200, policy, break_when_any_done=False)
+    env.close()
+    return ro
+
+
+td3_policy = MultiCALFModule(
+    *load_td3(root / "checkpoints/pendulum-v1/td3.pt"),
+    EnergySwingUpController(),
+    value,
+    relax=GeometricRelax(0.8, 0.99),
+    generator=torch.Generator().manual_seed(0),
+)
+combined = returns(td3_policy, [td3_policy.make_tensordict_primer()])
+alone = returns(EnergySwingUpController())
+print(f"fast path: {td3_policy.fast_path}")
+print(
+    f"200-step return, mean of 8: Multi-CALF (TD3 base) {combined['next', 'reward'].sum((1, 2)).mean():.1f}, "
+    f"energy controller alone {alone['next', 'reward'].sum((1, 2)).mean():.1f}; "
+    f"base actions per episode: {combined['multicalf', 'use_base'].sum((1, 2)).tolist()}"
+)

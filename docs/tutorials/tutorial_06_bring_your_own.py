@@ -64,3 +64,37 @@ print(rollout["multicalf", "use_base"].squeeze(-1).int().tolist())
 #   head for evaluation, or a :class:`~torchrl.modules.ProbabilisticActor` to honour the exploration type.
 # * The value must be the critic of the policy it belongs to: ``Q(s, pi_b(s))`` for TD3 (the module
 #   runs the actor first, so the critic sees that action), ``V(s)`` for PPO.
+#
+# The fast path
+# -------------
+# Plain ``TensorDictModule`` wrappers like these are replayed on raw tensors by default (see
+# :class:`~torchrl_multicalf.modules.tensor_program.TensorProgram`): the module runs the same
+# ``nn.Module``\ s without TensorDict dispatch, with the same outputs. ``fast_path`` says which
+# branches run that way; anything it cannot replay runs through its modules, with the reason:
+
+print(policy.fast_path, policy.fast_path_declined)
+
+# %%
+# A custom ``TensorDictModuleBase`` with its own ``forward`` is declined until it defines
+# ``tensor_forward(*inputs)``, the same computation on the ``in_keys`` tensors (return one tensor
+# per out-key); let ``forward`` call it, so there is one implementation:
+
+from tensordict.nn import TensorDictModuleBase  # noqa: E402
+
+
+class Brake(TensorDictModuleBase):  # a hand-written controller: u = -k * velocity
+    in_keys, out_keys = ["observation"], ["action"]
+
+    def __init__(self, k):
+        super().__init__()
+        self.k = k
+
+    def tensor_forward(self, observation):
+        return -self.k * observation[..., 1:2]
+
+    def forward(self, tensordict):
+        return tensordict.set("action", self.tensor_forward(tensordict.get("observation")))
+
+
+braking = MultiCALFModule(base_actor, base_value, Brake(0.5), alt_value)
+print(braking.fast_path)

@@ -223,3 +223,22 @@ def test_probabilistic_actor_with_its_own_distribution_is_exact():
     with DETERMINISTIC, torch.no_grad():
         expected = actor(TensorDict(observation=obs, batch_size=[20]))["action"]
         assert torch.equal(TensorProgram.compile(actor)({"observation": obs})["action"], expected)
+
+
+class _CustomSequential(TensorDictSequential):
+    def forward(self, tensordict):  # e.g. a wrapper that post-processes: the program must not skip this
+        return super().forward(tensordict).set("action", torch.zeros((*tensordict.shape, 1)))
+
+
+def test_declines_subclasses_that_override_forward():
+    with pytest.raises(UnsupportedModule, match=r"_CustomSequential overrides forward \(_CustomSequential.forward\)"):
+        TensorProgram.compile(_CustomSequential(ConstantActor([1.0])))
+
+
+def test_module_returning_a_mapping_is_read_by_out_key():
+    net = TensorDictModule(lambda obs: {"b": 2 * obs, "a": obs + 1}, in_keys=["observation"], out_keys=["a", "b"])
+    obs = torch.tensor([[1.0], [2.0]])
+    out = TensorProgram.compile(net)({"observation": obs})
+    expected = net(TensorDict(observation=obs, batch_size=[2]))
+    assert torch.equal(out["a"], expected["a"]) and torch.equal(out["b"], expected["b"])
+    assert out["a"].tolist() == [[2.0], [3.0]]

@@ -23,9 +23,12 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import (
+    CompositeDistribution,
     InteractionType,
     ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
     TensorDictModule,
     TensorDictModuleBase,
     TensorDictSequential,
@@ -33,7 +36,7 @@ from tensordict.nn import (
 )
 from tensordict.nn.probabilistic import interaction_type, set_interaction_type
 from tensordict.utils import NestedKey, unravel_key
-from torchrl.modules import TanhModule, TanhNormal
+from torchrl.modules import SafeProbabilisticModule, TanhModule, TanhNormal
 from torchrl.modules.distributions.utils import safetanh_noeps
 
 __all__ = ["TensorProgram", "UnsupportedModule"]
@@ -51,6 +54,14 @@ def _has_hooks(module) -> bool:
 
 def _defining_class(cls: type, name: str) -> type | None:
     return next((c for c in cls.__mro__ if name in c.__dict__), None)
+
+
+def _require_forward(module, *known: type) -> None:
+    """Declines a subclass whose own ``forward`` the program would silently skip."""
+    forward = _defining_class(type(module), "forward")
+    if forward not in known:
+        where = forward.__qualname__ if forward is not None else "?"
+        raise UnsupportedModule(f"{type(module).__name__} overrides forward ({where}.forward)")
 
 
 def _keys(keys: Sequence[NestedKey]) -> list[NestedKey]:
@@ -151,7 +162,10 @@ class _ModuleStep:
         self.module = module
 
     def __call__(self, *inputs: torch.Tensor):
-        return self.module.module(*inputs)
+        out = self.module.module(*inputs)
+        if isinstance(out, (dict, TensorDictBase)):  # as TensorDictModule reads a mapping: by out_key
+            return tuple(out[k] for k in self.module.out_keys)
+        return out
 
 
 class _NeedsSampling(Exception):
@@ -214,6 +228,7 @@ class TensorProgram:
                 raise UnsupportedModule(f"{name} overrides forward but not tensor_forward")
             steps.append((module.tensor_forward, _keys(module.in_keys), _keys(module.out_keys)))
         elif isinstance(module, TensorDictSequential):
+            _require_forward(module, TensorDictSequential, ProbabilisticTensorDictSequential)
             if module.partial_tolerant:
                 raise UnsupportedModule(f"{name} with partial_tolerant=True")
             if getattr(module, "return_composite", False):
@@ -221,11 +236,20 @@ class TensorProgram:
             for sub in module.module:
                 cls._append(sub, steps)
         elif isinstance(module, TanhModule):
+            _require_forward(module, TanhModule)
             steps.append((_TanhStep(module), _keys(module.in_keys), _keys(module.out_keys)))
         elif isinstance(module, ProbabilisticTensorDictModule):
+            _require_forward(module, ProbabilisticTensorDictModule, SafeProbabilisticModule)
+            if isinstance(module.distribution_class, type) and issubclass(
+                module.distribution_class, CompositeDistribution
+            ):
+                raise UnsupportedModule(f"{name} with a CompositeDistribution")
             step = _TanhNormalDeterministic(module) if _TanhNormalDeterministic.applies(module) else None
             steps.append((step or _DistributionStep(module), _keys(module.in_keys), _keys(module.dist_sample_keys)))
-        elif isinstance(module, TensorDictModule) and type(module).forward is TensorDictModule.forward:
+        elif isinstance(module, TensorDictModule):
+            _require_forward(module, TensorDictModule)
+            if type(module)._call_module is not TensorDictModule._call_module:
+                raise UnsupportedModule(f"{name} overrides _call_module")
             if module._kwargs is not None or module.method is not None or module.method_kwargs:
                 raise UnsupportedModule(f"{name} with keyword inputs or a method")
             if getattr(module, "_get_kwargs", None):
