@@ -37,7 +37,11 @@ from tensordict.nn import (
 from tensordict.nn.probabilistic import interaction_type, set_interaction_type
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.modules import SafeProbabilisticModule, TanhModule, TanhNormal
-from torchrl.modules.distributions.utils import safetanh_noeps
+
+try:  # TorchRL's safe tanh, used by TanhNormal's transform; without it the shortcut below is off
+    from torchrl.modules.distributions.utils import safetanh_noeps
+except ImportError:  # pragma: no cover - present throughout torchrl 0.14
+    safetanh_noeps = None
 
 __all__ = ["TensorProgram", "UnsupportedModule"]
 
@@ -125,7 +129,7 @@ class _TanhNormalDeterministic(_DistributionStep):
     @classmethod
     def applies(cls, module: ProbabilisticTensorDictModule) -> bool:
         kwargs = dict(module.distribution_kwargs)
-        if module.distribution_class is not TanhNormal or not set(kwargs) <= cls._KWARGS:
+        if safetanh_noeps is None or module.distribution_class is not TanhNormal or not set(kwargs) <= cls._KWARGS:
             return False
         if (
             kwargs.get("tanh_loc", False)
