@@ -8,10 +8,17 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import (
+    InteractionType,
+    NormalParamExtractor,
+    TensorDictModule,
+    TensorDictModuleBase,
+    TensorDictSequential,
+    set_interaction_type,
+)
 from torchrl.data import Bounded
 from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, set_exploration_type
-from torchrl.modules import ProbabilisticActor, TanhNormal
+from torchrl.modules import Delta, IndependentNormal, ProbabilisticActor, TanhDelta, TanhNormal, TruncatedNormal
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule, MultiCALFTransform
 from torchrl_multicalf.agents import make_ppo_actor, make_ppo_value
@@ -242,3 +249,49 @@ def test_module_returning_a_mapping_is_read_by_out_key():
     expected = net(TensorDict(observation=obs, batch_size=[2]))
     assert torch.equal(out["a"], expected["a"]) and torch.equal(out["b"], expected["b"])
     assert out["a"].tolist() == [[2.0], [3.0]]
+
+
+def _actor(dist, kwargs, *, params=("loc", "scale")):
+    spec = Bounded(-2.0, 3.0, shape=(2,))
+    kwargs = {k: getattr(spec.space, k) if v is None else v for k, v in kwargs.items()}
+    net = torch.nn.Sequential(
+        torch.nn.Linear(4, 2 * len(params)), *([NormalParamExtractor()] if len(params) == 2 else [])
+    )
+    module = TensorDictModule(net, in_keys=["observation"], out_keys=list(params))
+    return ProbabilisticActor(
+        module, in_keys=list(params), spec=spec, distribution_class=dist, distribution_kwargs=kwargs
+    )
+
+
+ACTORS = {
+    "TanhNormal": lambda: _actor(TanhNormal, {"low": None, "high": None}),
+    "TanhNormal(tanh_loc=True)": lambda: _actor(TanhNormal, {"low": None, "high": None, "tanh_loc": True}),
+    "IndependentNormal": lambda: _actor(IndependentNormal, {}),
+    "TruncatedNormal": lambda: _actor(TruncatedNormal, {"low": None, "high": None}),
+    "TanhDelta": lambda: _actor(TanhDelta, {"low": None, "high": None}, params=("param",)),
+    "Delta": lambda: _actor(Delta, {}, params=("param",)),
+}
+
+
+@pytest.mark.parametrize("mode", [InteractionType.DETERMINISTIC, InteractionType.MODE, InteractionType.MEAN])
+@pytest.mark.parametrize("name", list(ACTORS))
+def test_distributions_match_the_module_in_every_non_random_mode(name, mode):
+    # MEAN of a TanhNormal has no closed form: TorchRL estimates it by sampling, and so does the program
+    # (the same call, so the same draws); MODE of a TanhNormal is an error in both
+    torch.manual_seed(0)
+    actor = ACTORS[name]()
+    program = TensorProgram.compile(actor)
+    obs = 3 * torch.randn(50, 4)
+    results = []
+    for run in (
+        lambda: actor(TensorDict(observation=obs, batch_size=[50]))["action"],
+        lambda: program({"observation": obs})["action"],
+    ):
+        torch.manual_seed(1)
+        with set_interaction_type(mode), torch.no_grad():
+            try:
+                results.append(run())
+            except Exception as err:  # the two paths must fail the same way
+                results.append(type(err))
+    expected, got = results
+    assert torch.equal(expected, got) if isinstance(expected, torch.Tensor) else expected is got
