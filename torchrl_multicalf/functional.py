@@ -110,7 +110,7 @@ def _select(
     delta_alt = value_alt - v_dagger_alt
     r_base = _ratio(delta_base, v_dagger_base, improvement, eps)
     r_alt = _ratio(delta_alt, v_dagger_alt, improvement, eps)
-    use_base = (uniform < rho) & (r_base > r_alt) & finite_base & finite_alt
+    use_base = (uniform < rho) & (r_base > r_alt) & (finite_base & finite_alt)
     new_v_dagger_base = torch.where((delta_base >= nu) & finite_base, value_base, v_dagger_base)
     new_v_dagger_alt = torch.where((delta_alt >= nu) & finite_alt, value_alt, v_dagger_alt)
     shapes = {use_base.shape, new_v_dagger_base.shape, new_v_dagger_alt.shape}
@@ -216,7 +216,7 @@ def multicalf_step(
     )
     nonfinite = ~(finite_base & finite_alt)
     extra = max(action_base.dim() - use_base.dim(), -1)
-    mask = use_base.reshape(use_base.shape[:-1] + (1,) * (extra + 1))
+    mask = use_base if extra == 0 else use_base.reshape(use_base.shape[:-1] + (1,) * (extra + 1))
     action = torch.where(mask, action_base, action_alt)
     return MultiCALFStep(
         action=action,
@@ -224,7 +224,7 @@ def multicalf_step(
         nonfinite=nonfinite,
         rho=rho,
         next_step=step + 1,
-        next_base_count=base_count + use_base.to(base_count.dtype),
+        next_base_count=base_count + use_base,  # bool promotes to the counter's integer dtype
         next_v_dagger_base=new_vdb,
         next_v_dagger_alt=new_vda,
         value_base_init=value_base_init,
