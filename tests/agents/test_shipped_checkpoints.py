@@ -31,7 +31,7 @@ def test_hash_listed_and_matching(name):
 def test_td3_shapes_and_action():
     payload = read_checkpoint(SHIPPED / "td3.pt", algo="td3")
     assert payload["env_id"] == "Hopper-v5" and payload["obs_dim"] == 11
-    assert payload["frames"] >= 300_000
+    assert payload["frames"] == 550_000  # the resumed run's checkpoint (docs/results/training.md)
     actor, value = load_td3(SHIPPED / "td3.pt")
     out = deterministic(actor)
     assert out["action"].shape == (1, 3)
