@@ -218,6 +218,19 @@ class _Negated(TensorDictModuleBase):
         return tensordict
 
 
+def multicalf(cfg: DictConfig, base, alt, relax, guard: bool) -> MultiCALFModule:
+    """The Multi-CALF policy of ``base`` and ``alt`` (each ``(actor, critic)``) with the config's rule options."""
+    return MultiCALFModule(
+        *base,
+        *alt,
+        relax=relax,
+        nu=cfg.multicalf.nu,
+        improvement=cfg.multicalf.improvement,
+        monotone_guard=guard,
+        generator=torch.Generator().manual_seed(cfg.multicalf.seed),
+    )
+
+
 def pendulum_bases(cfg: DictConfig, root: Path) -> dict:
     """The base policies named in ``pendulum.bases``, each as ``(actor, critic)``."""
     pc = cfg.pendulum
@@ -240,22 +253,14 @@ def pendulum(cfg: DictConfig, out: Path) -> dict:
     alt = (EnergySwingUpController(), load_value(root / pc.value))
     relax = GeometricRelax(cfg.multicalf.p_relax, cfg.multicalf.decay)
     goal = BoxGoalDistance(list(pc.goal_center), list(pc.goal_half_widths))
-    runs = [("alternative alone", alt[0], None)]
+    runs = [("alternative alone", alt[0], None, "")]  # (report name, policy, guard, figure-file suffix)
     for label, base in pendulum_bases(cfg, root).items():
-        runs.append((f"{label} base alone", base[0], None))
+        runs.append((f"{label} base alone", base[0], None, ""))
         for guard in (False, True):
-            policy = MultiCALFModule(
-                *base,
-                *alt,
-                relax=relax,
-                nu=cfg.multicalf.nu,
-                improvement=cfg.multicalf.improvement,
-                monotone_guard=guard,
-                generator=torch.Generator().manual_seed(cfg.multicalf.seed),
-            )
-            runs.append((f"Multi-CALF, {label} base (guard {'on' if guard else 'off'})", policy, guard))
+            name = f"Multi-CALF, {label} base (guard {'on' if guard else 'off'})"
+            runs.append((name, multicalf(cfg, base, alt, relax, guard), guard, label.lower() + ("_guard" * guard)))
     results = {}
-    for name, policy, guard in runs:
+    for name, policy, guard, slug in runs:
         extra = [goal.clone()] if guard is None else [goal.clone(), policy.make_tensordict_primer()]
         env = make_gym_env(
             "Pendulum-v1",
@@ -270,7 +275,6 @@ def pendulum(cfg: DictConfig, out: Path) -> dict:
         env.close()
         summary, d = summarize(name, ro, cfg, relax if guard is not None else None)
         if guard is not None and cfg.output.figures:
-            slug = name.split(", ")[1].split(" ")[0].lower() + ("_guard" if guard else "")
             plot_goal_distance(out / f"goal_distance_{slug}.png", d, ro["multicalf", "use_base"].squeeze(-1), 200, name)
             plot_base_count(out / f"base_count_{slug}.png", summary["base_count"], relax, name)
         # the return over Gymnasium's own 200-step episode, comparable with published Pendulum-v1 scores
@@ -323,15 +327,7 @@ def main(cfg: DictConfig) -> dict:
         ("Multi-CALF (guard on)", False, True, True),
     ]:
         if guard is not None:
-            policy = MultiCALFModule(
-                *base,
-                *alt,
-                relax=relax,
-                nu=cfg.multicalf.nu,
-                improvement=cfg.multicalf.improvement,
-                monotone_guard=guard,
-                generator=torch.Generator().manual_seed(cfg.multicalf.seed),
-            )
+            policy = multicalf(cfg, base, alt, relax, guard)
             primer = policy.make_tensordict_primer()
         ro = run(cfg, policy, primer)
         results[name], distances[name] = summarize(name, ro, cfg, relax if guard is not None else None)

@@ -18,6 +18,7 @@ from torchrl_multicalf.modules.multicalf_module import (
     apply_rule,
     branch_inputs,
     compile_branch,
+    read_state,
     run_branch,
     set_rule_options,
 )
@@ -212,13 +213,21 @@ class MultiCALFTransform(Transform):
                 "been reset, and the policy must write the action."
             )
         with torch.no_grad():
-            _, value_base = run_branch(self, tensordict, self._base_program, self._base_inputs, self.base_value)
+            _, value_base = run_branch(
+                self, tensordict, self._base_program, self._base_inputs, self.base_value_key, self.base_value
+            )
             action_alt, value_alt = run_branch(
-                self, tensordict, self._alt_program, self._alt_inputs, self.alt_actor, self.alt_value
+                self,
+                tensordict,
+                self._alt_program,
+                self._alt_inputs,
+                self.alt_value_key,
+                self.alt_actor,
+                self.alt_value,
             )
             action_base = proposal.clone()
             action, diagnostics, next_state = apply_rule(
-                self, state, is_init, action_base, action_alt, value_base, value_alt
+                self, state, read_state(state), is_init, action_base, action_alt, value_base, value_alt
             )
             try:
                 proposal.copy_(action)

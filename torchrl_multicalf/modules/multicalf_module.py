@@ -15,7 +15,7 @@ from torchrl_multicalf.keys import STATE_KEYS, make_state_primer
 from torchrl_multicalf.modules.tensor_program import TensorProgram, UnsupportedModule
 from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
 
-__all__ = ["MultiCALFModule", "apply_rule", "compile_branch", "run_branch"]
+__all__ = ["MultiCALFModule", "apply_rule", "compile_branch", "read_state", "run_branch"]
 
 
 def _single_out_key(value: TensorDictModuleBase, name: str) -> NestedKey:
@@ -25,7 +25,7 @@ def _single_out_key(value: TensorDictModuleBase, name: str) -> NestedKey:
             f"{name} must write exactly one out_key (its value); got out_keys={out_keys}. "
             "Wrap a TensorDictSequential with selected_out_keys=[<value key>]."
         )
-    return out_keys[0]
+    return unravel_key(out_keys[0])
 
 
 def _check_module(module, name: str) -> None:
@@ -64,7 +64,7 @@ def set_rule_options(
     owner.improvement = improvement
     owner.monotone_guard = bool(monotone_guard)
     owner.generator = generator
-    owner.action_key = action_key
+    owner.action_key = unravel_key(action_key)
     owner.is_init_key = is_init_key
     owner.state_key = state_key
 
@@ -96,7 +96,7 @@ def compile_branch(owner, enabled: bool, name: str, *modules: TensorDictModuleBa
     declared = {unravel_key(k) for k in branch_inputs(*modules)}
     undeclared = [k for k in program.in_keys if k not in declared]
     produced = {k for _, _, writes in program.steps for k in writes} | declared
-    missing = [k for k in (owner.action_key, modules[-1].out_keys[0]) if unravel_key(k) not in produced]
+    missing = [k for k in (owner.action_key, unravel_key(modules[-1].out_keys[0])) if k not in produced]
     if undeclared or missing:
         owner.fast_path_declined[name] = (
             f"the program reads {undeclared}, not declared as in_keys" if undeclared else f"nothing writes {missing}"
@@ -105,17 +105,18 @@ def compile_branch(owner, enabled: bool, name: str, *modules: TensorDictModuleBa
     return program
 
 
-def run_branch(owner, tensordict: TensorDictBase, program: TensorProgram | None, inputs, *modules):
-    """The action and value of one branch: its program where it can run, else its modules.
+def run_branch(owner, tensordict: TensorDictBase, program: TensorProgram | None, inputs, value_key, *modules):
+    """The action and ``value_key`` of one branch: its program where it can run, else its modules.
 
-    A program that cannot run this call (see :meth:`TensorProgram.try_call`) counts one in
+    ``owner.action_key`` and ``value_key`` are unravelled keys (as :func:`set_rule_options` and
+    :func:`_single_out_key` store them), so they index the program's dict directly. A program that
+    cannot run this call (see :meth:`TensorProgram.try_call`) counts one in
     ``owner.fast_path_fallbacks``.
     """
-    value_key = modules[-1].out_keys[0]
     if program is not None:
         out = program.try_call({k: tensordict.get(k) for k in program.in_keys})
         if out is not None:
-            return out[unravel_key(owner.action_key)], out[unravel_key(value_key)]
+            return out[owner.action_key], out[value_key]
         owner.fast_path_fallbacks += 1
     branch = tensordict.select(*inputs, strict=False)
     for module in modules:
@@ -123,19 +124,26 @@ def run_branch(owner, tensordict: TensorDictBase, program: TensorProgram | None,
     return branch.get(owner.action_key), branch.get(value_key)
 
 
+def read_state(state: TensorDictBase) -> dict[str, torch.Tensor | None]:
+    """The per-env state entries (:data:`~torchrl_multicalf.keys.STATE_KEYS`), ``None`` where missing."""
+    return {name: state.get(name, None) for name in STATE_KEYS}
+
+
 def apply_rule(
     owner,
     state: TensorDictBase,
+    values: dict,
     is_init: torch.Tensor,
     action_base: torch.Tensor,
     action_alt: torch.Tensor,
     value_base: torch.Tensor,
     value_alt: torch.Tensor,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], TensorDictBase]:
-    """Draws the coins and runs :func:`multicalf_step` with ``owner``'s options and per-env ``state``.
+    """Draws the coins and runs :func:`multicalf_step` with ``owner``'s options and per-env state.
 
-    Shared by :class:`MultiCALFModule` and :class:`~torchrl_multicalf.MultiCALFTransform`. Returns
-    the executed action, the per-step diagnostics and the next state (a tensordict shaped like
+    ``values`` are ``state``'s entries as :func:`read_state` returns them. Shared by
+    :class:`MultiCALFModule` and :class:`~torchrl_multicalf.MultiCALFTransform`. Returns the
+    executed action, the per-step diagnostics and the next state (a tensordict shaped like
     ``state``).
     """
     uniform = torch.rand(is_init.shape, generator=owner.generator, device=value_base.device, dtype=value_base.dtype)
@@ -145,11 +153,11 @@ def apply_rule(
         value_base=value_base,
         value_alt=value_alt,
         is_init=is_init,
-        step=state.get("step"),
-        base_count=state.get("base_count"),
-        v_dagger_base=state.get("v_dagger_base"),
-        v_dagger_alt=state.get("v_dagger_alt"),
-        value_base_init=state.get("value_base_init"),
+        step=values["step"],
+        base_count=values["base_count"],
+        v_dagger_base=values["v_dagger_base"],
+        v_dagger_alt=values["v_dagger_alt"],
+        value_base_init=values["value_base_init"],
         rho_fn=owner.relax,
         uniform=uniform,
         nu=owner.nu,
@@ -327,7 +335,8 @@ class MultiCALFModule(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         is_init = tensordict.get(self.is_init_key, None)
         state = tensordict.get(self.state_key, None)
-        if is_init is None or state is None or any(state.get(n, None) is None for n in STATE_KEYS):
+        values = read_state(state) if state is not None else None
+        if is_init is None or values is None or any(v is None for v in values.values()):
             missing = self.is_init_key if is_init is None else self.state_key
             raise KeyError(
                 f"MultiCALFModule: {missing!r} not found in the input tensordict. Add "
@@ -335,13 +344,19 @@ class MultiCALFModule(TensorDictModuleBase):
                 "env.append_transform(Compose(InitTracker(), policy.make_tensordict_primer()))."
             )
         action_base, value_base = run_branch(
-            self, tensordict, self._base_program, self._base_inputs, self.base_actor, self.base_value
+            self,
+            tensordict,
+            self._base_program,
+            self._base_inputs,
+            self.base_value_key,
+            self.base_actor,
+            self.base_value,
         )
         action_alt, value_alt = run_branch(
-            self, tensordict, self._alt_program, self._alt_inputs, self.alt_actor, self.alt_value
+            self, tensordict, self._alt_program, self._alt_inputs, self.alt_value_key, self.alt_actor, self.alt_value
         )
         action, diagnostics, next_state = apply_rule(
-            self, state, is_init, action_base, action_alt, value_base, value_alt
+            self, state, values, is_init, action_base, action_alt, value_base, value_alt
         )
         tensordict.set(self.action_key, action)
         # set() per entry: update() with a dict goes through TensorDict.from_any, which is slow here

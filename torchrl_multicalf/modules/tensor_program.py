@@ -122,9 +122,24 @@ class _TanhNormalDeterministic(_DistributionStep):
     more than the rest of a small actor; this computes the same tensor with the same kernels. It
     is used only for the plain ``TanhNormal(low, high, tanh_loc=False)`` and only after a probe at
     construction matched the real distribution bit for bit; under ``RANDOM`` the module samples.
+    The affine map's centre and half-width (``None`` where the bounds are ``[-1, 1]``) are computed
+    once per device, as ``TanhNormal`` computes them at each construction.
     """
 
     _KWARGS = {"low", "high", "tanh_loc", "safe_tanh"}
+
+    def __init__(self, module: ProbabilisticTensorDictModule) -> None:
+        super().__init__(module)
+        self._affine: dict[torch.device, tuple[torch.Tensor, torch.Tensor] | None] = {}
+
+    def _affine_on(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor] | None:
+        if device not in self._affine:
+            kwargs = self.module.distribution_kwargs
+            low = torch.as_tensor(kwargs.get("low", -1.0), device=device)
+            high = torch.as_tensor(kwargs.get("high", 1.0), device=device)
+            rescale = bool((high != 1.0).any() or (low != -1.0).any())
+            self._affine[device] = ((high + low) / 2, (high - low) / 2) if rescale else None
+        return self._affine[device]
 
     @classmethod
     def applies(cls, module: ProbabilisticTensorDictModule) -> bool:
@@ -150,13 +165,9 @@ class _TanhNormalDeterministic(_DistributionStep):
         m = self.module
         if (interaction_type() or m.default_interaction_type) is not InteractionType.DETERMINISTIC:
             return super().__call__(loc, scale)
-        kwargs = m.distribution_kwargs
-        low = torch.as_tensor(kwargs.get("low", -1.0), device=loc.device)
-        high = torch.as_tensor(kwargs.get("high", 1.0), device=loc.device)
         action = safetanh_noeps(loc)
-        if (high != 1.0).any() or (low != -1.0).any():
-            action = (high + low) / 2 + (high - low) / 2 * action
-        return action
+        affine = self._affine_on(loc.device)
+        return action if affine is None else affine[0] + affine[1] * action
 
 
 class _ModuleStep:
