@@ -41,6 +41,9 @@ checkpoint:
   path: ppo.pt                 # checkpoint file (relative paths: inside the run folder)
   interval: 100_000            # write every N frames (and at the end); 0: only at the end
   resume: null                 # path of a checkpoint to continue from
+  snapshot_interval: 0         # also write a weights-only snapshot every N frames (0: off)
+  snapshot_start: 0            # first snapshot point (frames); later ones every snapshot_interval
+  snapshot_dir: snapshots      # snapshot folder (relative paths: inside the run folder)
 hydra:
   run:
     dir: outputs/ppo/${now:%Y-%m-%d_%H-%M-%S}

@@ -18,6 +18,7 @@ loss:
   policy_update_delay: 2       # actor and target update every N critic updates
   target_update_polyak: 0.995  # SoftUpdate eps (tau = 1 - eps)
   exploration_noise: 0.1       # std of Gaussian exploration noise
+  deactivate_vmap: true        # TD3Loss evaluates the twin critics in a loop, not vmap (same values, faster on CPU)
 optim:
   lr: 3.0e-4                   # Adam learning rate (actor and critic)
   adam_eps: 1.0e-4             # Adam epsilon
@@ -38,6 +39,9 @@ checkpoint:
   path: td3.pt                 # checkpoint file (relative paths: inside the run folder)
   interval: 50_000             # write every N frames (and at the end); 0: only at the end
   resume: null                 # path of a checkpoint to continue from
+  snapshot_interval: 0         # also write a weights-only snapshot every N frames (0: off)
+  snapshot_start: 0            # first snapshot point (frames); later ones every snapshot_interval
+  snapshot_dir: snapshots      # snapshot folder (relative paths: inside the run folder)
   save_buffer: true            # also save the replay buffer beside the checkpoint (exact resume)
 hydra:
   run:

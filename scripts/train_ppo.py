@@ -31,6 +31,8 @@ from torchrl_multicalf.agents.checkpoint import (
     rng_state,
     save_checkpoint,
     set_rng_state,
+    snapshot_due,
+    write_snapshot,
 )
 from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
 from torchrl_multicalf.envs.gym_factory import make_gym_env
@@ -166,7 +168,9 @@ def main(cfg: DictConfig) -> None:
     interval = cfg.checkpoint.interval or cfg.collector.total_frames
     next_ckpt = (frames // interval + 1) * interval
 
-    def write_checkpoint() -> None:
+    snapshot_dir = resolve_path(cfg.checkpoint.snapshot_dir, run_dir)
+
+    def write_checkpoint(snapshot: bool = False) -> None:
         payload = {
             "algo": "ppo",
             "env_id": cfg.env.name,
@@ -187,7 +191,10 @@ def main(cfg: DictConfig) -> None:
                 "eval_history": eval_history,
             },
         }
-        save_checkpoint(ckpt_path, payload)
+        if snapshot:
+            write_snapshot(snapshot_dir, payload)
+        else:
+            save_checkpoint(ckpt_path, payload)
 
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
     for batch in collector:
@@ -235,6 +242,9 @@ def main(cfg: DictConfig) -> None:
         log_metrics(logger, metrics, frames)
         pbar.update(batch_frames)
         pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
+        kw = {"interval": cfg.checkpoint.snapshot_interval, "start": cfg.checkpoint.snapshot_start}
+        if snapshot_due(frames - batch_frames, frames, **kw):
+            write_checkpoint(snapshot=True)
         if frames >= next_ckpt or finished:
             write_checkpoint()
             next_ckpt += interval

@@ -32,6 +32,8 @@ from torchrl_multicalf.agents.checkpoint import (
     rng_state,
     save_checkpoint,
     set_rng_state,
+    snapshot_due,
+    write_snapshot,
 )
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.training import (
@@ -70,6 +72,7 @@ def make_agent(cfg: DictConfig, env):
         policy_noise=cfg.loss.policy_noise,
         noise_clip=cfg.loss.noise_clip,
         polyak=cfg.loss.target_update_polyak,
+        deactivate_vmap=cfg.loss.deactivate_vmap,
     )
     return actor, explore, loss, updater, obs_dim, action_spec
 
@@ -171,6 +174,8 @@ def main(cfg: DictConfig) -> None:
     interval = cfg.checkpoint.interval or cfg.collector.total_frames
     next_ckpt = (frames // interval + 1) * interval
 
+    snapshot_dir = resolve_path(cfg.checkpoint.snapshot_dir, run_dir)
+
     def write_checkpoint() -> None:
         extra = {"eval_history": eval_history}
         if cfg.checkpoint.save_buffer:
@@ -178,6 +183,12 @@ def main(cfg: DictConfig) -> None:
             extra["buffer_dir"] = str(buffer_dir)
         payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, extra)
         save_checkpoint(ckpt_path, payload)
+
+    def maybe_snapshot(frames_before: int) -> None:
+        kw = {"interval": cfg.checkpoint.snapshot_interval, "start": cfg.checkpoint.snapshot_start}
+        if snapshot_due(frames_before, frames, **kw):
+            payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, {})
+            write_snapshot(snapshot_dir, payload)
 
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
     for batch in collector:
@@ -222,6 +233,7 @@ def main(cfg: DictConfig) -> None:
         log_metrics(logger, metrics, frames)
         pbar.update(batch_frames)
         pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
+        maybe_snapshot(frames - batch_frames)
         if frames >= next_ckpt or finished:
             write_checkpoint()
             next_ckpt += interval

@@ -37,6 +37,8 @@ __all__ = [
     "save_checkpoint",
     "set_rng_state",
     "sha256_of",
+    "snapshot_due",
+    "write_snapshot",
     "verify_sha256",
 ]
 
@@ -112,6 +114,47 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def write_snapshot(directory: str | os.PathLike, payload: dict[str, Any]) -> Path:
+    """Writes the weights-only part of a checkpoint as ``{algo}_{frames:08d}.pt`` in ``directory``.
+
+    A snapshot is a checkpoint without ``train_state`` (no optimiser, RNG or buffer): small,
+    ``weights_only``-loadable, and read by :func:`~torchrl_multicalf.agents.load_td3` /
+    :func:`~torchrl_multicalf.agents.load_ppo` like any checkpoint. Training writes one every
+    ``checkpoint.snapshot_interval`` frames; a checkpoint ladder is a folder of them.
+
+    Args:
+        directory (path-like): the snapshot folder (created if missing).
+        payload (dict): a full checkpoint payload; ``train_state`` is left out.
+
+    Examples:
+        >>> import tempfile, os
+        >>> d = tempfile.mkdtemp()
+        >>> p = write_snapshot(d, {"algo": "td3", "frames": 25_000, "train_state": {"rng": 1}})
+        >>> p.name, "train_state" in torch.load(p, weights_only=True)
+        ('td3_00025000.pt', False)
+    """
+    light = {k: v for k, v in payload.items() if k != "train_state"}
+    return save_checkpoint(Path(directory) / f"{payload['algo']}_{int(payload['frames']):08d}.pt", light)
+
+
+def snapshot_due(frames_before: int, frames_after: int, *, interval: int, start: int = 0) -> bool:
+    """Whether a batch that took the frame counter from ``frames_before`` to ``frames_after``
+    crossed a snapshot point (``start``, ``start + interval``, ...). ``interval <= 0`` disables snapshots.
+
+    Examples:
+        >>> snapshot_due(99_000, 100_352, interval=100_000)
+        True
+        >>> snapshot_due(100_352, 102_400, interval=100_000)
+        False
+        >>> snapshot_due(24_000, 25_000, interval=25_000, start=300_000), snapshot_due(299_000, 300_000, interval=25_000, start=300_000)
+        (False, True)
+    """
+    if interval <= 0 or frames_after < start:
+        return False
+    last_point = start + ((frames_after - start) // interval) * interval
+    return frames_before < last_point <= frames_after
 
 
 def sha256_of(path: str | os.PathLike) -> str:

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Trains the Hopper-v5 checkpoint ladder (issue: "Does the combination pay?"), one run at a time on one core:
+# TD3 seeds 1 and 2 to 600k frames with a weights-only snapshot every 25k frames from 300k, and PPO seeds 1 and 2
+# to 1M frames with a snapshot every 100k frames. Each run resumes from its own checkpoint when re-launched, so
+# the script can be stopped and started again. Usage (from the repository root):
+#   nohup bash scripts/ladder/train_ladder.sh outputs/ladder > outputs/ladder.log 2>&1 &
+set -uo pipefail
+root="${1:-outputs/ladder}"
+mkdir -p "$root"
+run() {  # algo seed extra-overrides...
+  local algo="$1" seed="$2"; shift 2
+  local dir="$root/${algo}_s${seed}" resume=()
+  if [ -f "$dir/done" ]; then echo "[ladder] $algo seed $seed already done"; return 0; fi
+  if [ -f "$dir/$algo.pt" ]; then resume=("checkpoint.resume=$dir/$algo.pt"); fi
+  echo "[ladder] $(date -u +%FT%TZ) start $algo seed $seed ${resume[*]:-fresh}"
+  if python "scripts/train_$algo.py" "env.seed=$seed" "hydra.run.dir=$dir" logger.progress_bar=false \
+      "${resume[@]}" "$@"; then
+    touch "$dir/done"; echo "[ladder] $(date -u +%FT%TZ) done $algo seed $seed"
+  else
+    echo "[ladder] $(date -u +%FT%TZ) FAILED $algo seed $seed (rc $?)"
+  fi
+}
+td3=(collector.total_frames=600_000 checkpoint.snapshot_interval=25_000 checkpoint.snapshot_start=300_000)
+ppo=(collector.total_frames=1_000_000 checkpoint.snapshot_interval=100_000)
+run td3 1 "${td3[@]}"
+run ppo 1 "${ppo[@]}"
+run ppo 2 "${ppo[@]}"
+run td3 2 "${td3[@]}"
