@@ -49,7 +49,7 @@ class _Shifted(LQRController):
         super().__init__(K)
         self.register_buffer("target", torch.as_tensor(target, dtype=torch.float32))
 
-    def tensor_forward(self, x):
+    def control(self, x):
         return -((x - self.target) @ self.K.T)
 
 
@@ -200,7 +200,7 @@ def write_figures(out: Path, cfg, results, distances, use_guarded, cdf_rows, rel
 class _AntiSwing(EnergySwingUpController):
     """Pumps energy away from upright: the opposite of the swing-up law, never catching."""
 
-    def tensor_forward(self, obs):
+    def torque(self, obs):
         torque = self.gain * torch.sign(obs[..., 2:3] * self.energy(obs) + 1e-6)
         return torque.clamp(-self.max_torque, self.max_torque)
 

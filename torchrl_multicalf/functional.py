@@ -170,6 +170,7 @@ def multicalf_step(
     improvement: Improvement = "relative",
     monotone_guard: bool = False,
     eps: float = 1e-8,
+    validate: bool = True,
 ) -> MultiCALFStep:
     r"""One full step of Algorithm 1 for a batch of envs, episode starts included.
 
@@ -179,7 +180,9 @@ def multicalf_step(
     ``rho_fn(step)``, zeroed where ``monotone_guard`` and :math:`V_b(s) < V_b(S_0)` (Theorem 2's
     condition), and :func:`multicalf_select` decides.
 
-    The per-env tensors have shape ``[*B, 1]``; actions ``[*B, *A]``.
+    The per-env tensors have shape ``[*B, 1]``; actions ``[*B, *A]``. ``validate=False`` skips
+    the option and shape checks (for callers that ran them once, e.g.
+    :class:`~torchrl_multicalf.modules.rule.MultiCALFRule`).
 
     Examples:
         >>> one = torch.ones(2, 1)
@@ -192,13 +195,14 @@ def multicalf_step(
         >>> out.action.tolist(), out.next_step.flatten().tolist(), out.next_base_count.flatten().tolist()
         ([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], [1, 3], [0, 2])
     """
-    if action_base.shape != action_alt.shape:
-        raise ValueError(
-            "the base and alternative actions must have the same shape; got "
-            f"{tuple(action_base.shape)} (base) and {tuple(action_alt.shape)} (alternative)."
-        )
-    _check_nu(nu)
-    _check_improvement(improvement)
+    if validate:
+        if action_base.shape != action_alt.shape:
+            raise ValueError(
+                "the base and alternative actions must have the same shape; got "
+                f"{tuple(action_base.shape)} (base) and {tuple(action_alt.shape)} (alternative)."
+            )
+        _check_nu(nu)
+        _check_improvement(improvement)
     finite_base, finite_alt = _finite(value_base), _finite(value_alt)
     step = torch.where(is_init, 0, step)
     base_count = torch.where(is_init, 0, base_count)

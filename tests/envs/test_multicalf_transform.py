@@ -56,7 +56,7 @@ class TestMultiCALFTransform:
         env = wrap(cls(3, [functools.partial(MockEnv, n) for n in LENGTHS]), transform)
         try:
             check_env_specs(env)
-            transform.generator.manual_seed(4)  # check_env_specs drew coins
+            transform.rule.generator.manual_seed(4)  # check_env_specs drew coins
             ro = env.rollout(12, ConstantActor([1.0]), break_when_any_done=False)
         finally:
             env.close()
@@ -94,16 +94,16 @@ class TestMultiCALFTransform:
             "action_base",
             "action_alt",
         ):
-            assert torch.equal(ro["multicalf", key], ref["multicalf", key]), key
+            assert torch.equal(ro["next", "multicalf", key], ref["multicalf", key]), key
         for key in ("step", "base_count", "v_dagger_base", "v_dagger_alt"):
             assert torch.equal(ro["next", "multicalf", key], ref["next", "multicalf", key]), key
 
     def test_executed_action_is_recorded(self):
         ro = wrap(MockEnv(LENGTHS), make_transform(seed=2)).rollout(10, ConstantActor([1.0]), break_when_any_done=False)
-        use = ro["multicalf", "use_base"]
+        use = ro["next", "multicalf", "use_base"]
         assert use.any() and not use.all()
         assert torch.equal(ro["action"], torch.where(use, 1.0, -1.0))
-        assert bool((ro["multicalf", "action_base"] == 1.0).all())
+        assert bool((ro["next", "multicalf", "action_base"] == 1.0).all())
         # the env really executed the recorded action: x' - x == action
         dx = ro["next", "observation"][..., 1:] - ro["observation"][..., 1:]
         assert torch.equal(dx, ro["action"])
@@ -114,10 +114,10 @@ class TestMultiCALFTransform:
         collector = Collector(env, actor, frames_per_batch=30, total_frames=30, auto_register_policy_transforms=False)
         batch = next(iter(collector))
         collector.shutdown()
-        use = batch["multicalf", "use_base"]
-        expected = torch.where(use, batch["multicalf", "action_base"], batch["multicalf", "action_alt"])
+        diag = batch["next", "multicalf"]
+        expected = torch.where(diag["use_base"], diag["action_base"], diag["action_alt"])
         assert torch.equal(batch["action"], expected)
-        assert not torch.equal(batch["action"], batch["multicalf", "action_base"])
+        assert not torch.equal(batch["action"], diag["action_base"])
         buffer = ReplayBuffer(storage=LazyTensorStorage(100), batch_size=8)
         buffer.extend(batch.reshape(-1))
         loss, _ = make_td3_loss(actor, make_td3_qvalue(2, 1, hidden_sizes=(8,)), env.action_spec_unbatched)

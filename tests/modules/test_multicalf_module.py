@@ -235,7 +235,10 @@ class TestMultiCALFModule:
             LinearValue([1.0, 0.0]),
         )
         env = wrap(MockEnv(LENGTHS), policy)
-        with pytest.raises(ValueError, match=r"same shape; got \(3, 1\) \(base\) and \(3, 2\)"):
+        with pytest.raises(
+            ValueError,
+            match=r"base_actor \(ConstantActor\) gave \[3, 1\] and alt_actor \(ConstantActor\) gave \[3, 2\]",
+        ):
             env.rollout(2, policy)
 
     @pytest.mark.parametrize(
@@ -349,7 +352,7 @@ class TestMultiCALFModule:
     @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
     def test_cuda(self):
         policy = make_policy().to("cuda")
-        policy.generator = torch.Generator(device="cuda").manual_seed(0)
+        policy.rule.generator = torch.Generator(device="cuda").manual_seed(0)
         env = wrap(MockEnv(LENGTHS, device="cuda"), policy)
         ro = env.rollout(8, policy, break_when_any_done=False)
         assert ro["action"].device.type == "cuda"

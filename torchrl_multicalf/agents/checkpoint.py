@@ -38,8 +38,8 @@ __all__ = [
     "set_rng_state",
     "sha256_of",
     "snapshot_due",
-    "write_snapshot",
     "verify_sha256",
+    "write_snapshot",
 ]
 
 FORMAT = "torchrl-multicalf-checkpoint"
@@ -148,8 +148,10 @@ def snapshot_due(frames_before: int, frames_after: int, *, interval: int, start:
         True
         >>> snapshot_due(100_352, 102_400, interval=100_000)
         False
-        >>> snapshot_due(24_000, 25_000, interval=25_000, start=300_000), snapshot_due(299_000, 300_000, interval=25_000, start=300_000)
-        (False, True)
+        >>> snapshot_due(24_000, 25_000, interval=25_000, start=300_000)
+        False
+        >>> snapshot_due(299_000, 300_000, interval=25_000, start=300_000)
+        True
     """
     if interval <= 0 or frames_after < start:
         return False

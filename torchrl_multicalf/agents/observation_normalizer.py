@@ -60,11 +60,11 @@ class ObservationNormalizer(TensorDictModuleBase):
         self.in_keys = [in_key]
         self.out_keys = [out_key]
 
-    def tensor_forward(self, observation: torch.Tensor) -> torch.Tensor:
+    def normalize(self, observation: torch.Tensor) -> torch.Tensor:
         """The normalised observation (``forward`` without the tensordict)."""
         obs = (observation - self.loc) / self.scale
         return obs if self.clip is None else obs.clamp(-self.clip, self.clip)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.out_keys[0], self.tensor_forward(tensordict.get(self.in_keys[0])))
+        tensordict.set(self.out_keys[0], self.normalize(tensordict.get(self.in_keys[0])))
         return tensordict

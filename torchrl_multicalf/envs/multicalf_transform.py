@@ -2,34 +2,28 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Composite, Unbounded
-from torchrl.envs import Transform
+from torchrl.envs import TensorDictPrimer
 
-from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, STATE_KEYS, state_specs
-from torchrl_multicalf.modules.multicalf_module import (
-    _check_module,
-    _single_out_key,
-    apply_rule,
-    branch_inputs,
-    compile_branch,
-    read_state,
-    run_branch,
-    set_rule_options,
-)
+from torchrl_multicalf.keys import STATE_KEYS, state_specs
+from torchrl_multicalf.modules.branch import TensorDictBranch, check_module
+from torchrl_multicalf.modules.rule import MultiCALFRule
 from torchrl_multicalf.schedules import RelaxSchedule
 
 __all__ = ["MultiCALFTransform"]
 
 _STASH = "_multicalf_next"
+_ACTION_DIAGNOSTICS = ("action_base", "action_alt")
 
 
-class MultiCALFTransform(Transform):
+class MultiCALFTransform(TensorDictPrimer):
     r"""Applies Multi-CALF's switching rule to the actions a base policy sends to the env.
 
     The collector's policy is the base actor :math:`\pi_b`; its action is the *proposal*. Before
@@ -43,17 +37,25 @@ class MultiCALFTransform(Transform):
     therefore overwrites the caller's root ``action_key`` tensor *in place* with the executed
     action, so rollouts, collector batches and replay buffers hold the executed action under
     ``"action"`` (and ``TD3Loss`` trains on it unchanged); the proposal is kept under
-    ``(state_key, "action_base")``. The other diagnostics of
-    :class:`~torchrl_multicalf.MultiCALFModule` (``use_base``, ``rho``, ``value_base``,
-    ``value_alt``, ``uniform``, ``nonfinite``, ``action_alt``) are written the same way, into
-    entries this transform registers, and its state (``v_dagger_base``, ``v_dagger_alt``,
-    ``step``, ``base_count``, ``value_base_init``) goes to ``("next", state_key, ...)`` and is
-    reset per env. This departs from TorchRL's usual inverse transforms, which leave the
-    policy's action untouched, on purpose. Consequences: the policy's action tensor must be
-    writable (a fresh tensor each step, as every TorchRL actor returns), and the transform must
-    wrap the batched env (not sit inside the workers of a :class:`~torchrl.envs.ParallelEnv`,
-    whose root tensordicts are not the caller's). An :class:`~torchrl.envs.InitTracker`
-    must be in the same env.
+    ``("next", state_key, "action_base")``. This departs from TorchRL's usual inverse transforms,
+    which leave the policy's action untouched, on purpose; the policy's action tensor must
+    therefore be writable (a fresh tensor each step, as every TorchRL actor returns).
+
+    The per-step diagnostics of :class:`~torchrl_multicalf.MultiCALFModule` (``use_base``, ``rho``,
+    ``value_base``, ``value_alt``, ``uniform``, ``nonfinite``, ``action_base``, ``action_alt``) and
+    the next state (``v_dagger_base``, ``v_dagger_alt``, ``step``, ``base_count``,
+    ``value_base_init``) are written as fresh tensors to ``("next", state_key, ...)``, like any
+    observation an env step produces: the decision taken at step ``t`` is in step ``t``'s
+    ``"next"`` entry, and, after :func:`~torchrl.envs.utils.step_mdp`, at the root of step ``t + 1``
+    (zeros at the root of an episode's first step). The transform is a
+    :class:`~torchrl.envs.TensorDictPrimer` for these entries, so they are registered in the specs
+    and reset per env by the primer's own reset.
+
+    **Placement.** The transform must wrap the batched env, not sit inside the workers of a
+    :class:`~torchrl.envs.ParallelEnv`: a worker cannot change the caller's action, so the record
+    would differ from what was executed. It detects that placement (the action arrives in shared
+    memory) and raises with the fix: ``TransformedEnv(ParallelEnv(n, make_env), Compose(InitTracker(),
+    MultiCALFTransform(...)))``. An :class:`~torchrl.envs.InitTracker` must be in the same env.
 
     **How this differs from** :class:`~torchrl.envs.ConditionalPolicySwitch`. That transform
     checks a deterministic condition on the *next* observation and, while it holds, plays extra
@@ -75,14 +77,14 @@ class MultiCALFTransform(Transform):
         nu (float): threshold for updating :math:`v^\dagger`. Defaults to ``0.01``.
         improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
         monotone_guard (bool): Theorem 2's condition (see ``MultiCALFModule``). Defaults to ``False``.
-        generator (torch.Generator, optional): source of the coins. Defaults to ``None``.
+        seed (int, optional): counter-based coins (see :class:`~torchrl_multicalf.MultiCALFModule`).
+            Defaults to ``None``.
+        generator (torch.Generator, optional): source of the coins (single process only).
+            Defaults to ``None``.
         action_key (NestedKey): the action entry. Defaults to ``"action"``.
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
-        fast_path (bool): run the critics and the alternative actor as
-            :class:`~torchrl_multicalf.modules.tensor_program.TensorProgram` where they compile, as
-            :class:`~torchrl_multicalf.MultiCALFModule` does (:attr:`fast_path_declined`,
-            :attr:`fast_path_fallbacks`). Defaults to ``True``.
+        diagnostics (sequence of str, optional): which diagnostics to write. Defaults to all.
 
     Examples:
         >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -96,7 +98,7 @@ class MultiCALFTransform(Transform):
         >>> ro = env.rollout(4, ConstantActor([1.0]), break_when_any_done=False)
         >>> ro["action"].squeeze(-1).tolist()                    # executed
         [[-1.0, -1.0, -1.0, -1.0], [-1.0, -1.0, -1.0, -1.0]]
-        >>> ro["multicalf", "action_base"].squeeze(-1).tolist()  # proposed
+        >>> ro["next", "multicalf", "action_base"].squeeze(-1).tolist()  # proposed
         [[1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 1.0, 1.0]]
         >>> ro["next", "multicalf", "step"].squeeze(-1).tolist()
         [[1, 2, 3, 1], [1, 2, 3, 4]]
@@ -112,43 +114,53 @@ class MultiCALFTransform(Transform):
         nu: float = 0.01,
         improvement: Literal["relative", "paper"] = "relative",
         monotone_guard: bool = False,
+        seed: int | None = None,
         generator: torch.Generator | None = None,
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         state_key: NestedKey = "multicalf",
-        fast_path: bool = True,
+        diagnostics: Sequence[str] | None = None,
     ) -> None:
-        super().__init__(in_keys=[], out_keys=[])
         for module, name in (
             (alt_actor, "alt_actor"),
             (base_value, "base_value"),
             (alt_value, "alt_value"),
         ):
-            _check_module(module, name)
-        set_rule_options(
-            self,
+            check_module(module, name)
+        rule = MultiCALFRule(
             relax=relax,
             nu=nu,
             improvement=improvement,
             monotone_guard=monotone_guard,
+            seed=seed,
             generator=generator,
-            action_key=action_key,
-            is_init_key=is_init_key,
-            state_key=state_key,
+            diagnostics=diagnostics,
+            owner="MultiCALFTransform",
         )
+        specs = dict(state_specs())
+        scalar_dtype = {"use_base": torch.bool, "nonfinite": torch.bool}
+        for name in rule.diagnostics:
+            if name not in _ACTION_DIAGNOSTICS:
+                specs[name] = Unbounded(shape=(1,), dtype=scalar_dtype.get(name, torch.float32))
+        super().__init__(Composite({state_key: Composite(specs)}), default_value=0, expand_specs=True)
+        self.rule = rule
         self.alt_actor = alt_actor
         self.base_value = base_value
         self.alt_value = alt_value
-        self.base_value_key = _single_out_key(base_value, "base_value")
-        self.alt_value_key = _single_out_key(alt_value, "alt_value")
-        self._alt_inputs = branch_inputs(alt_actor, alt_value)
-        self._base_inputs = list(dict.fromkeys([*base_value.in_keys, action_key]))
-        self.fast_path_declined: dict[str, str] = {}
-        self.fast_path_fallbacks = 0
-        self._base_program = compile_branch(self, fast_path, "base", base_value)
-        self._alt_program = compile_branch(self, fast_path, "alt", alt_actor, alt_value)
+        self.action_key = unravel_key(action_key)
+        self.is_init_key = unravel_key(is_init_key)
+        self.state_key = state_key
+        self._prefix = state_key if isinstance(state_key, tuple) else (state_key,)
+        self._base = TensorDictBranch("base", base_value, action_key=action_key, extra_inputs=[action_key])
+        self._alt = TensorDictBranch("alt", alt_actor, alt_value, action_key=action_key)
+        self._names = {**self._base.describe(), **self._alt.describe(), "base_actor": "the policy (base proposal)"}
 
-    # ------------------------------------------------------------------ specs and reset
+    relax = property(lambda self: self.rule.relax)
+    nu = property(lambda self: self.rule.nu)
+    improvement = property(lambda self: self.rule.improvement)
+    monotone_guard = property(lambda self: self.rule.monotone_guard)
+
+    # ------------------------------------------------------------------ specs
     def _require_parent(self):
         parent = self.parent
         if parent is None:
@@ -159,37 +171,16 @@ class MultiCALFTransform(Transform):
             )
         return parent
 
-    def _state_composite(self, batch_size: torch.Size, device, action_spec) -> Composite:
-        specs = {name: spec.expand(*batch_size, 1) for name, spec in state_specs(device).items()}
-        scalar = {"use_base": torch.bool, "nonfinite": torch.bool}
-        for name in DIAGNOSTIC_KEYS:
-            if name in ("action_base", "action_alt"):
-                specs[name] = Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device)
-            else:
-                specs[name] = Unbounded(shape=(*batch_size, 1), dtype=scalar.get(name, torch.float32), device=device)
-        return Composite(specs, shape=batch_size, device=device)
-
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        # the action diagnostics take the action's shape, known once the transform has a parent
         parent = self._require_parent()
-        action_spec = parent.full_action_spec[self.action_key]
-        observation_spec[self.state_key] = self._state_composite(
-            parent.batch_size, observation_spec.device, action_spec
-        )
-        return observation_spec
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        parent = self._require_parent()
-        spec = self._state_composite(parent.batch_size, parent.device, parent.full_action_spec[self.action_key])
-        fresh = spec.zero()
-        previous = tensordict.get(self.state_key, None) if tensordict is not None else None
-        reset = tensordict.get("_reset", None) if tensordict is not None else None
-        if previous is not None and reset is not None:
-            fresh = fresh.apply(
-                lambda new, old: torch.where(reset.reshape(reset.shape + (1,) * (new.dim() - reset.dim())), new, old),
-                previous.select(*fresh.keys()),
-            )
-        tensordict_reset.set(self.state_key, fresh)
-        return tensordict_reset
+        state = self.primers[self.state_key]
+        action = parent.full_action_spec_unbatched[self.action_key]
+        for name in _ACTION_DIAGNOSTICS:
+            if name in self.rule.diagnostics and name not in state.keys():
+                state[name] = Unbounded(shape=(*state.shape, *action.shape), dtype=action.dtype, device=state.device)
+                self.default_value[(*self._prefix, name)] = 0
+        return super().transform_observation_spec(observation_spec)
 
     # ------------------------------------------------------------------ the rule
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -212,27 +203,24 @@ class MultiCALFTransform(Transform):
                 "needs an InitTracker (Compose(InitTracker(), MultiCALFTransform(...))) and must have "
                 "been reset, and the policy must write the action."
             )
+        if proposal.is_shared() and proposal.device.type == "cpu":
+            raise RuntimeError(
+                "MultiCALFTransform received the action in shared memory: it is most likely inside the "
+                "workers of a ParallelEnv, where it cannot record the executed action in the caller's "
+                "tensordict (the record would differ from what the env executed). Put it around the "
+                "batched env instead: TransformedEnv(ParallelEnv(n, make_env), Compose(InitTracker(), "
+                "MultiCALFTransform(...)))."
+            )
         with torch.no_grad():
-            _, value_base = run_branch(
-                self, tensordict, self._base_program, self._base_inputs, self.base_value_key, self.base_value
-            )
-            action_alt, value_alt = run_branch(
-                self,
-                tensordict,
-                self._alt_program,
-                self._alt_inputs,
-                self.alt_value_key,
-                self.alt_actor,
-                self.alt_value,
-            )
+            _, value_base = self._base(tensordict)
+            action_alt, value_alt = self._alt(tensordict)
             action_base = proposal.clone()
-            action, diagnostics, next_state = apply_rule(
-                self, state, read_state(state), is_init, action_base, action_alt, value_base, value_alt
+            self.rule.check_inputs(
+                is_init.shape[:-1], action_base, action_alt, value_base, value_alt, names=self._names
             )
+            action, diagnostics, next_state = self.rule(action_base, action_alt, value_base, value_alt, is_init, state)
             try:
                 proposal.copy_(action)
-                for name, value in diagnostics.items():
-                    state.get(name).copy_(value)
             except RuntimeError as err:
                 raise RuntimeError(
                     "MultiCALFTransform records the executed action by overwriting the policy's "
@@ -240,7 +228,7 @@ class MultiCALFTransform(Transform):
                     "return a fresh, writable tensor (e.g. .clone() an expanded constant)."
                 ) from err
         for name, value in diagnostics.items():
-            next_state.set(name, value.clone())
+            next_state.set(name, value)
         tensordict.set(_STASH, next_state)
         return tensordict
 
@@ -257,8 +245,8 @@ class MultiCALFTransform(Transform):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return tensordict
 
-    def extra_repr(self) -> str:
-        return f"relax={self.relax!r}, nu={self.nu}, improvement={self.improvement!r}, state_key={self.state_key!r}"
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.rule.extra_repr()}, state_key={self.state_key!r})"
 
 
-assert set(STATE_KEYS).isdisjoint(DIAGNOSTIC_KEYS)
+assert "use_base" not in STATE_KEYS

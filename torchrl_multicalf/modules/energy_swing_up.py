@@ -79,7 +79,7 @@ class EnergySwingUpController(TensorDictModuleBase):
         cos, thdot = observation[..., :1], observation[..., 2:3]
         return 0.5 * thdot**2 + self.omega2 * (cos - 1.0)
 
-    def tensor_forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def torque(self, obs: torch.Tensor) -> torch.Tensor:
         """The torque for observations ``obs`` (``forward`` without the tensordict)."""
         cos, sin, thdot = obs[..., :1], obs[..., 1:2], obs[..., 2:3]
         pump = -self.gain * torch.sign(thdot * self.energy(obs))
@@ -89,5 +89,5 @@ class EnergySwingUpController(TensorDictModuleBase):
         return torch.where(catch, pd, pump).clamp(-self.max_torque, self.max_torque)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.out_keys[0], self.tensor_forward(tensordict.get(self.in_keys[0])))
+        tensordict.set(self.out_keys[0], self.torque(tensordict.get(self.in_keys[0])))
         return tensordict

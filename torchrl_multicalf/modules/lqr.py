@@ -69,13 +69,13 @@ class LQRController(TensorDictModuleBase):
         self.in_keys = [observation_key]
         self.out_keys = [action_key]
 
-    def tensor_forward(self, x: torch.Tensor) -> torch.Tensor:
+    def control(self, x: torch.Tensor) -> torch.Tensor:
         """``u = -K x``, clipped (``forward`` without the tensordict)."""
         u = -(x @ self.K.T)
         return u if self.u_max is None else u.clamp(-self.u_max, self.u_max)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.out_keys[0], self.tensor_forward(tensordict.get(self.in_keys[0])))
+        tensordict.set(self.out_keys[0], self.control(tensordict.get(self.in_keys[0])))
         return tensordict
 
 
@@ -190,11 +190,11 @@ class QuadraticValue(TensorDictModuleBase):
         self.in_keys = [observation_key]
         self.out_keys = [out_key]
 
-    def tensor_forward(self, x: torch.Tensor) -> torch.Tensor:
+    def value(self, x: torch.Tensor) -> torch.Tensor:
         """``-(x - c)' P (x - c) + offset`` (``forward`` without the tensordict)."""
         e = x - self.center
         return -((e @ self.P) * e).sum(-1, keepdim=True) + self.offset
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.out_keys[0], self.tensor_forward(tensordict.get(self.in_keys[0])))
+        tensordict.set(self.out_keys[0], self.value(tensordict.get(self.in_keys[0])))
         return tensordict

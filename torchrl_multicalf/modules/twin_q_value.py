@@ -109,7 +109,7 @@ class TwinQValue(TensorDictModuleBase):
             nets.append(net)
         return cls(nets, reduce=reduce, out_key=out_key)
 
-    def tensor_forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+    def value(self, *inputs: torch.Tensor) -> torch.Tensor:
         """The combined critic value from the ``in_keys`` tensors (``forward`` without the tensordict)."""
         values = torch.stack([net.module(*inputs) for net in self.qvalue_networks], dim=0)  # type: ignore[operator]
         if self.reduce == "min":
@@ -119,5 +119,5 @@ class TwinQValue(TensorDictModuleBase):
         return values.mean(0)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.out_keys[0], self.tensor_forward(*[tensordict.get(key) for key in self.in_keys]))
+        tensordict.set(self.out_keys[0], self.value(*[tensordict.get(key) for key in self.in_keys]))
         return tensordict

@@ -1,0 +1,271 @@
+"""The Multi-CALF rule as one component: options, input checks, coins, and the per-env state step."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+
+from torchrl_multicalf.functional import _check_improvement, _check_nu, multicalf_step
+from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, STATE_KEYS
+from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
+
+__all__ = ["MultiCALFRule", "counter_coins"]
+
+_MASK32 = 0xFFFFFFFF
+_MIX = 0x45D9F3B  # < 2**27: products of 32-bit values stay below 2**59, so int64 never overflows
+
+
+def _mix32(x: torch.Tensor) -> torch.Tensor:
+    # a 32-bit integer finaliser (xor-shift-multiply), on int64 tensors holding values < 2**32
+    x = ((x >> 16) ^ x) * _MIX & _MASK32
+    x = ((x >> 16) ^ x) * _MIX & _MASK32
+    return (x >> 16) ^ x
+
+
+def counter_coins(seed: int, episode_key: torch.Tensor, step: torch.Tensor, *, dtype=torch.float32) -> torch.Tensor:
+    r"""Coins :math:`U_t \in [0, 1)` computed from ``(seed, episode_key, step)``, not drawn from an RNG.
+
+    A counter-based generator: the same seed, episode and step give the same coin in any process,
+    batch position or collector layout, and nothing has to be shared between workers. Multi-CALF
+    keys an episode by the bits of :math:`V_b(S_0)` (its ``value_base_init`` state), so episodes that
+    start from the same state under the same seed see the same coins.
+
+    Args:
+        seed (int): any integer (its low 32 bits are used).
+        episode_key (torch.Tensor): float values identifying the episode, shape ``[..., 1]``.
+        step (torch.Tensor): int64 step index in the episode, same shape.
+
+    Keyword Args:
+        dtype (torch.dtype): output dtype. Defaults to ``torch.float32``.
+
+    Examples:
+        >>> key, t = torch.tensor([[0.5], [0.5], [2.0]]), torch.tensor([[0], [0], [0]])
+        >>> u = counter_coins(7, key, t)
+        >>> bool(u[0] == u[1]), bool(u[0] != u[2]), bool(((u >= 0) & (u < 1)).all())
+        (True, True, True)
+        >>> bool((counter_coins(7, key, t) == u).all()), bool((counter_coins(8, key, t) != u).all())
+        (True, True)
+    """
+    bits = episode_key.to(torch.float32).view(torch.int32).to(torch.int64) & _MASK32
+    h = _mix32(bits ^ (int(seed) & _MASK32))
+    h = _mix32(h ^ (step.to(torch.int64) & _MASK32))
+    h = _mix32(h + 0x9E3779B9 & _MASK32)
+    return ((h >> 8).to(torch.float64) * 2.0**-24).to(dtype)
+
+
+def _shape(t: torch.Tensor) -> list[int]:
+    return list(t.shape)
+
+
+class MultiCALFRule(nn.Module):
+    r"""Algorithm 1 of the paper as one component: its options, input checks, coins and state update.
+
+    :class:`~torchrl_multicalf.MultiCALFModule` (policy side) and
+    :class:`~torchrl_multicalf.MultiCALFTransform` (env side) each own one; neither re-implements
+    any of it. Given both branches' actions and values, the ``InitTracker`` flag and the per-env
+    state (:data:`~torchrl_multicalf.keys.STATE_KEYS`), :meth:`forward` returns the executed action,
+    the per-step diagnostics and the next state (see
+    :func:`~torchrl_multicalf.functional.multicalf_step`).
+
+    Keyword Args:
+        relax (RelaxSchedule): :math:`\rho_t`. Defaults to ``GeometricRelax(0.8, 0.99)``.
+        nu (float): threshold for updating :math:`v^\dagger`. Defaults to ``0.01``.
+        improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
+        monotone_guard (bool): :math:`\rho_t = 0` where :math:`V_b(s) < V_b(S_0)` (Theorem 2's
+            condition). Defaults to ``False``.
+        seed (int, optional): counter-based coins (:func:`counter_coins`): the same decisions for
+            the same seed whatever the process layout, batch position or compile mode. Defaults to
+            ``None``.
+        generator (torch.Generator, optional): draw the coins from this generator. It cannot
+            cross a process boundary (a multi-process collector refuses it with an error that points
+            to ``seed``). Defaults to ``None``: the global RNG when ``seed`` is ``None`` too.
+        diagnostics (sequence of str, optional): which of
+            :data:`~torchrl_multicalf.keys.DIAGNOSTIC_KEYS` to write. Defaults to all of them.
+        owner (str): the name used in error messages. Defaults to ``"MultiCALFRule"``.
+
+    Examples:
+        >>> rule = MultiCALFRule(relax=GeometricRelax(1.0, 0.5), seed=0, diagnostics=("use_base",))
+        >>> state = rule.zero_state(torch.Size([2]))
+        >>> action, diag, nxt = rule(
+        ...     torch.ones(2, 1), -torch.ones(2, 1), torch.ones(2, 1), torch.zeros(2, 1),
+        ...     torch.ones(2, 1, dtype=torch.bool), state)
+        >>> sorted(diag), nxt["step"].flatten().tolist()
+        (['use_base'], [1, 1])
+    """
+
+    def __init__(
+        self,
+        *,
+        relax: RelaxSchedule | None = None,
+        nu: float = 0.01,
+        improvement: Literal["relative", "paper"] = "relative",
+        monotone_guard: bool = False,
+        seed: int | None = None,
+        generator: torch.Generator | None = None,
+        diagnostics: Sequence[str] | None = None,
+        owner: str = "MultiCALFRule",
+    ) -> None:
+        super().__init__()
+        relax = GeometricRelax() if relax is None else relax
+        if not isinstance(relax, RelaxSchedule):
+            raise TypeError(
+                "relax must be a torchrl_multicalf.schedules.RelaxSchedule (e.g. GeometricRelax()); "
+                f"got {type(relax).__name__}."
+            )
+        _check_nu(nu)
+        _check_improvement(improvement)
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None; got {type(generator).__name__}.")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+            raise TypeError(f"seed must be an int or None; got {seed!r}.")
+        if seed is not None and generator is not None:
+            raise ValueError("give seed (counter-based coins) or generator (drawn coins), not both.")
+        diagnostics = DIAGNOSTIC_KEYS if diagnostics is None else tuple(diagnostics)
+        unknown = [d for d in diagnostics if d not in DIAGNOSTIC_KEYS]
+        if unknown:
+            raise ValueError(f"diagnostics must be a subset of {DIAGNOSTIC_KEYS}; got unknown names {unknown}.")
+        self.relax = relax
+        self.nu = float(nu)
+        self.improvement = improvement
+        self.monotone_guard = bool(monotone_guard)
+        self.seed = seed
+        self.generator = generator
+        self.diagnostics: tuple[str, ...] = tuple(d for d in DIAGNOSTIC_KEYS if d in diagnostics)
+        self.owner = owner
+
+    def __getstate__(self):
+        if self.generator is not None:
+            raise TypeError(
+                f"{self.owner}: generator= cannot be sent to another process (multi-process collectors and "
+                "ParallelEnv workers pickle the policy). Use seed=<int> instead: counter-based coins that give "
+                "the same decisions whatever the process layout."
+            )
+        return super().__getstate__()
+
+    # ------------------------------------------------------------------ checks
+    def check_inputs(
+        self,
+        batch_shape: torch.Size,
+        action_base: torch.Tensor,
+        action_alt: torch.Tensor,
+        value_base: torch.Tensor,
+        value_alt: torch.Tensor,
+        *,
+        names: dict[str, str],
+    ) -> None:
+        """Raises ``ValueError`` unless the values are ``[*batch, 1]`` and both actions one ``[*batch, ...]`` shape.
+
+        ``names`` maps ``"base_value"``, ``"alt_value"``, ``"base_actor"``, ``"alt_actor"`` to the
+        descriptions used in the message (module type and key).
+        """
+        expected = [*batch_shape, 1]
+        for value, name in ((value_base, "base_value"), (value_alt, "alt_value")):
+            if _shape(value) != expected:
+                raise ValueError(
+                    f"{self.owner}: {names[name]} gave a value of shape {_shape(value)}; expected "
+                    f"{expected} ([*batch, 1], one value per env). A squeezed [*batch] value or a "
+                    "[*batch, k] output would compare one env against others: make the critic keep "
+                    "its trailing dimension of size 1."
+                )
+        if action_base.shape != action_alt.shape:
+            raise ValueError(
+                f"{self.owner}: the actions must have one shape; {names['base_actor']} gave "
+                f"{_shape(action_base)} and {names['alt_actor']} gave {_shape(action_alt)}."
+            )
+        if list(action_base.shape[: len(batch_shape)]) != list(batch_shape) or action_base.dim() == len(batch_shape):
+            raise ValueError(
+                f"{self.owner}: the actions must have shape [*batch, *action_shape] with batch "
+                f"{list(batch_shape)}; got {_shape(action_base)}."
+            )
+
+    # ------------------------------------------------------------------ state
+    @staticmethod
+    def zero_state(batch_shape: torch.Size, device=None, dtype=torch.float32) -> TensorDict:
+        """The per-env state at zero (what the primer writes at reset), shape ``[*batch, 1]`` each."""
+        shape = (*batch_shape, 1)
+        return TensorDict(
+            {
+                name: torch.zeros(shape, dtype=torch.int64 if name in ("step", "base_count") else dtype, device=device)
+                for name in STATE_KEYS
+            },
+            batch_size=batch_shape,
+            device=device,
+        )
+
+    def coins(self, is_init: torch.Tensor, state: TensorDictBase, value_base: torch.Tensor) -> torch.Tensor:
+        """This step's coins :math:`U_t`, shape of ``is_init``."""
+        if self.seed is not None:
+            key = torch.where(is_init, value_base, state.get("value_base_init"))
+            step = torch.where(is_init, 0, state.get("step"))
+            return counter_coins(self.seed, key, step, dtype=value_base.dtype)
+        return torch.rand(is_init.shape, generator=self.generator, device=value_base.device, dtype=value_base.dtype)
+
+    def forward(
+        self,
+        action_base: torch.Tensor,
+        action_alt: torch.Tensor,
+        value_base: torch.Tensor,
+        value_alt: torch.Tensor,
+        is_init: torch.Tensor,
+        state: TensorDictBase,
+        uniform: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor], TensorDict]:
+        """One step for a batch of envs: ``(action, diagnostics, next_state)``.
+
+        ``state`` holds :data:`~torchrl_multicalf.keys.STATE_KEYS`; ``uniform`` (the coins) is
+        drawn by :meth:`coins` when not given. ``diagnostics`` has the names chosen at construction.
+        """
+        if uniform is None:
+            uniform = self.coins(is_init, state, value_base)
+        out = multicalf_step(
+            action_base=action_base,
+            action_alt=action_alt,
+            value_base=value_base,
+            value_alt=value_alt,
+            is_init=is_init,
+            step=state.get("step"),
+            base_count=state.get("base_count"),
+            v_dagger_base=state.get("v_dagger_base"),
+            v_dagger_alt=state.get("v_dagger_alt"),
+            value_base_init=state.get("value_base_init"),
+            rho_fn=self.relax,
+            uniform=uniform,
+            nu=self.nu,
+            improvement=self.improvement,
+            monotone_guard=self.monotone_guard,
+            validate=False,
+        )
+        available = {
+            "use_base": out.use_base,
+            "rho": out.rho,
+            "value_base": value_base,
+            "value_alt": value_alt,
+            "uniform": uniform,
+            "nonfinite": out.nonfinite,
+            "action_base": action_base,
+            "action_alt": action_alt,
+        }
+        diagnostics = {name: available[name] for name in self.diagnostics}
+        next_state = TensorDict(
+            {
+                "v_dagger_base": out.next_v_dagger_base,
+                "v_dagger_alt": out.next_v_dagger_alt,
+                "step": out.next_step,
+                "base_count": out.next_base_count,
+                "value_base_init": out.value_base_init,
+            },
+            batch_size=state.batch_size,
+            device=state.device,
+        )
+        return out.action, diagnostics, next_state
+
+    def extra_repr(self) -> str:
+        coins = f"seed={self.seed}" if self.seed is not None else ("generator" if self.generator else "global RNG")
+        return (
+            f"relax={self.relax!r}, nu={self.nu}, improvement={self.improvement!r}, "
+            f"monotone_guard={self.monotone_guard}, coins={coins}"
+        )
