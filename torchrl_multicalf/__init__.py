@@ -4,6 +4,7 @@ __version__ = "0.1.0"
 
 from torchrl_multicalf import functional, schedules
 from torchrl_multicalf.envs.multicalf_transform import MultiCALFTransform
+from torchrl_multicalf.export import export_policy
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
 from torchrl_multicalf.modules.twin_q_value import TwinQValue
 from torchrl_multicalf.schedules import GeometricRelax, PolynomialRelax, RelaxSchedule
@@ -16,6 +17,7 @@ __all__ = [
     "RelaxSchedule",
     "TwinQValue",
     "__version__",
+    "export_policy",
     "functional",
     "schedules",
 ]

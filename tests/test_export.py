@@ -1,0 +1,113 @@
+"""export_policy: the exported step, reloaded in a process that imports only torch, replays the module."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import torch
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from torchrl_multicalf import MultiCALFModule, export_policy
+from torchrl_multicalf.agents.loaders import load_ppo, load_td3
+from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.export import MultiCALFStepFunction
+from torchrl_multicalf.keys import STATE_KEYS
+from torchrl_multicalf.testing import ConstantActor, LinearValue
+
+REPLAY = textwrap.dedent(
+    """
+    import sys
+    import torch
+    assert not any(m.startswith(("torchrl", "tensordict")) for m in sys.modules)
+    step = torch.export.load(sys.argv[1]).module()
+    data = torch.load(sys.argv[2])
+    obs, is_init, uniform = data["observation"], data["is_init"], data["uniform"]
+    state = [torch.zeros(obs.shape[0], 1, dtype=d) for d in data["dtypes"]]
+    actions, use_base = [], []
+    for t in range(obs.shape[1]):
+        a, u, *state = step(obs[:, t], is_init[:, t], uniform[:, t], *state)
+        actions.append(a)
+        use_base.append(u)
+    torch.save({"action": torch.stack(actions, 1), "use_base": torch.stack(use_base, 1),
+                "modules": sorted(m for m in sys.modules if m.startswith(("torchrl", "tensordict")))}, sys.argv[3])
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def hopper_rollout():
+    torch.manual_seed(0)
+    policy = MultiCALFModule(
+        *load_td3("checkpoints/hopper-v5/td3.pt"), *load_ppo("checkpoints/hopper-v5/ppo.pt"), seed=3
+    )
+    env = make_gym_env("Hopper-v5", num_envs=2, extra_transforms=[policy.make_tensordict_primer()], seed=5)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        ro = env.rollout(1000, policy, break_when_any_done=False)
+    env.close()
+    return policy, ro
+
+
+def test_exported_step_replays_a_hopper_episode_in_a_torch_only_process(hopper_rollout, tmp_path):
+    policy, ro = hopper_rollout
+    assert ro["is_init"][:, 1:].any(), "the episode must contain resets"
+    assert ro["multicalf", "use_base"].any() and not ro["multicalf", "use_base"].all()
+    path = export_policy(policy, ro["observation"][:, 0], tmp_path / "step.pt2")
+    data = {
+        "observation": ro["observation"],
+        "is_init": ro["is_init"],
+        "uniform": ro["multicalf", "uniform"],
+        "dtypes": [ro["next", "multicalf", name].dtype for name in STATE_KEYS],
+    }
+    torch.save(data, tmp_path / "inputs.pt")
+    script = tmp_path / "replay.py"
+    script.write_text(REPLAY)
+    subprocess.run(
+        [sys.executable, str(script), str(path), str(tmp_path / "inputs.pt"), str(tmp_path / "out.pt")],
+        check=True,
+        cwd=tmp_path,
+    )
+    out = torch.load(tmp_path / "out.pt")
+    assert out["modules"] == []
+    assert torch.equal(out["use_base"], ro["multicalf", "use_base"])
+    torch.testing.assert_close(out["action"], ro["action"], rtol=0, atol=1e-5)
+
+
+def test_aoti_package_matches_the_exported_program(hopper_rollout, tmp_path):
+    from torch._inductor import aoti_load_package
+
+    policy, ro = hopper_rollout
+    obs = ro["observation"][:, 0]
+    path = export_policy(policy, obs, tmp_path / "step.pt2", aoti_package_path=tmp_path / "step_aoti.pt2")
+    program = torch.export.load(path).module()
+    package = aoti_load_package(str(tmp_path / "step_aoti.pt2"))
+    state = [torch.zeros(2, 1, dtype=ro["next", "multicalf", n].dtype) for n in STATE_KEYS]
+    state_p = list(state)
+    for t in range(20):
+        inputs = tuple(x[:, t].contiguous() for x in (ro["observation"], ro["is_init"], ro["multicalf", "uniform"]))
+        a, u, *state = program(*inputs, *state)
+        a_p, u_p, *state_p = package(*inputs, *state_p)
+        assert torch.equal(u, u_p)
+        torch.testing.assert_close(a_p, a, rtol=0, atol=1e-5)
+        for s, s_p in zip(state, state_p):
+            torch.testing.assert_close(s_p, s, rtol=0, atol=1e-5)
+
+
+def test_step_function_refuses_branches_reading_other_keys():
+    policy = MultiCALFModule(
+        ConstantActor([1.0]),
+        LinearValue([1.0, 0.0]),
+        ConstantActor([-1.0]),
+        LinearValue([1.0, 0.0], in_keys=["other"]),
+    )
+    with pytest.raises(
+        ValueError, match=r"read one observation entry 'observation'; these read \['observation', 'other'\]"
+    ):
+        MultiCALFStepFunction(policy)
+
+
+def test_step_function_refuses_other_policies():
+    with pytest.raises(TypeError, match="policy must be a MultiCALFModule; got ConstantActor"):
+        MultiCALFStepFunction(ConstantActor([1.0]))

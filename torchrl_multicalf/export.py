@@ -1,0 +1,160 @@
+"""A deployable Multi-CALF policy: one step as a pure function with explicit state, via ``torch.export``."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from tensordict.utils import NestedKey, unravel_key
+from torch import nn
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from torchrl_multicalf.keys import STATE_KEYS
+from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
+from torchrl_multicalf.modules.rule import MultiCALFRule
+
+__all__ = ["MultiCALFStepFunction", "export_policy"]
+
+
+class MultiCALFStepFunction(nn.Module):
+    """One Multi-CALF step on plain tensors: ``(observation, is_init, uniform, *state) -> (action, use_base, *next_state)``.
+
+    The state tensors are :data:`~torchrl_multicalf.keys.STATE_KEYS` in that order, each
+    ``[*batch, 1]`` (``step`` and ``base_count`` int64). The coins ``uniform`` are an input, so the
+    caller owns the randomness (a ``torch.Generator`` cannot be exported). This is what
+    :func:`export_policy` traces; it reuses the policy's own branches and rule.
+
+    Args:
+        policy (MultiCALFModule): the policy to wrap.
+
+    Keyword Args:
+        observation_key (NestedKey): the one observation entry the branches read. Defaults to
+            ``"observation"``.
+
+    Examples:
+        >>> from torchrl_multicalf.testing import ConstantActor, LinearValue
+        >>> policy = MultiCALFModule(ConstantActor([1.0]), LinearValue([1.0, 0.0]),
+        ...                          ConstantActor([-1.0]), LinearValue([0.0, 0.0]))
+        >>> step = MultiCALFStepFunction(policy)
+        >>> state = [torch.zeros(2, 1), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64),
+        ...          torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1)]
+        >>> out = step(torch.ones(2, 2), torch.ones(2, 1, dtype=torch.bool), torch.zeros(2, 1), *state)
+        >>> len(out), out[0].flatten().tolist(), out[4].flatten().tolist()  # action, ..., next step
+        (7, [-1.0, -1.0], [1, 1])
+    """
+
+    def __init__(self, policy: MultiCALFModule, *, observation_key: NestedKey = "observation") -> None:
+        super().__init__()
+        if not isinstance(policy, MultiCALFModule):
+            raise TypeError(f"policy must be a MultiCALFModule; got {type(policy).__name__}.")
+        observation_key = unravel_key(observation_key)
+        reads = {unravel_key(k) for k in (*policy._base.in_keys, *policy._alt.in_keys)}
+        if reads != {observation_key}:
+            raise ValueError(
+                f"export needs branches that read one observation entry {observation_key!r}; these read "
+                f"{sorted(map(str, reads))}. Pass observation_key=, or wrap the branches so they read one key."
+            )
+        self.policy = policy
+        self.observation_key = observation_key
+        rule = policy.rule
+        self.rule = MultiCALFRule(
+            relax=rule.relax,
+            nu=rule.nu,
+            improvement=rule.improvement,
+            monotone_guard=rule.monotone_guard,
+            diagnostics=("use_base",),
+            owner="MultiCALFStepFunction",
+        )
+
+    def forward(self, observation: torch.Tensor, is_init: torch.Tensor, uniform: torch.Tensor, *state: torch.Tensor):
+        batch = observation.shape[:-1]
+        td = TensorDict({self.observation_key: observation}, batch_size=batch)
+        action_base, value_base = self.policy._base(td)
+        action_alt, value_alt = self.policy._alt(td)
+        state_td = TensorDict(dict(zip(STATE_KEYS, state)), batch_size=batch)
+        action, diagnostics, next_state = self.rule(
+            action_base, action_alt, value_base, value_alt, is_init, state_td, uniform=uniform
+        )
+        return (action, diagnostics["use_base"], *[next_state.get(name).clone() for name in STATE_KEYS])
+
+
+def _example_inputs(observation: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    # one tensor per input: export ties aliased example inputs together
+    shape = (*observation.shape[:-1], 1)
+    state = [
+        torch.zeros(shape, dtype=torch.int64 if name in ("step", "base_count") else observation.dtype)
+        for name in STATE_KEYS
+    ]
+    observation = observation.detach().clone(memory_format=torch.contiguous_format)
+    return (observation, torch.ones(shape, dtype=torch.bool), torch.zeros(shape, dtype=observation.dtype), *state)
+
+
+def export_policy(
+    policy: MultiCALFModule,
+    example_observation: torch.Tensor,
+    path: str | os.PathLike,
+    *,
+    exploration_type: ExplorationType = ExplorationType.DETERMINISTIC,
+    observation_key: NestedKey = "observation",
+    aoti_package_path: str | os.PathLike | None = None,
+) -> Path:
+    """Writes one Multi-CALF policy step as a ``torch.export`` program (``.pt2``).
+
+    The program is a pure function with explicit state: inputs ``(observation, is_init, uniform,
+    *state)``, outputs ``(action, use_base, *next_state)``, the state in
+    :data:`~torchrl_multicalf.keys.STATE_KEYS` order (see :class:`MultiCALFStepFunction`). Load it
+    with ``torch.export.load(path).module()`` in a process that imports only ``torch``; feed the
+    next state back at each step, ``is_init=True`` at an episode's first step, and coins
+    ``uniform`` drawn from ``[0, 1)``. The batch size is fixed to the example's.
+
+    The trace freezes the exploration type: export under the one you deploy with (the default,
+    ``DETERMINISTIC``, takes each actor's mode). With ``aoti_package_path`` the program is also
+    compiled ahead of time by AOTInductor (``torch._inductor.aoti_compile_and_package``; needs a
+    C++ compiler, 10-30 s on a CPU): load that with ``torch._inductor.aoti_load_package(path)``
+    from Python, or from C++ with ``torch::inductor::AOTIModelPackageLoader``.
+
+    Args:
+        policy (MultiCALFModule): the policy.
+        example_observation (torch.Tensor): an observation batch ``[*batch, obs_dim]``.
+        path (path-like): the ``.pt2`` file to write (written atomically).
+
+    Keyword Args:
+        exploration_type (ExplorationType): the exploration type to trace under. Defaults to
+            ``DETERMINISTIC``.
+        observation_key (NestedKey): the observation entry. Defaults to ``"observation"``.
+        aoti_package_path (path-like, optional): also write an AOTInductor package there.
+            Defaults to ``None``.
+
+    Returns:
+        The path of the exported program.
+
+    Examples:
+        >>> import tempfile, os
+        >>> from torchrl_multicalf.testing import ConstantActor, LinearValue
+        >>> policy = MultiCALFModule(ConstantActor([1.0]), LinearValue([1.0, 0.0]),
+        ...                          ConstantActor([-1.0]), LinearValue([0.0, 0.0]))
+        >>> path = export_policy(policy, torch.zeros(2, 2), os.path.join(tempfile.mkdtemp(), "step.pt2"))
+        >>> step = torch.export.load(path).module()
+        >>> state = [torch.zeros(2, 1), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64),
+        ...          torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1)]
+        >>> action, use_base, *next_state = step(torch.ones(2, 2), torch.ones(2, 1, dtype=torch.bool),
+        ...                                      torch.zeros(2, 1), *state)
+        >>> action.flatten().tolist(), next_state[2].flatten().tolist()
+        ([-1.0, -1.0], [1, 1])
+    """
+    step = MultiCALFStepFunction(policy, observation_key=observation_key).eval()
+    inputs = _example_inputs(example_observation)
+    with set_exploration_type(exploration_type), torch.no_grad():
+        program = torch.export.export(step, inputs, strict=False)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.pt2")
+    torch.export.save(program, tmp)
+    os.replace(tmp, path)
+    if aoti_package_path is not None:
+        from torch._inductor import aoti_compile_and_package
+
+        aoti_compile_and_package(program, package_path=str(aoti_package_path))
+    return path
