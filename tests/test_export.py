@@ -91,7 +91,7 @@ def test_aoti_package_matches_the_exported_program(hopper_rollout, tmp_path):
         a_p, u_p, *state_p = package(*inputs, *state_p)
         assert torch.equal(u, u_p)
         torch.testing.assert_close(a_p, a, rtol=0, atol=1e-5)
-        for s, s_p in zip(state, state_p):
+        for s, s_p in zip(state, state_p, strict=True):
             torch.testing.assert_close(s_p, s, rtol=0, atol=1e-5)
 
 

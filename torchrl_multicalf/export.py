@@ -19,7 +19,9 @@ __all__ = ["MultiCALFStepFunction", "export_policy"]
 
 
 class MultiCALFStepFunction(nn.Module):
-    """One Multi-CALF step on plain tensors: ``(observation, is_init, uniform, *state) -> (action, use_base, *next_state)``.
+    """One Multi-CALF step on plain tensors.
+
+    ``(observation, is_init, uniform, *state) -> (action, use_base, *next_state)``.
 
     The state tensors are :data:`~torchrl_multicalf.keys.STATE_KEYS` in that order, each
     ``[*batch, 1]`` (``step`` and ``base_count`` int64). The coins ``uniform`` are an input, so the
@@ -73,7 +75,7 @@ class MultiCALFStepFunction(nn.Module):
         td = TensorDict({self.observation_key: observation}, batch_size=batch)
         action_base, value_base = self.policy._base(td)
         action_alt, value_alt = self.policy._alt(td)
-        state_td = TensorDict(dict(zip(STATE_KEYS, state)), batch_size=batch)
+        state_td = TensorDict(dict(zip(STATE_KEYS, state, strict=True)), batch_size=batch)
         action, diagnostics, next_state = self.rule(
             action_base, action_alt, value_base, value_alt, is_init, state_td, uniform=uniform
         )

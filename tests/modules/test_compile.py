@@ -93,7 +93,7 @@ def test_through_collector_compile_policy():
     eager = Collector(env, policy, frames_per_batch=20, total_frames=40, auto_register_policy_transforms=False)
     ref = list(eager)
     eager.shutdown()
-    for b, r in zip(batches, ref):
+    for b, r in zip(batches, ref, strict=True):
         assert torch.equal(b["action"], r["action"])
         assert torch.equal(b["multicalf", "use_base"], r["multicalf", "use_base"])
     assert torch.cat([b["multicalf", "use_base"] for b in batches]).any()
