@@ -169,3 +169,71 @@ class TestMultiCALFTransform:
     def test_invalid_generator(self):
         with pytest.raises(TypeError, match="generator must be a torch.Generator"):
             MultiCALFTransform(ConstantActor([1.0]), LinearValue(**Q_BASE), LinearValue(**V_ALT), generator=3)
+
+
+def reference_decisions(observation, is_init, uniform, *, p_relax=0.9, decay=0.8, nu=0.05):
+    """Algorithm 1 for one env in Python floats, from the recorded observations and coins.
+
+    Uses the critics' closed forms (``Q_BASE`` on the proposal 1.0, ``V_ALT``), not the rule's code.
+    """
+    out = []
+    vdb = vda = 0.0
+    step = 0
+    rows = zip(observation.tolist(), is_init.flatten().tolist(), uniform.flatten().tolist(), strict=True)
+    for (t_obs, x), init, u in rows:
+        vb = 0.5 * t_obs + 0.3 * x + 0.0 * 1.0 + 0.2
+        va = 0.2 * t_obs - 0.1 * x + 1.0
+        if init:
+            vdb, vda, step = vb, va, 0
+        rho = p_relax * decay**step
+        rb = (vb - vdb) / (abs(vdb) + 1e-8)
+        ra = (va - vda) / (abs(vda) + 1e-8)
+        use = u < rho and rb > ra
+        out.append({"use_base": use, "rho": rho, "value_base": vb, "value_alt": va, "uniform": u})
+        if vb - vdb >= nu:
+            vdb = vb
+        if va - vda >= nu:
+            vda = va
+        step += 1
+    return out
+
+
+def check_diagnostics(data):
+    """``("next", "multicalf", ...)`` matches the reference loop; the root holds the previous step's."""
+    diag_next = data["next", "multicalf"]
+    for i in range(data.shape[0]):
+        ref = reference_decisions(data["observation"][i], data["is_init"][i], diag_next["uniform"][i])
+        for t, r in enumerate(ref):
+            assert bool(diag_next["use_base"][i, t]) == r["use_base"], (i, t)
+            for name in ("rho", "value_base", "value_alt", "uniform"):
+                assert diag_next[name][i, t].item() == pytest.approx(r[name], rel=1e-5, abs=1e-5), (i, t, name)
+            assert torch.equal(diag_next["action_base"][i, t], torch.ones(1))
+            assert torch.equal(diag_next["action_alt"][i, t], -torch.ones(1))
+            expected_action = 1.0 if r["use_base"] else -1.0
+            assert data["action"][i, t].item() == expected_action
+            root = data["multicalf"][i, t]
+            if data["is_init"][i, t]:
+                assert not root["use_base"].any() and root["uniform"].eq(0).all()
+            else:
+                for name in ("use_base", "uniform", "rho", "value_base"):
+                    assert torch.equal(root[name], diag_next[name][i, t - 1]), (i, t, name)
+    uses = diag_next["use_base"]
+    assert uses.any() and not uses.all()
+
+
+class TestDiagnosticsAgainstReference:
+    def test_along_a_rollout(self):
+        env = wrap(MockEnv(LENGTHS), make_transform(seed=3))
+        ro = env.rollout(14, ConstantActor([1.0]), break_when_any_done=False)
+        check_diagnostics(ro)
+
+    def test_across_collector_batches(self):
+        env = wrap(MockEnv(LENGTHS), make_transform(seed=5))
+        collector = Collector(
+            env, ConstantActor([1.0]), frames_per_batch=12, total_frames=48, auto_register_policy_transforms=False
+        )
+        batches = list(collector)
+        collector.shutdown()
+        data = torch.cat(batches, dim=-1)  # [3 envs, 16 steps]: batch boundaries fall inside episodes
+        assert data.shape == torch.Size([3, 16])
+        check_diagnostics(data)

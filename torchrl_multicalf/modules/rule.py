@@ -80,9 +80,11 @@ class MultiCALFRule(nn.Module):
         seed (int, optional): counter-based coins (:func:`counter_coins`): the same decisions for
             the same seed whatever the process layout, batch position or compile mode. Defaults to
             ``None``.
-        generator (torch.Generator, optional): draw the coins from this generator. It cannot
-            cross a process boundary (a multi-process collector refuses it with an error that points
-            to ``seed``). Defaults to ``None``: the global RNG when ``seed`` is ``None`` too.
+        generator (torch.Generator, optional): draw the coins from this generator. Sent to another
+            process (multi-process collectors, ``ParallelEnv`` workers) each copy continues from the
+            generator's state at that time, so workers draw the same stream: the decisions then depend
+            on the process layout. Use ``seed`` for coins that do not. Defaults to ``None``: the
+            global RNG when ``seed`` is ``None`` too.
         diagnostics (sequence of str, optional): which of
             :data:`~torchrl_multicalf.keys.DIAGNOSTIC_KEYS` to write. Defaults to all of them.
         owner (str): the name used in error messages. Defaults to ``"MultiCALFRule"``.
@@ -138,13 +140,23 @@ class MultiCALFRule(nn.Module):
         self.owner = owner
 
     def __getstate__(self):
-        if self.generator is not None:
-            raise TypeError(
-                f"{self.owner}: generator= cannot be sent to another process (multi-process collectors and "
-                "ParallelEnv workers pickle the policy). Use seed=<int> instead: counter-based coins that give "
-                "the same decisions whatever the process layout."
-            )
-        return super().__getstate__()
+        # A torch.Generator does not survive the pickling of multi-process collectors (spawned workers
+        # crashed with "unable to resize file"): send its device and state, and rebuild it on arrival.
+        state = super().__getstate__()
+        generator = state.get("generator")
+        if generator is not None:
+            state = dict(state)
+            state["generator"] = ("torch.Generator", str(generator.device), generator.get_state().tolist())
+        return state
+
+    def __setstate__(self, state):
+        generator = state.get("generator")
+        if isinstance(generator, tuple):
+            _, device, rng_state = generator
+            rebuilt = torch.Generator(device=device)
+            rebuilt.set_state(torch.tensor(rng_state, dtype=torch.uint8))
+            state = {**state, "generator": rebuilt}
+        super().__setstate__(state)
 
     # ------------------------------------------------------------------ checks
     def check_inputs(
