@@ -35,14 +35,15 @@ logger:
   eval_interval: 25_000        # deterministic evaluation every N frames (and at the end)
   eval_episodes: 5             # episodes per evaluation (one per eval sub-env)
   progress_bar: true           # tqdm bar with frames/s and the latest eval return
+  wandb_kwargs: {}             # passed to TorchRL's WandbLogger (e.g. {project: my-project}) when backend=wandb
 checkpoint:
   path: td3.pt                 # checkpoint file (relative paths: inside the run folder)
   interval: 50_000             # write every N frames (and at the end); 0: only at the end
-  resume: null                 # path of a checkpoint to continue from
+  resume: null                 # checkpoint to continue from (relative: to the launch folder); logs continue beside it
   snapshot_interval: 0         # also write a weights-only snapshot every N frames (0: off)
   snapshot_start: 0            # first snapshot point (frames); later ones every snapshot_interval
   snapshot_dir: snapshots      # snapshot folder (relative paths: inside the run folder)
-  save_buffer: true            # also save the replay buffer beside the checkpoint (exact resume)
+  save_buffer: true            # also store the replay buffer inside the checkpoint (exact resume; no pickle)
 hydra:
   run:
     dir: outputs/td3/${now:%Y-%m-%d_%H-%M-%S}

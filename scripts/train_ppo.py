@@ -3,7 +3,8 @@
 Run ``python scripts/train_ppo.py`` (Hopper-v5, 1M frames) or override any key of
 ``conf/ppo.yaml``. Observations are normalised by ``VecNorm`` during training; the checkpoint
 freezes its statistics so :func:`torchrl_multicalf.agents.load_ppo` returns modules that read
-raw observations. Resume with ``checkpoint.resume=PATH``.
+raw observations. Resume with ``checkpoint.resume=PATH`` (logs continue in the checkpoint's run
+folder). SIGINT and SIGTERM write a final checkpoint after the current batch and exit cleanly.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 import tqdm
 from hydra.core.hydra_config import HydraConfig
+from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
@@ -26,6 +28,7 @@ from torchrl.envs import ClipTransform, VecNorm
 
 from torchrl_multicalf.agents import make_ppo_actor, make_ppo_loss, make_ppo_value
 from torchrl_multicalf.agents.checkpoint import (
+    CheckpointError,
     library_versions,
     read_checkpoint,
     rng_state,
@@ -37,10 +40,14 @@ from torchrl_multicalf.agents.checkpoint import (
 from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.training import (
+    StopRequest,
+    check_env_id,
     config_to_dict,
+    episode_std,
+    eval_metrics,
     evaluate_episodes,
     log_metrics,
-    make_logger,
+    open_logger,
     plot_learning_curve,
     resolve_path,
 )
@@ -98,11 +105,17 @@ def main(cfg: DictConfig) -> None:
     np.random.seed(cfg.env.seed)
 
     frames, updates, eval_history = 0, 0, []
-    resume = read_checkpoint(cfg.checkpoint.resume, algo="ppo") if cfg.checkpoint.resume else None
-    if resume is not None:
-        frames = resume["frames"]
-        updates = resume["train_state"]["updates"]
-        eval_history = list(resume["train_state"].get("eval_history", []))
+    resume, ts = None, {}
+    if cfg.checkpoint.resume:
+        path = resolve_path(cfg.checkpoint.resume, get_original_cwd())
+        resume = read_checkpoint(path, algo="ppo")
+        check_env_id(resume, cfg.env.name, path)
+        ts = resume.get("train_state") or {}
+        if not ts:
+            raise CheckpointError(f"checkpoint {str(path)!r} holds no train_state (a weights-only snapshot?).")
+        run_dir = path.resolve().parent  # logs, checkpoints and snapshots continue in the run's own folder
+        frames, updates = resume["frames"], ts["updates"]
+        eval_history = list(ts.get("eval_history", []))
 
     train_env = make_train_env(cfg, seed=cfg.env.seed + frames)
     eval_env = make_gym_env(
@@ -129,7 +142,6 @@ def main(cfg: DictConfig) -> None:
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
     vecnorm = vecnorm_of(train_env)
     if resume is not None:
-        ts = resume["train_state"]
         actor.load_state_dict(resume["weights"]["actor"])
         value.load_state_dict(resume["weights"]["value"])
         optim.load_state_dict(ts["optim"])
@@ -161,7 +173,13 @@ def main(cfg: DictConfig) -> None:
     minibatches = cfg.collector.frames_per_batch // cfg.loss.mini_batch_size
     total_updates = (cfg.collector.total_frames // cfg.collector.frames_per_batch) * cfg.loss.ppo_epochs * minibatches
 
-    logger = make_logger(cfg.logger.backend, cfg.logger.exp_name, run_dir)
+    logger = open_logger(
+        cfg.logger.backend,
+        cfg.logger.exp_name,
+        run_dir,
+        state=ts.get("logger"),
+        wandb_kwargs=cfg.logger.get("wandb_kwargs"),
+    )
     pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar)
     ckpt_path = resolve_path(cfg.checkpoint.path, run_dir)
     next_eval = (frames // cfg.logger.eval_interval + 1) * cfg.logger.eval_interval
@@ -189,6 +207,7 @@ def main(cfg: DictConfig) -> None:
                 "updates": int(updates),
                 "rng": rng_state(),
                 "eval_history": eval_history,
+                "logger": logger.state_dict() if logger is not None else None,
             },
         }
         if snapshot:
@@ -197,57 +216,62 @@ def main(cfg: DictConfig) -> None:
             save_checkpoint(ckpt_path, payload)
 
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
-    for batch in collector:
-        batch_frames = batch.numel()
-        frames += batch_frames
-        metrics: dict[str, float] = {}
-        done = batch["next", "done"]
-        if done.any():
-            metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
-            metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
-        losses = []
-        for _ in range(cfg.loss.ppo_epochs):
-            with torch.no_grad():
-                batch = gae(batch)
-            buffer.extend(batch.reshape(-1))
-            for _ in range(minibatches):
-                if cfg.optim.anneal_lr:
-                    alpha = max(0.0, 1.0 - updates / total_updates)
-                    for group in optim.param_groups:
-                        group["lr"] = cfg.optim.lr * alpha
-                updates += 1
-                out = loss(buffer.sample())
-                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-                total.backward()
-                if cfg.optim.max_grad_norm:
-                    torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
-                optim.step()
-                optim.zero_grad(set_to_none=True)
-                losses.append(out.select("loss_objective", "loss_critic", "loss_entropy").detach())
-        stacked = torch.stack(losses)
-        for key in ("loss_objective", "loss_critic", "loss_entropy"):
-            metrics[f"train/{key}"] = stacked[key].mean().item()
-        metrics["train/lr"] = optim.param_groups[0]["lr"]
-        finished = frames >= cfg.collector.total_frames
-        if frames >= next_eval or finished:
-            policy = eval_policy(actor, frozen_norm(cfg, vecnorm))
-            returns, lengths = evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps)
-            last_eval = returns.mean().item()
-            eval_history.append([frames, last_eval, returns.std().item()])
-            metrics["eval/reward"] = last_eval
-            metrics["eval/reward_std"] = returns.std().item()
-            metrics["eval/episode_length"] = lengths.float().mean().item()
-            next_eval += cfg.logger.eval_interval
-        metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
-        log_metrics(logger, metrics, frames)
-        pbar.update(batch_frames)
-        pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
-        kw = {"interval": cfg.checkpoint.snapshot_interval, "start": cfg.checkpoint.snapshot_start}
-        if snapshot_due(frames - batch_frames, frames, **kw):
-            write_checkpoint(snapshot=True)
-        if frames >= next_ckpt or finished:
-            write_checkpoint()
-            next_ckpt += interval
+    with StopRequest() as stop:
+        for batch in collector:
+            batch_frames = batch.numel()
+            frames += batch_frames
+            metrics: dict[str, float] = {}
+            done = batch["next", "done"]
+            if done.any():
+                metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
+                metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+            losses = []
+            for _ in range(cfg.loss.ppo_epochs):
+                with torch.no_grad():
+                    batch = gae(batch)
+                buffer.extend(batch.reshape(-1))
+                for _ in range(minibatches):
+                    if cfg.optim.anneal_lr:
+                        alpha = max(0.0, 1.0 - updates / total_updates)
+                        for group in optim.param_groups:
+                            group["lr"] = cfg.optim.lr * alpha
+                    updates += 1
+                    out = loss(buffer.sample())
+                    total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                    total.backward()
+                    if cfg.optim.max_grad_norm:
+                        torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
+                    optim.step()
+                    optim.zero_grad(set_to_none=True)
+                    losses.append(out.select("loss_objective", "loss_critic", "loss_entropy").detach())
+            stacked = torch.stack(losses)
+            for key in ("loss_objective", "loss_critic", "loss_entropy"):
+                metrics[f"train/{key}"] = stacked[key].mean().item()
+            metrics["train/lr"] = optim.param_groups[0]["lr"]
+            finished = frames >= cfg.collector.total_frames
+            if frames >= next_eval or finished:
+                policy = eval_policy(actor, frozen_norm(cfg, vecnorm))
+                returns, lengths = evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps)
+                last_eval = returns.mean().item()
+                eval_history.append([frames, last_eval, episode_std(returns)])
+                metrics.update(eval_metrics(returns, lengths))
+                next_eval += cfg.logger.eval_interval
+            metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
+            log_metrics(logger, metrics, frames)
+            pbar.update(batch_frames)
+            pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
+            kw = {"interval": cfg.checkpoint.snapshot_interval, "start": cfg.checkpoint.snapshot_start}
+            if snapshot_due(frames - batch_frames, frames, **kw):
+                write_checkpoint(snapshot=True)
+            if frames >= next_ckpt or finished or stop:
+                write_checkpoint()
+                next_ckpt += interval
+            if stop:
+                print(
+                    f"{stop.signal_name}: stopped at {frames} frames; checkpoint written to {ckpt_path}. "
+                    f"Resume with checkpoint.resume={ckpt_path}"
+                )
+                break
     collector.shutdown()
     pbar.close()
     if logger is not None and cfg.logger.backend == "csv":

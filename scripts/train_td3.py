@@ -3,7 +3,9 @@
 Run ``python scripts/train_td3.py`` (Hopper-v5, 1M frames) or override any key of
 ``conf/td3.yaml``, e.g. ``python scripts/train_td3.py collector.total_frames=300_000``.
 Resume a run with ``checkpoint.resume=PATH``: frame counter, networks, optimisers, target
-networks, RNG and (with ``checkpoint.save_buffer=true``) the replay buffer continue.
+networks, RNG, logs (in the checkpoint's own run folder) and, with ``checkpoint.save_buffer=true``,
+the replay buffer (stored inside the checkpoint, never loaded from a path) continue. SIGINT and
+SIGTERM write a final checkpoint after the current batch and exit cleanly.
 """
 
 from __future__ import annotations
@@ -16,7 +18,9 @@ import numpy as np
 import torch
 import tqdm
 from hydra.core.hydra_config import HydraConfig
+from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
+from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
@@ -27,6 +31,7 @@ from torchrl_multicalf.agents import (
     make_td3_qvalue,
 )
 from torchrl_multicalf.agents.checkpoint import (
+    CheckpointError,
     library_versions,
     read_checkpoint,
     rng_state,
@@ -37,10 +42,14 @@ from torchrl_multicalf.agents.checkpoint import (
 )
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.training import (
+    StopRequest,
+    check_env_id,
     config_to_dict,
+    episode_std,
+    eval_metrics,
     evaluate_episodes,
     log_metrics,
-    make_logger,
+    open_logger,
     plot_learning_curve,
     resolve_path,
 )
@@ -115,6 +124,34 @@ def checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, upd
     }
 
 
+def replay_state(replay_buffer: TensorDictReplayBuffer) -> dict:
+    """The filled part of the replay buffer and its writer's cursor, as plain tensors (``weights_only``-safe)."""
+    n = len(replay_buffer)
+    data = replay_buffer.storage[:n].to_dict() if n else {}
+    return {"len": n, "data": data, "writer": replay_buffer._writer.state_dict()}
+
+
+def restore_replay(replay_buffer: TensorDictReplayBuffer, state: dict) -> None:
+    if state["len"]:
+        replay_buffer.extend(TensorDict(state["data"], batch_size=[state["len"]]))
+    replay_buffer._writer.load_state_dict(state["writer"])
+
+
+def resume_state(path: str) -> tuple[dict, Path]:
+    """The checkpoint to continue from and its run folder (logs, checkpoints and snapshots continue there)."""
+    resume = read_checkpoint(path, algo="td3")
+    ts = resume.get("train_state")
+    if not ts:
+        raise CheckpointError(f"checkpoint {path!r} holds no train_state (a weights-only snapshot?): it cannot resume.")
+    if "buffer_dir" in ts:
+        raise CheckpointError(
+            f"checkpoint {path!r} points at a replay-buffer folder ({ts['buffer_dir']!r}); this version does not "
+            "load buffers from paths (TorchRL's ReplayBuffer.loads unpickles files there, so a tampered checkpoint "
+            "could run code). Resume from a checkpoint written by this version (the buffer is stored inside it)."
+        )
+    return resume, Path(path).resolve().parent
+
+
 @hydra.main(config_path="../conf", config_name="td3", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.optim.num_threads)
@@ -123,11 +160,13 @@ def main(cfg: DictConfig) -> None:
     np.random.seed(cfg.env.seed)
 
     frames, updates, eval_history = 0, 0, []
-    resume = read_checkpoint(cfg.checkpoint.resume, algo="td3") if cfg.checkpoint.resume else None
-    if resume is not None:
-        frames = resume["frames"]
-        updates = resume["train_state"]["updates"]
-        eval_history = list(resume["train_state"].get("eval_history", []))
+    resume, ts = None, {}
+    if cfg.checkpoint.resume:
+        resume, run_dir = resume_state(resolve_path(cfg.checkpoint.resume, get_original_cwd()).as_posix())
+        check_env_id(resume, cfg.env.name, cfg.checkpoint.resume)
+        ts = resume["train_state"]
+        frames, updates = resume["frames"], ts["updates"]
+        eval_history = list(ts.get("eval_history", []))
 
     # A resumed run re-seeds its envs with seed + frames, so it does not replay old episodes.
     train_env = make_env(cfg, num_envs=cfg.env.num_envs, seed=cfg.env.seed + frames)
@@ -136,19 +175,16 @@ def main(cfg: DictConfig) -> None:
     opts = make_optimizers(cfg, loss)
 
     ckpt_path = resolve_path(cfg.checkpoint.path, run_dir)
-    buffer_dir = ckpt_path.with_suffix(".buffer")
     replay_buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.optim.buffer_size), batch_size=cfg.optim.batch_size
     )
     if resume is not None:
-        ts = resume["train_state"]
         loss.load_state_dict(ts["loss"])
         opts[0].load_state_dict(ts["opt_actor"])
         opts[1].load_state_dict(ts["opt_critic"])
         set_rng_state(ts["rng"])
-        saved_buffer = ts.get("buffer_dir")
-        if saved_buffer and Path(saved_buffer).is_dir():
-            replay_buffer.loads(saved_buffer)
+        if ts.get("replay") is not None:
+            restore_replay(replay_buffer, ts["replay"])
 
     remaining = cfg.collector.total_frames - frames
     if remaining <= 0:
@@ -167,20 +203,27 @@ def main(cfg: DictConfig) -> None:
     )
     collector.set_seed(cfg.env.seed + frames)
 
-    logger = make_logger(cfg.logger.backend, cfg.logger.exp_name, run_dir)
+    logger = open_logger(
+        cfg.logger.backend,
+        cfg.logger.exp_name,
+        run_dir,
+        state=ts.get("logger"),
+        wandb_kwargs=cfg.logger.get("wandb_kwargs"),
+    )
     pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar)
     updates_per_batch = int(cfg.collector.frames_per_batch * cfg.optim.utd_ratio)
     next_eval = (frames // cfg.logger.eval_interval + 1) * cfg.logger.eval_interval
     interval = cfg.checkpoint.interval or cfg.collector.total_frames
     next_ckpt = (frames // interval + 1) * interval
-
     snapshot_dir = resolve_path(cfg.checkpoint.snapshot_dir, run_dir)
 
     def write_checkpoint() -> None:
-        extra = {"eval_history": eval_history}
-        if cfg.checkpoint.save_buffer:
-            replay_buffer.dumps(buffer_dir)
-            extra["buffer_dir"] = str(buffer_dir)
+        # the buffer goes inside the checkpoint: one atomic file, nothing to unpickle on resume
+        extra = {
+            "eval_history": eval_history,
+            "replay": replay_state(replay_buffer) if cfg.checkpoint.save_buffer else None,
+            "logger": logger.state_dict() if logger is not None else None,
+        }
         payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, extra)
         save_checkpoint(ckpt_path, payload)
 
@@ -191,52 +234,57 @@ def main(cfg: DictConfig) -> None:
             write_snapshot(snapshot_dir, payload)
 
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
-    for batch in collector:
-        batch_frames = batch.numel()
-        frames += batch_frames
-        replay_buffer.extend(batch.reshape(-1))
-        metrics: dict[str, float] = {}
-        if frames >= cfg.collector.init_random_frames:
-            q_losses, a_losses = [], []
-            for _ in range(updates_per_batch):
-                updates += 1
-                sample = replay_buffer.sample()
-                q_loss, _ = loss.value_loss(sample)
-                q_loss.backward()
-                opts[1].step()
-                opts[1].zero_grad(set_to_none=True)
-                q_losses.append(q_loss.detach())
-                if updates % cfg.loss.policy_update_delay == 0:
-                    a_loss, _ = loss.actor_loss(sample)
-                    a_loss.backward()
-                    opts[0].step()
-                    opts[0].zero_grad(set_to_none=True)
-                    updater.step()
-                    a_losses.append(a_loss.detach())
-            metrics["train/q_loss"] = torch.stack(q_losses).mean().item()
-            if a_losses:
-                metrics["train/a_loss"] = torch.stack(a_losses).mean().item()
-        done = batch["next", "done"]
-        if done.any():
-            metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
-            metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
-        finished = frames >= cfg.collector.total_frames
-        if frames >= next_eval or finished:
-            returns, lengths = evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps)
-            last_eval = returns.mean().item()
-            eval_history.append([frames, last_eval, returns.std().item()])
-            metrics["eval/reward"] = last_eval
-            metrics["eval/reward_std"] = returns.std().item()
-            metrics["eval/episode_length"] = lengths.float().mean().item()
-            next_eval += cfg.logger.eval_interval
-        metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
-        log_metrics(logger, metrics, frames)
-        pbar.update(batch_frames)
-        pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
-        maybe_snapshot(frames - batch_frames)
-        if frames >= next_ckpt or finished:
-            write_checkpoint()
-            next_ckpt += interval
+    with StopRequest() as stop:
+        for batch in collector:
+            batch_frames = batch.numel()
+            frames += batch_frames
+            replay_buffer.extend(batch.reshape(-1))
+            metrics: dict[str, float] = {}
+            if frames >= cfg.collector.init_random_frames:
+                q_losses, a_losses = [], []
+                for _ in range(updates_per_batch):
+                    updates += 1
+                    sample = replay_buffer.sample()
+                    q_loss, _ = loss.value_loss(sample)
+                    q_loss.backward()
+                    opts[1].step()
+                    opts[1].zero_grad(set_to_none=True)
+                    q_losses.append(q_loss.detach())
+                    if updates % cfg.loss.policy_update_delay == 0:
+                        a_loss, _ = loss.actor_loss(sample)
+                        a_loss.backward()
+                        opts[0].step()
+                        opts[0].zero_grad(set_to_none=True)
+                        updater.step()
+                        a_losses.append(a_loss.detach())
+                metrics["train/q_loss"] = torch.stack(q_losses).mean().item()
+                if a_losses:
+                    metrics["train/a_loss"] = torch.stack(a_losses).mean().item()
+            done = batch["next", "done"]
+            if done.any():
+                metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
+                metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+            finished = frames >= cfg.collector.total_frames
+            if frames >= next_eval or finished:
+                returns, lengths = evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps)
+                last_eval = returns.mean().item()
+                eval_history.append([frames, last_eval, episode_std(returns)])
+                metrics.update(eval_metrics(returns, lengths))
+                next_eval += cfg.logger.eval_interval
+            metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
+            log_metrics(logger, metrics, frames)
+            pbar.update(batch_frames)
+            pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
+            maybe_snapshot(frames - batch_frames)
+            if frames >= next_ckpt or finished or stop:
+                write_checkpoint()
+                next_ckpt += interval
+            if stop:
+                print(
+                    f"{stop.signal_name}: stopped at {frames} frames; checkpoint written to {ckpt_path}. "
+                    f"Resume with checkpoint.resume={ckpt_path}"
+                )
+                break
     collector.shutdown()
     pbar.close()
     if logger is not None and cfg.logger.backend == "csv":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
+import signal
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -16,10 +17,14 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl_multicalf.evaluation import first_episode_stats
 
 __all__ = [
+    "check_env_id",
     "config_to_dict",
+    "episode_std",
+    "eval_metrics",
     "evaluate_episodes",
     "log_metrics",
-    "make_logger",
+    "open_logger",
+    "StopRequest",
     "plot_learning_curve",
     "resolve_path",
 ]
@@ -48,24 +53,111 @@ def resolve_path(path: str | os.PathLike, root: str | os.PathLike) -> Path:
     return p if p.is_absolute() else Path(root) / p
 
 
-def make_logger(backend: str | None, exp_name: str, log_dir: str | os.PathLike) -> Logger | None:
-    """TorchRL logger (``"csv"``, ``"tensorboard"``, ``"wandb"``...) writing under ``log_dir``.
+def open_logger(
+    backend: str | None,
+    exp_name: str,
+    run_dir: str | os.PathLike,
+    *,
+    state: Mapping[str, Any] | None = None,
+    wandb_kwargs: Mapping[str, Any] | None = None,
+) -> Logger | None:
+    """TorchRL's :func:`~torchrl.record.loggers.get_logger` writing under ``run_dir``, resumed in place.
 
-    An empty backend disables logging.
+    ``state`` is a saved :meth:`Logger.state_dict` (from a checkpoint): the CSV/TensorBoard logs
+    continue in ``run_dir`` with their counters. The saved ``log_dir`` is never used, so a
+    checkpoint cannot point the logger at another folder. An empty backend disables logging.
 
     Examples:
-        >>> make_logger("", "x", "/tmp") is None
+        >>> open_logger("", "x", "/tmp") is None
         True
     """
     if not backend:
         return None
-    if backend == "csv":
-        return get_logger("csv", logger_name=str(log_dir), experiment_name=exp_name)
-    if backend == "tensorboard":
-        return get_logger("tensorboard", logger_name=str(log_dir), experiment_name=exp_name)
+    kwargs: dict[str, Any] = {}
     if backend == "wandb":
-        return get_logger("wandb", logger_name=str(log_dir), experiment_name=exp_name, project=exp_name)
-    raise ValueError(f"logger.backend must be '', 'csv', 'tensorboard' or 'wandb'; got {backend!r}.")
+        kwargs["wandb_kwargs"] = dict(wandb_kwargs or {})
+    if state is not None:
+        state = {**state, "log_dir": os.path.abspath(run_dir), "exp_name": exp_name}
+    return get_logger(backend, logger_name=str(run_dir), experiment_name=exp_name, state_dict=state, **kwargs)
+
+
+class StopRequest:
+    """Turns SIGINT and SIGTERM into a flag that a training loop checks between batches.
+
+    Inside the ``with`` block the first signal sets :attr:`signal_name` (the loop then writes a
+    final checkpoint and returns); a second SIGINT interrupts at once. The previous handlers are
+    restored on exit.
+
+    Examples:
+        >>> import os, signal
+        >>> with StopRequest() as stop:
+        ...     os.kill(os.getpid(), signal.SIGTERM)
+        ...     stop.signal_name
+        'SIGTERM'
+    """
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.signal_name is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signal_name = signal.Signals(signum).name
+
+    def __enter__(self) -> StopRequest:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def __bool__(self) -> bool:
+        return self.signal_name is not None
+
+
+def check_env_id(payload: Mapping[str, Any], env_id: str, path: str | os.PathLike) -> None:
+    """``CheckpointError`` unless the checkpoint was trained on ``env_id``.
+
+    Examples:
+        >>> check_env_id({"env_id": "Hopper-v5"}, "Walker2d-v5", "td3.pt")
+        Traceback (most recent call last):
+        ...
+        torchrl_multicalf.agents.checkpoint.CheckpointError: checkpoint 'td3.pt' was trained on 'Hopper-v5'; this run is on 'Walker2d-v5'. ...
+    """
+    from torchrl_multicalf.agents.checkpoint import CheckpointError
+
+    if payload.get("env_id") != env_id:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} was trained on {payload.get('env_id')!r}; this run is on {env_id!r}. "
+            "Resume it with env.name set to its env, or start a new run."
+        )
+
+
+def episode_std(returns: torch.Tensor) -> float:
+    """The standard deviation of evaluation returns; ``0.0`` for a single episode (not NaN).
+
+    Examples:
+        >>> episode_std(torch.tensor([3.0])), episode_std(torch.tensor([1.0, 3.0]))
+        (0.0, 1.4142135381698608)
+    """
+    return returns.std().item() if returns.numel() > 1 else 0.0
+
+
+def eval_metrics(returns: torch.Tensor, lengths: torch.Tensor) -> dict[str, float]:
+    """The ``eval/*`` scalars of one evaluation.
+
+    Examples:
+        >>> eval_metrics(torch.tensor([2.0]), torch.tensor([5]))
+        {'eval/reward': 2.0, 'eval/reward_std': 0.0, 'eval/episode_length': 5.0}
+    """
+    return {
+        "eval/reward": returns.mean().item(),
+        "eval/reward_std": episode_std(returns),
+        "eval/episode_length": lengths.float().mean().item(),
+    }
 
 
 def log_metrics(logger: Logger | None, metrics: Mapping[str, float], step: int) -> None:

@@ -1,0 +1,142 @@
+"""Interrupts, resume in place, and checkpoints that must not be trusted (training scripts, Hopper-v5)."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from torchrl_multicalf.agents.checkpoint import read_checkpoint, save_checkpoint
+from torchrl_multicalf.training import _read_scalar_csv
+
+from .conftest import ROOT
+from .test_train_scripts import PPO_TINY, TD3_TINY
+
+pytestmark = pytest.mark.mujoco
+
+
+def launch(script, *overrides):
+    env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "1"}
+    return subprocess.Popen(
+        [sys.executable, str(ROOT / "scripts" / script), *overrides],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def run(script, *overrides, check=True):
+    proc = launch(script, *overrides)
+    out, err = proc.communicate(timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{script} failed ({proc.returncode}):\n{out[-2000:]}\n{err[-4000:]}")
+    return proc.returncode, out, err
+
+
+def interrupt_when_logging(proc, csv, sig):
+    deadline = time.time() + 300
+    while not csv.is_file():
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline, "training never logged"
+        time.sleep(0.2)
+    proc.send_signal(sig)
+    return proc.communicate(timeout=300)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_td3_signal_saves_a_checkpoint_and_resume_continues_its_logs(tmp_path, sig):
+    run_dir = tmp_path / "run"
+    proc = launch(
+        "train_td3.py", *TD3_TINY, "collector.total_frames=100000", "checkpoint.interval=0", f"hydra.run.dir={run_dir}"
+    )
+    out, err = interrupt_when_logging(proc, run_dir / "td3_Hopper-v5" / "scalars" / "time" / "fps.csv", sig)
+    assert proc.returncode == 0, err[-3000:]
+    assert "Traceback" not in err
+    assert f"{signal.Signals(sig).name}: stopped at" in out
+    stopped = read_checkpoint(run_dir / "td3.pt")
+    frames = stopped["frames"]
+    assert 0 < frames < 100000 and frames % 100 == 0
+    assert stopped["train_state"]["replay"]["len"] == frames
+    # resume from another launch folder: logs, checkpoint and the buffer continue in the run's own folder
+    run(
+        "train_td3.py",
+        *TD3_TINY,
+        f"collector.total_frames={frames + 200}",
+        f"checkpoint.resume={run_dir}/td3.pt",
+        f"hydra.run.dir={tmp_path / 'other'}",
+    )
+    resumed = read_checkpoint(run_dir / "td3.pt")
+    assert resumed["frames"] == frames + 200
+    assert resumed["train_state"]["replay"]["len"] == frames + 200
+    steps, _ = _read_scalar_csv(run_dir / "td3_Hopper-v5" / "scalars" / "time" / "fps.csv")
+    assert steps == [float(f) for f in range(100, frames + 201, 100)]
+    assert not (tmp_path / "other" / "td3_Hopper-v5").exists()
+
+
+def test_ppo_sigterm_saves_a_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = launch(
+        "train_ppo.py", *PPO_TINY, "collector.total_frames=100000", "checkpoint.interval=0", f"hydra.run.dir={run_dir}"
+    )
+    out, err = interrupt_when_logging(proc, run_dir / "ppo_Hopper-v5" / "scalars" / "time" / "fps.csv", signal.SIGTERM)
+    assert proc.returncode == 0, err[-3000:]
+    assert "Traceback" not in err
+    frames = read_checkpoint(run_dir / "ppo.pt")["frames"]
+    assert 0 < frames < 100000 and frames % 128 == 0
+
+
+class _Payload:
+    """Unpickling this creates a file: the proof that a checkpoint made us run code."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+@pytest.fixture(scope="module")
+def td3_checkpoint(tmp_path_factory):
+    root = tmp_path_factory.mktemp("td3ckpt")
+    run("train_td3.py", *TD3_TINY, "collector.total_frames=200", f"hydra.run.dir={root}")
+    return root / "td3.pt"
+
+
+def test_checkpoint_pointing_at_a_buffer_folder_is_refused_and_runs_nothing(tmp_path, td3_checkpoint):
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil_buffer"
+    evil.mkdir()
+    with open(evil / "prefetch.pkl", "wb") as f:
+        pickle.dump(_Payload(str(marker)), f)
+    payload = torch.load(td3_checkpoint, weights_only=True)
+    payload["train_state"]["buffer_dir"] = str(evil)
+    payload.pop("format"), payload.pop("format_version")
+    tampered = save_checkpoint(tmp_path / "run" / "td3.pt", payload)
+    code, _, err = run(
+        "train_td3.py", *TD3_TINY, "collector.total_frames=400", f"checkpoint.resume={tampered}", check=False
+    )
+    assert code != 0
+    assert "points at a replay-buffer folder" in err and "does not load buffers from paths" in err
+    assert not marker.exists()
+
+
+def test_resume_on_another_env_is_refused_with_both_names(tmp_path, td3_checkpoint):
+    code, _, err = run(
+        "train_td3.py",
+        *TD3_TINY,
+        "env.name=Walker2d-v5",
+        "collector.total_frames=400",
+        f"checkpoint.resume={td3_checkpoint}",
+        f"hydra.run.dir={tmp_path}",
+        check=False,
+    )
+    assert code != 0
+    assert "was trained on 'Hopper-v5'; this run is on 'Walker2d-v5'" in err
