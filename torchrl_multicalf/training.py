@@ -17,6 +17,7 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl_multicalf.evaluation import first_episode_stats
 
 __all__ = [
+    "StopRequest",
     "check_env_id",
     "config_to_dict",
     "episode_std",
@@ -24,7 +25,6 @@ __all__ = [
     "evaluate_episodes",
     "log_metrics",
     "open_logger",
-    "StopRequest",
     "plot_learning_curve",
     "resolve_path",
 ]
@@ -125,7 +125,7 @@ def check_env_id(payload: Mapping[str, Any], env_id: str, path: str | os.PathLik
         >>> check_env_id({"env_id": "Hopper-v5"}, "Walker2d-v5", "td3.pt")
         Traceback (most recent call last):
         ...
-        torchrl_multicalf.agents.checkpoint.CheckpointError: checkpoint 'td3.pt' was trained on 'Hopper-v5'; this run is on 'Walker2d-v5'. ...
+        torchrl_multicalf.agents.checkpoint.CheckpointError: ... trained on 'Hopper-v5'; this run is on 'Walker2d-v5'...
     """
     from torchrl_multicalf.agents.checkpoint import CheckpointError
 

@@ -86,7 +86,7 @@ def test_ppo_sigterm_saves_a_checkpoint(tmp_path):
     proc = launch(
         "train_ppo.py", *PPO_TINY, "collector.total_frames=100000", "checkpoint.interval=0", f"hydra.run.dir={run_dir}"
     )
-    out, err = interrupt_when_logging(proc, run_dir / "ppo_Hopper-v5" / "scalars" / "time" / "fps.csv", signal.SIGTERM)
+    _, err = interrupt_when_logging(proc, run_dir / "ppo_Hopper-v5" / "scalars" / "time" / "fps.csv", signal.SIGTERM)
     assert proc.returncode == 0, err[-3000:]
     assert "Traceback" not in err
     frames = read_checkpoint(run_dir / "ppo.pt")["frames"]
