@@ -17,7 +17,6 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
-from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
 from torchrl.envs import (
     Compose,
@@ -36,6 +35,9 @@ from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.evaluation import first_episode_mask, first_episode_stats
 from torchrl_multicalf.stats import bootstrap_ci, paired_sign_flip_test
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
+from torchrl_multicalf.training import resolve_path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]  # config paths are relative to it
 
 
 def make_env(cfg: DictConfig, primer) -> EnvBase:
@@ -58,9 +60,9 @@ def make_agents(cfg: DictConfig):
         base = (ConstantActor([0.5]), LinearValue([0.0, 1.0, 1.0], in_keys=["observation", "action"]))
         alt = (ConstantActor([0.2]), LinearValue([0.1, 0.0], bias=1.0))
         return base, alt
-    root = Path(get_original_cwd())
-    base = load_td3(root / cfg.agents.base, reduce=cfg.agents.base_reduce)
-    alt = load_ppo(root / cfg.agents.alt)
+    root = REPO_ROOT
+    base = load_td3(resolve_path(cfg.agents.base, root), reduce=cfg.agents.base_reduce, env_id=cfg.env.name)
+    alt = load_ppo(resolve_path(cfg.agents.alt, root), env_id=cfg.env.name)
     return base, alt
 
 

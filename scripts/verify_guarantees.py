@@ -26,7 +26,6 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
-from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, set_exploration_type
@@ -51,6 +50,9 @@ class _Shifted(LQRController):
 
     def control(self, x):
         return -((x - self.target) @ self.K.T)
+
+
+REPO_ROOT = Path(__file__).resolve().parents[1]  # config paths are relative to it
 
 
 def build(cfg: DictConfig):
@@ -249,7 +251,7 @@ def pendulum_bases(cfg: DictConfig, root: Path) -> dict:
 
 def pendulum(cfg: DictConfig, out: Path) -> dict:
     pc = cfg.pendulum
-    root = Path(get_original_cwd())
+    root = REPO_ROOT
     alt = (EnergySwingUpController(), load_value(root / pc.value))
     relax = GeometricRelax(cfg.multicalf.p_relax, cfg.multicalf.decay)
     goal = BoxGoalDistance(list(pc.goal_center), list(pc.goal_half_widths))

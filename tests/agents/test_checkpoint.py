@@ -103,3 +103,33 @@ class TestCheckpointIO:
         set_rng_state(read_checkpoint(path)["rng"])
         b = (torch.rand(3), np.random.rand(3))
         assert torch.equal(a[0], b[0]) and (a[1] == b[1]).all()
+
+
+class TestForeignCheckpoints:
+    def test_env_id_and_shapes_named(self):
+        from torchrl_multicalf.agents.loaders import load_td3
+
+        with pytest.raises(
+            CheckpointError,
+            match=r"trained with env_id='Hopper-v5', obs_dim=11, action_dim=3; asked for env_id='Walker2d-v5', "
+            r"obs_dim=17, action_dim=6",
+        ):
+            load_td3("checkpoints/hopper-v5/td3.pt", env_id="Walker2d-v5", obs_dim=17, action_dim=6)
+
+    def test_matching_checks_pass(self):
+        from torchrl_multicalf.agents.loaders import load_ppo
+
+        actor, _ = load_ppo("checkpoints/hopper-v5/ppo.pt", env_id="Hopper-v5", obs_dim=11, action_dim=3)
+        assert actor is not None
+
+    def test_sha256_argument(self, tmp_path):
+        import shutil
+
+        from torchrl_multicalf.agents.checkpoint import sha256_of
+        from torchrl_multicalf.agents.loaders import load_ppo
+
+        copy = tmp_path / "ppo.pt"
+        shutil.copy("checkpoints/hopper-v5/ppo.pt", copy)
+        load_ppo(copy, sha256=sha256_of(copy).upper())
+        with pytest.raises(CheckpointError, match=r"does not match the given sha256: expected 0{64}, got [0-9a-f]{64}"):
+            load_ppo(copy, sha256="0" * 64)

@@ -53,3 +53,31 @@ def test_shipped_checkpoints(tmp_path, script_runner):
     r = results(tmp_path)
     assert [row["policy"] for row in r["rows"]] == ["TD3", "PPO", "Multi-CALF"]
     assert all(row["episodes"] == 2 for row in r["rows"])
+
+
+@pytest.mark.mujoco
+def test_checkpoint_paths_resolve_from_any_working_directory(tmp_path):
+    """``agents.base`` / ``agents.alt`` are relative to the repository root, not to the launch folder."""
+    import os
+    import subprocess
+    import sys
+
+    from .conftest import ROOT
+
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "evaluate.py"),
+            "env.num_envs=2",
+            "env.max_episode_steps=5",
+            "output.figures=false",
+            f"hydra.run.dir={tmp_path / 'out'}",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "RL_WARNINGS": "0"},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "out" / "results.json").is_file()

@@ -212,7 +212,15 @@ def verify_sha256(path: str | os.PathLike) -> bool:
     return True
 
 
-def read_checkpoint(path: str | os.PathLike, *, algo: str | None = None) -> dict[str, Any]:
+def read_checkpoint(
+    path: str | os.PathLike,
+    *,
+    algo: str | None = None,
+    sha256: str | None = None,
+    env_id: str | None = None,
+    obs_dim: int | None = None,
+    action_dim: int | None = None,
+) -> dict[str, Any]:
     """Reads and validates a checkpoint (``weights_only=True``; hash-checked when listed).
 
     Args:
@@ -220,6 +228,11 @@ def read_checkpoint(path: str | os.PathLike, *, algo: str | None = None) -> dict
 
     Keyword Args:
         algo (str, optional): the expected ``"td3"`` or ``"ppo"``. Defaults to ``None`` (any).
+        sha256 (str, optional): the file's expected SHA-256 (hex), for a file outside a folder with
+            ``SHA256SUMS``. Defaults to ``None``.
+        env_id (str, optional): the env the agent must have been trained on. Defaults to ``None``.
+        obs_dim (int, optional): the observation size the agent must read. Defaults to ``None``.
+        action_dim (int, optional): the action size it must write. Defaults to ``None``.
 
     Raises:
         CheckpointError: the file is missing, unreadable, not ours, of the wrong algorithm or
@@ -238,6 +251,10 @@ def read_checkpoint(path: str | os.PathLike, *, algo: str | None = None) -> dict
     if not path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist.")
     verify_sha256(path)
+    if sha256 is not None and (actual := sha256_of(path)) != sha256.lower():
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} does not match the given sha256: expected {sha256.lower()}, got {actual}."
+        )
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
@@ -257,7 +274,23 @@ def read_checkpoint(path: str | os.PathLike, *, algo: str | None = None) -> dict
         raise CheckpointError(f"checkpoint {str(path)!r} lacks required entries {missing}.")
     if algo is not None and payload["algo"] != algo:
         raise CheckpointError(f"checkpoint {str(path)!r} holds a {payload['algo']!r} agent; expected {algo!r}.")
+    trained = {"env_id": payload["env_id"], "obs_dim": payload["obs_dim"], "action_dim": _action_dim(payload)}
+    wanted = {"env_id": env_id, "obs_dim": obs_dim, "action_dim": action_dim}
+    wrong = {k: v for k, v in wanted.items() if v is not None and trained[k] is not None and v != trained[k]}
+    if wrong:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} does not fit this env: it was trained with "
+            + ", ".join(f"{k}={trained[k]!r}" for k in trained if trained[k] is not None)
+            + "; asked for "
+            + ", ".join(f"{k}={v!r}" for k, v in wanted.items() if v is not None)
+            + "."
+        )
     return payload
+
+
+def _action_dim(payload: dict[str, Any]) -> int | None:
+    low = payload.get("action_low")
+    return int(low.shape[-1]) if isinstance(low, torch.Tensor) and low.dim() else None
 
 
 def rng_state() -> dict[str, Any]:

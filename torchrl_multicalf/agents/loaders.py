@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
@@ -48,6 +48,7 @@ def load_td3(
     *,
     reduce: Literal["min", "mean", "max"] = "min",
     device: torch.device | str | None = None,
+    **checks: Any,
 ) -> tuple[TensorDictSequential, TwinQValue]:
     """Loads a TD3 checkpoint as ``(actor, value)``, ready for :class:`~torchrl_multicalf.MultiCALFModule`.
 
@@ -60,6 +61,9 @@ def load_td3(
     Keyword Args:
         reduce (str): how the twin critics are combined. Defaults to ``"min"``.
         device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
+        **checks: ``sha256``, ``env_id``, ``obs_dim``, ``action_dim``: see
+            :func:`~torchrl_multicalf.agents.checkpoint.read_checkpoint`; a mismatch raises a
+            ``CheckpointError`` that names what the checkpoint was trained for.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -68,7 +72,7 @@ def load_td3(
         >>> td["action"].shape, value(td)["state_action_value"].shape
         (torch.Size([2, 3]), torch.Size([2, 1]))
     """
-    payload = read_checkpoint(path, algo="td3")
+    payload = read_checkpoint(path, algo="td3", **checks)
     spec = _action_spec(payload)
     net = payload["network"]
     actor_sd, q_sd = _weights(payload, path, "actor", "qvalue")
@@ -90,7 +94,7 @@ def load_td3(
 
 
 def load_ppo(
-    path: str | os.PathLike, *, device: torch.device | str | None = None
+    path: str | os.PathLike, *, device: torch.device | str | None = None, **checks: Any
 ) -> tuple[TensorDictSequential, TensorDictSequential]:
     """Loads a PPO checkpoint as ``(actor, value)``, each carrying its observation normalisation.
 
@@ -103,6 +107,9 @@ def load_ppo(
 
     Keyword Args:
         device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
+        **checks: ``sha256``, ``env_id``, ``obs_dim``, ``action_dim``: see
+            :func:`~torchrl_multicalf.agents.checkpoint.read_checkpoint`; a mismatch raises a
+            ``CheckpointError`` that names what the checkpoint was trained for.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -113,7 +120,7 @@ def load_ppo(
         >>> td["action"].shape, value(td)["state_value"].shape
         (torch.Size([2, 3]), torch.Size([2, 1]))
     """
-    payload = read_checkpoint(path, algo="ppo")
+    payload = read_checkpoint(path, algo="ppo", **checks)
     spec = _action_spec(payload)
     net = payload["network"]
     actor_sd, value_sd = _weights(payload, path, "actor", "value")
@@ -144,7 +151,9 @@ def load_ppo(
     return actor.to(device).eval(), value.to(device).eval()
 
 
-def load_value(path: str | os.PathLike, *, device: torch.device | str | None = None) -> TensorDictModuleBase:
+def load_value(
+    path: str | os.PathLike, *, device: torch.device | str | None = None, **checks: Any
+) -> TensorDictModuleBase:
     """Loads a value network written by ``scripts/fit_value.py`` (``"observation"`` -> ``"state_value"``).
 
     Args:
@@ -152,6 +161,7 @@ def load_value(path: str | os.PathLike, *, device: torch.device | str | None = N
 
     Keyword Args:
         device (torch.device, optional): where to put the module. Defaults to ``None`` (CPU).
+        **checks: as for :func:`load_td3`.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -161,7 +171,7 @@ def load_value(path: str | os.PathLike, *, device: torch.device | str | None = N
         >>> bool(v[0] > v[1])   # upright at rest is worth more than hanging
         True
     """
-    payload = read_checkpoint(path, algo="value")
+    payload = read_checkpoint(path, algo="value", **checks)
     net = payload["network"]
     (value_sd,) = _weights(payload, path, "value")
     value = make_ppo_value(payload["obs_dim"], hidden_sizes=net["hidden_sizes"], activation=net["activation"])
