@@ -1,79 +1,73 @@
-"""Per-step cost of MultiCALFModule against calling its four networks as plain nn.Modules.
+"""Per-step cost of a Multi-CALF policy: eager, compiled, exported and AOTInductor, against its four networks.
 
-Run: ``python benchmarks/bench_module.py [--threads 1] [--iters 2000]``. All variants run
-side by side in this process, interleaved in rounds, and the script prints the median per-step
-time of each and the ratios for batch sizes 1 and 64: the bare networks, the four TensorDict
-modules called one after the other, MultiCALFModule with ``fast_path=False`` (it calls those
-modules) and with its default fast path (the branches replayed as tensor programs).
-Networks are the Hopper shapes of the shipped agents (TD3 256x256 actor and twin critics, PPO
-64x64 actor and value with observation normalisation), randomly initialised.
+Run: ``python benchmarks/bench_module.py [--threads 1] [--iters 500] [--rounds 5] [--rollout-steps 2000]``.
+
+Part 1 (policy step). For batch 1 and 64, under ``DETERMINISTIC`` and ``RANDOM``, all variants run
+side by side in this process, interleaved in rounds, and the script prints the median time per step
+and the ratios against two baselines: the four networks of the shipped Hopper pair called as plain
+``nn.Module``\\ s (TD3 actor, twin critics, PPO actor and value with the observation normalisation;
+under ``RANDOM`` the PPO action is sampled) and the same four TensorDict modules called one after
+the other. Variants: ``MultiCALFModule`` eager, ``torch.compile(policy, fullgraph=True)``,
+``export_policy``'s program run through ``ExportedProgram.module()``, and its AOTInductor package.
+
+Part 2 (rollout). ``env.rollout`` frames/s on Hopper-v5 of Multi-CALF (eager and compiled) against
+the TD3 actor alone, batch 1 and 8, deterministic.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictSequential
-from torchrl.data import Bounded
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from torchrl_multicalf import MultiCALFModule
-from torchrl_multicalf.agents import make_ppo_actor, make_ppo_value, make_td3_actor, make_td3_qvalue
-from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
-from torchrl_multicalf.keys import state_specs
-from torchrl_multicalf.modules import TwinQValue
+from torchrl_multicalf import MultiCALFModule, export_policy
+from torchrl_multicalf.agents.loaders import load_ppo, load_td3
+from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.keys import STATE_KEYS, state_specs
 
-OBS, ACT = 11, 3
+ROOT = Path(__file__).resolve().parents[1]
+MODES = {"DETERMINISTIC": ExplorationType.DETERMINISTIC, "RANDOM": ExplorationType.RANDOM}
 
 
 def build():
-    spec = Bounded(-1.0, 1.0, shape=(ACT,))
-    td3_actor = make_td3_actor(OBS, spec)
-    critics = [make_td3_qvalue(OBS, ACT) for _ in range(2)]
-    norm = dict(loc=torch.zeros(OBS), scale=torch.ones(OBS))
-    ppo_actor = make_ppo_actor(OBS, spec, observation_key="observation_normalized")
-    ppo_value = make_ppo_value(OBS, observation_key="observation_normalized")
-    branches = (
-        td3_actor,
-        TwinQValue(critics),
-        TensorDictSequential(ObservationNormalizer(**norm), ppo_actor),
-        TensorDictSequential(ObservationNormalizer(**norm), ppo_value, selected_out_keys=["state_value"]),
-    )
-    module = MultiCALFModule(*branches)
-    slow = MultiCALFModule(*branches, fast_path=False)
-    assert module.fast_path == {"base": True, "alt": True}, module.fast_path_declined
-    td3_mlp = td3_actor[0].module
-    q_mlps = [c.module for c in critics]
-    ppo_mlp = ppo_actor.module[0].module[0]  # Sequential(MLP, scale)
-    v_mlp = ppo_value.module
+    base = load_td3(ROOT / "checkpoints/hopper-v5/td3.pt")
+    alt = load_ppo(ROOT / "checkpoints/hopper-v5/ppo.pt")
+    policy = MultiCALFModule(*base, *alt, seed=0)
+    td3_mlp = base[0][0].module
+    q_mlps = [c.module for c in base[1].qvalue_networks]
+    norm = alt[0][0]
+    ppo_net = alt[0][1].module[0].module  # Sequential(MLP, scale head)
+    v_mlp = alt[1][1].module
 
-    def bare(obs):
-        a_b = torch.tanh(td3_mlp(obs))
+    def bare(obs, random: bool):
+        a_b = torch.tanh(td3_mlp(obs))  # Hopper's action bounds are [-1, 1]
         x = torch.cat([a_b, obs], -1)
         q = torch.minimum(q_mlps[0](x), q_mlps[1](x))
-        n = ((obs - norm["loc"]) / norm["scale"]).clamp(-10, 10)
-        a_a = torch.tanh(ppo_mlp(n)[0])
-        v = v_mlp(n)
-        return a_b, q, a_a, v
+        n = ((obs - norm.loc) / norm.scale).clamp(-norm.clip, norm.clip)
+        loc, scale = ppo_net(n)
+        a_a = torch.tanh(loc + scale * torch.randn_like(loc) if random else loc)
+        return a_b, q, a_a, v_mlp(n)
 
     def wrapped(td):
-        """The same four TensorDictModules, called one after the other with no switching logic."""
-        b = module.base_value(module.base_actor(td.select("observation")))
-        a = module.alt_value(module.alt_actor(td.select("observation")))
+        """The four TensorDict modules, one after the other, no switching logic."""
+        b = policy.base_value(policy.base_actor(td.select("observation")))
+        a = policy.alt_value(policy.alt_actor(td.select("observation")))
         return b, a
 
-    return module, slow, bare, wrapped
+    return policy, bare, wrapped, base[0]
 
 
 def make_td(batch: int) -> TensorDict:
     shape = (batch, 1)
     state = TensorDict({k: s.zero().expand(*shape).clone() for k, s in state_specs().items()}, batch_size=[batch])
     return TensorDict(
-        observation=torch.randn(batch, OBS),
+        observation=torch.randn(batch, 11),
         is_init=torch.zeros(shape, dtype=torch.bool),
         multicalf=state,
         batch_size=[batch],
@@ -87,38 +81,93 @@ def time_it(fn, iters: int) -> float:
     return (time.perf_counter() - t0) / iters
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--iters", type=int, default=2000)
-    parser.add_argument("--rounds", type=int, default=7)
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    module, slow, bare, wrapped = build()
-    print(f"torch {torch.__version__}, threads={args.threads}, iters={args.iters}, rounds={args.rounds}")
-    print(
-        f"{'batch':>5} {'bare nets (us)':>14} {'TD modules (us)':>15} {'fast_path=False (us)':>20} "
-        f"{'MultiCALF (us)':>14} {'False/bare':>10} {'MultiCALF/bare':>14} {'MultiCALF/TD modules':>20}"
-    )
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+def policy_steps(args, policy, bare, wrapped) -> None:
+    from torch._inductor import aoti_load_package
+
+    print("\n## Policy step (median us per step; ratios against the bare networks and the TD modules)")
+    header = ["mode", "batch", "bare", "TD mods", "eager", "compiled", "exported", "AOTI"]
+    header += ["eager/bare", "compiled/bare", "exported/bare", "AOTI/bare", "eager/TD mods"]
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    tmp = Path(tempfile.mkdtemp())
+    for mode_name, mode in MODES.items():
+        compiled = torch.compile(policy, fullgraph=True)
         for batch in (1, 64):
             td = make_td(batch)
             obs = td["observation"]
-            for _ in range(50):
-                module(td.clone(False))
-                slow(td.clone(False))
-                wrapped(td)
-                bare(obs)
-            times: dict[str, list[float]] = {"bare": [], "wrapped": [], "slow": [], "module": []}
-            for _ in range(args.rounds):
-                times["bare"].append(time_it(lambda obs=obs: bare(obs), args.iters))
-                times["wrapped"].append(time_it(lambda td=td: wrapped(td), args.iters))
-                times["slow"].append(time_it(lambda td=td: slow(td.clone(False)), args.iters))
-                times["module"].append(time_it(lambda td=td: module(td.clone(False)), args.iters))
-            b, w, sl, m = (statistics.median(times[k]) * 1e6 for k in ("bare", "wrapped", "slow", "module"))
-            print(
-                f"{batch:>5} {b:>14.1f} {w:>15.1f} {sl:>20.1f} {m:>14.1f} {sl / b:>10.2f} {m / b:>14.2f} {m / w:>20.2f}"
+            prog_path = export_policy(
+                policy,
+                obs,
+                tmp / f"p{batch}{mode_name}.pt2",
+                exploration_type=mode,
+                aoti_package_path=tmp / f"a{batch}{mode_name}.pt2",
             )
+            program = torch.export.load(prog_path).module()
+            package = aoti_load_package(str(tmp / f"a{batch}{mode_name}.pt2"))
+            state = [td["multicalf", k].contiguous() for k in STATE_KEYS]
+            inputs = (obs.contiguous(), td["is_init"].contiguous(), torch.rand(batch, 1), *state)
+            random = mode is ExplorationType.RANDOM
+            fns = {
+                "bare": lambda obs=obs, random=random: bare(obs, random),
+                "wrapped": lambda td=td: wrapped(td),
+                "eager": lambda td=td: policy(td.clone(False)),
+                "compiled": lambda td=td, c=compiled: c(td.clone(False)),
+                "exported": lambda inputs=inputs, p=program: p(*inputs),
+                "aoti": lambda inputs=inputs, p=package: p(*inputs),
+            }
+            times: dict[str, list[float]] = {k: [] for k in fns}
+            with torch.no_grad(), set_exploration_type(mode):
+                for fn in fns.values():
+                    for _ in range(20):
+                        fn()
+                for _ in range(args.rounds):
+                    for name, fn in fns.items():
+                        times[name].append(time_it(fn, args.iters))
+            m = {k: statistics.median(v) * 1e6 for k, v in times.items()}
+            row = [mode_name, str(batch)] + [f"{m[k]:.0f}" for k in fns]
+            row += [f"{m[k] / m['bare']:.2f}x" for k in ("eager", "compiled", "exported", "aoti")]
+            row += [f"{m['eager'] / m['wrapped']:.2f}x"]
+            print("| " + " | ".join(row) + " |", flush=True)
+
+
+def rollouts(args, policy, td3_actor) -> None:
+    print("\n## Rollout (env.rollout frames/s on Hopper-v5, deterministic; ratio against the TD3 actor alone)")
+    print("| batch | TD3 actor | Multi-CALF eager | Multi-CALF compiled | eager/TD3 | compiled/TD3 |")
+    print("|---|---|---|---|---|---|")
+    compiled = torch.compile(policy, fullgraph=True)
+    for batch in (1, 8):
+        env = make_gym_env("Hopper-v5", num_envs=batch, extra_transforms=[policy.make_tensordict_primer()], seed=0)
+        fns = {"td3": td3_actor, "eager": policy, "compiled": compiled}
+        rates: dict[str, list[float]] = {k: [] for k in fns}
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            for fn in fns.values():
+                env.rollout(50, fn, break_when_any_done=False)
+            for _ in range(args.rounds):
+                for name, fn in fns.items():
+                    t0 = time.perf_counter()
+                    env.rollout(args.rollout_steps, fn, break_when_any_done=False)
+                    rates[name].append(args.rollout_steps * batch / (time.perf_counter() - t0))
+        env.close()
+        r = {k: statistics.median(v) for k, v in rates.items()}
+        print(
+            f"| {batch} | {r['td3']:.0f} | {r['eager']:.0f} | {r['compiled']:.0f} | "
+            f"{r['eager'] / r['td3']:.2f}x | {r['compiled'] / r['td3']:.2f}x |",
+            flush=True,
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--iters", type=int, default=500)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--rollout-steps", type=int, default=2000)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    policy, bare, wrapped, td3_actor = build()
+    print(f"torch {torch.__version__}, threads={args.threads}, iters={args.iters}, rounds={args.rounds}")
+    policy_steps(args, policy, bare, wrapped)
+    rollouts(args, policy, td3_actor)
 
 
 if __name__ == "__main__":

@@ -6,10 +6,11 @@ The env-side transform: a safety layer around any policy
 collector's policy stays whatever you train (here a fixed "reckless" actor); the transform runs the
 alternative actor and both critics before every step, executes the base proposal or the
 alternative's action, and records the *executed* action under ``"action"`` (so an off-policy
-learner trains on what really happened) with the proposal under ``("multicalf", "action_base")``.
+learner trains on what really happened) with the proposal under ``("next", "multicalf", "action_base")``.
+Like every observation an env step produces, the decision of step ``t`` is in that step's
+``"next"`` entry (and, after ``step_mdp``, at the root of step ``t + 1``).
 """
 
-import torch
 from torchrl.envs import Compose, InitTracker, TransformedEnv, check_env_specs
 
 from torchrl_multicalf import GeometricRelax, MultiCALFTransform
@@ -20,16 +21,17 @@ safety = MultiCALFTransform(
     LinearValue([1.0, 0.0, 0.0], bias=1.0, in_keys=["observation", "action"]),  # base critic Q(s, a)
     LinearValue([0.0, 0.0], bias=1.0),  # alternative critic V(s)
     relax=GeometricRelax(p_relax=0.9, decay=0.6),
-    generator=torch.Generator().manual_seed(1),
+    seed=1,  # counter-based coins: the same decisions in any process layout
 )
 env = TransformedEnv(MockEnv([5, 8]), Compose(InitTracker(), safety))
 check_env_specs(env)
 
 reckless = ConstantActor([1.0])
 rollout = env.rollout(8, reckless, break_when_any_done=False)
-print("proposed:", rollout["multicalf", "action_base"][0].flatten().tolist())
+decisions = rollout["next", "multicalf"]
+print("proposed:", decisions["action_base"][0].flatten().tolist())
 print("executed:", rollout["action"][0].flatten().tolist())
-print("rho_t:   ", [round(r, 3) for r in rollout["multicalf", "rho"][0].flatten().tolist()])
+print("rho_t:   ", [round(r, 3) for r in decisions["rho"][0].flatten().tolist()])
 
 # %%
 # The state (``v_dagger_*``, ``step``, ``base_count``) lives under ``("next", "multicalf")`` and

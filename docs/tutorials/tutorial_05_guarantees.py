@@ -161,7 +161,6 @@ td3_policy = MultiCALFModule(
 )
 combined = returns(td3_policy, [td3_policy.make_tensordict_primer()])
 alone = returns(EnergySwingUpController())
-print(f"fast path: {td3_policy.fast_path}")
 print(
     f"200-step return, mean of 8: Multi-CALF (TD3 base) {combined['next', 'reward'].sum((1, 2)).mean():.1f}, "
     f"energy controller alone {alone['next', 'reward'].sum((1, 2)).mean():.1f}; "

@@ -65,19 +65,11 @@ print(rollout["multicalf", "use_base"].squeeze(-1).int().tolist())
 # * The value must be the critic of the policy it belongs to: ``Q(s, pi_b(s))`` for TD3 (the module
 #   runs the actor first, so the critic sees that action), ``V(s)`` for PPO.
 #
-# The fast path
-# -------------
-# Plain ``TensorDictModule`` wrappers like these are replayed on raw tensors by default (see
-# :class:`~torchrl_multicalf.modules.tensor_program.TensorProgram`): the module runs the same
-# ``nn.Module``\ s without TensorDict dispatch, with the same outputs. ``fast_path`` says which
-# branches run that way; anything it cannot replay runs through its modules, with the reason:
-
-print(policy.fast_path, policy.fast_path_declined)
-
-# %%
-# A custom ``TensorDictModuleBase`` with its own ``forward`` is declined until it defines
-# ``tensor_forward(*inputs)``, the same computation on the ``in_keys`` tensors (return one tensor
-# per out-key); let ``forward`` call it, so there is one implementation:
+# Hand-written branches
+# ---------------------
+# A custom ``TensorDictModuleBase`` with its own ``forward`` works as a branch as it is: declare
+# its ``in_keys`` and ``out_keys``, and the module runs it on that branch's own selection of the
+# input. Its output shapes are checked at every call (a value must be ``[*batch, 1]``):
 
 from tensordict.nn import TensorDictModuleBase  # noqa: E402
 
@@ -89,12 +81,18 @@ class Brake(TensorDictModuleBase):  # a hand-written controller: u = -k * veloci
         super().__init__()
         self.k = k
 
-    def tensor_forward(self, observation):
-        return -self.k * observation[..., 1:2]
-
     def forward(self, tensordict):
-        return tensordict.set("action", self.tensor_forward(tensordict.get("observation")))
+        return tensordict.set("action", -self.k * tensordict.get("observation")[..., 1:2])
 
 
 braking = MultiCALFModule(base_actor, base_value, Brake(0.5), alt_value)
-print(braking.fast_path)
+print(braking(env.reset())["action"].squeeze(-1).tolist())
+
+# %%
+# Speed: compile it
+# -----------------
+# For speed, compile the whole policy: ``torch.compile(policy, fullgraph=True)`` (or
+# ``Collector(..., compile_policy={"fullgraph": True})``). The first call compiles (seconds on a
+# CPU, with gcc), each new batch shape compiles again, and the outputs match eager
+# (``tests/modules/test_compile.py``). For a robot or C++, :func:`~torchrl_multicalf.export_policy`
+# writes one step as a ``torch.export`` program with explicit state.

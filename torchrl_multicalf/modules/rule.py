@@ -51,9 +51,10 @@ def counter_coins(seed: int, episode_key: torch.Tensor, step: torch.Tensor, *, d
         (True, True)
     """
     bits = episode_key.to(torch.float32).view(torch.int32).to(torch.int64) & _MASK32
-    h = _mix32(bits ^ (int(seed) & _MASK32))
-    h = _mix32(h ^ (step.to(torch.int64) & _MASK32))
-    h = _mix32(h + 0x9E3779B9 & _MASK32)
+    # one linear mix of the three counters (each product < 2**59, the sum < 2**61: no int64 overflow), then
+    # one finaliser: a dozen elementwise kernels per step
+    h = (bits * _MIX + (step.to(torch.int64) & _MASK32) * 0x2C1B3C6D + ((int(seed) * 0x297A2D39) & _MASK32)) & _MASK32
+    h = _mix32(h)
     return ((h >> 8).to(torch.float64) * 2.0**-24).to(dtype)
 
 
