@@ -1,30 +1,136 @@
-"""Collect a Hydra multirun folder of ``scripts/evaluate.py`` jobs into one table and heatmaps.
+"""Collect a Hydra multirun folder of ``scripts/evaluate.py`` jobs into tables and heatmaps.
 
-Run ``python scripts/aggregate.py multirun/evaluate/<date>`` (or ``--out DIR``). Every job folder is
-listed: finished jobs with their Multi-CALF return, failed or missing ones with their status and
-error, never silently dropped. The outputs (``sweep.md``, ``sweep.csv``, ``sweep.json``,
-``heatmap_nu=<nu>.png``) are rewritten from scratch, so running it twice gives the same files.
+Run ``python scripts/aggregate.py multirun/evaluate/<date>`` (options: ``--out DIR``,
+``--replicate-keys KEY [KEY ...]``).
+
+Each job's settings are the overrides it actually ran with (``.hydra/overrides.yaml``), shown with
+the values resolved in its config (``.hydra/config.yaml``): ``multicalf.decay``, ``p_relax``, ``nu``
+and ``improvement`` always, and every other key whose value differs between jobs. Jobs are grouped
+by all of these except the replicate keys (any key whose last component is ``seed``, e.g.
+``multicalf.seed=0,1,2``, and those given with ``--replicate-keys``): each group is one setting, with
+the mean return over its replicates and a 95% Student-t interval across them (over the episodes of
+the job, by bootstrap, when a setting has a single job).
+
+Every job of the sweep is listed: finished ones with their Multi-CALF return, failed ones with their
+error, jobs that left no ``results.json`` and, for Hydra's basic sweeper, jobs of the sweep that left no
+folder at all (from ``multirun.yaml``). If any job failed or left no result, the tables are still
+written and the script exits with status 1, naming those jobs. The outputs (``sweep.md``,
+``sweep.csv`` (one row per setting), ``jobs.csv`` (one row per job), ``sweep.json``, ``heatmap_*.png``)
+are rewritten from scratch, so running it twice gives the same files.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import yaml
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import DictConfig, OmegaConf
 
+from torchrl_multicalf.stats import mean_ci
+
+#: Shown for every job, swept or not: the resolved values, never "default".
 PARAMS = ("multicalf.decay", "multicalf.p_relax", "multicalf.nu", "multicalf.improvement")
+#: The heatmap axes (rows, columns).
+AXES = ("multicalf.decay", "multicalf.p_relax")
+LEVEL = 0.95
 
 
-def read_job(job: Path) -> dict:
-    overrides_file = job / ".hydra" / "overrides.yaml"
+def is_replicate_key(key: str, extra: Sequence[str] = ()) -> bool:
+    """Seeds (any key whose last component is ``seed``) and the ``--replicate-keys`` are replicates."""
+    return key.rsplit(".", 1)[-1] == "seed" or key in extra
+
+
+def parse_overrides(overrides: Sequence[str]) -> dict[str, str]:
+    """``{key: value}`` of a job's task overrides, as Hydra parses them (``+``/``++`` prefixes dropped)."""
+    parser = OverridesParser.create()
+    parsed = {}
+    for override in parser.parse_overrides(list(overrides)):
+        if not override.is_delete():
+            parsed[override.key_or_group] = override.get_value_element_as_str()
+    return parsed
+
+
+def resolved(config: Any, key: str, fallback: str | None) -> Any:
+    """The value ``key`` had in the job's composed config (a config group choice: its override value)."""
+    if config is None:
+        return fallback
+    value = OmegaConf.select(config, key, default=None, throw_on_missing=False)
+    if value is None:
+        return fallback
+    if OmegaConf.is_config(value):
+        return json.dumps(OmegaConf.to_container(value, resolve=True))
+    return value
+
+
+def expected_jobs(root: Path) -> list[list[str]] | None:
+    """The overrides of every job of the sweep, from ``multirun.yaml``; ``None`` if they cannot be known.
+
+    Only for Hydra's basic sweeper, whose job ``i`` gets the ``i``-th combination of the sweep.
+    """
+    path = root / "multirun.yaml"
+    if not path.is_file():
+        return None
+    hydra = OmegaConf.select(OmegaConf.load(path), "hydra", default=None)
+    if hydra is None:
+        return None
+    if not str(OmegaConf.select(hydra, "sweeper._target_", default="")).endswith("BasicSweeper"):
+        return None
+    params = OmegaConf.select(hydra, "sweeper.params", default=None) or {}
+    arguments = [f"{k}={v}" for k, v in params.items()]
+    arguments += list(OmegaConf.select(hydra, "overrides.task", default=None) or [])
+    try:
+        overrides = OverridesParser.create().parse_overrides(arguments)
+        axes: dict[str, list[str]] = {}
+        for o in overrides:
+            key = o.get_key_element()
+            if o.is_sweep_override():
+                axes[key] = [f"{key}={v}" for v in o.sweep_string_iterator()]
+            else:
+                axes[key] = [f"{key}={o.get_value_element_as_str()}"]
+    except Exception:  # e.g. a glob over config groups, which needs the app's config loader
+        return None
+    return [list(combo) for combo in itertools.product(*axes.values())]
+
+
+def unstarted_config(root: Path, overrides: Sequence[str]) -> Any:
+    """What a job that never ran would have resolved: the sweep's config with the job's overrides applied."""
+    config = OmegaConf.load(root / "multirun.yaml")
+    if isinstance(config, DictConfig):
+        config.pop("hydra", None)
+    for override in OverridesParser.create().parse_overrides(list(overrides)):
+        key = override.key_or_group
+        if not override.is_delete() and OmegaConf.select(config, key, default=None) is not None:
+            OmegaConf.update(config, key, override.value(), force_add=True)
+    return config
+
+
+def read_job(job: Path) -> dict[str, Any]:
+    """One job folder: its overrides, resolved config, status and Multi-CALF results."""
+    hydra_dir = job / ".hydra"
+    overrides_file, config_file, hydra_file = (hydra_dir / f for f in ("overrides.yaml", "config.yaml", "hydra.yaml"))
     overrides = yaml.safe_load(overrides_file.read_text()) if overrides_file.is_file() else []
-    params = dict(o.lstrip("+").split("=", 1) for o in overrides if "=" in o)
-    row: dict = {"job": job.name, **{k: params.get(k, "") for k in PARAMS}}
-    results = job / "results.json"
-    error = job / "error.txt"
+    config = OmegaConf.load(config_file) if config_file.is_file() else None
+    num = OmegaConf.select(OmegaConf.load(hydra_file), "hydra.job.num") if hydra_file.is_file() else None
+    if num is None and job.name.isdigit():
+        num = int(job.name)
+    row: dict[str, Any] = {
+        "job": job.name,
+        "num": num,
+        "overrides": " ".join(overrides),
+        "_overrides": parse_overrides(overrides),
+        "_config": config,
+    }
+    results, error = job / "results.json", job / "error.txt"
     if results.is_file():
         data = json.loads(results.read_text())
         mc = next(r for r in data["rows"] if r["policy"] == "Multi-CALF")
@@ -39,11 +145,10 @@ def read_job(job: Path) -> dict:
             relax_total=data["relax_total"],
             error="",
         )
+    elif error.is_file():
+        row.update(status="failed", error=error.read_text().strip())
     else:
-        row.update(
-            status="failed" if error.is_file() else "missing",
-            error=error.read_text().strip() if error.is_file() else "no results.json",
-        )
+        row.update(status="no result", error="the job left no results.json (crashed, killed or still running)")
     return row
 
 
@@ -52,91 +157,246 @@ def job_dirs(root: Path) -> list[Path]:
     return sorted(jobs, key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0, p.name))
 
 
-def write_markdown(rows: list[dict], path: Path) -> None:
-    cols = ["job", *PARAMS, "status", "mean_return", "ci_low", "ci_high", "base_count_mean", "relax_total", "error"]
-    fmt = lambda v: f"{v:.1f}" if isinstance(v, float) else str(v)  # noqa: E731
-    lines = ["| " + " | ".join(c.replace("multicalf.", "") for c in cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(fmt(r.get(c, "")) for c in cols) + " |" for r in rows]
-    failed = [r for r in rows if r["status"] != "ok"]
-    lines += ["", f"{len(rows) - len(failed)} of {len(rows)} jobs finished; {len(failed)} failed or missing."]
+def _hashable(value: Any) -> Any:
+    return value if isinstance(value, (str, int, float, bool, type(None))) else json.dumps(value)
+
+
+@dataclass
+class Sweep:
+    """What :func:`aggregate` found: one row per job, one per setting, and the jobs that did not finish."""
+
+    jobs: list[dict[str, Any]]
+    groups: list[dict[str, Any]]
+    columns: list[str]
+    replicate_keys: list[str]
+    fixed: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def problems(self) -> list[dict[str, Any]]:
+        return [j for j in self.jobs if j["status"] != "ok"]
+
+
+def collect(root: Path, replicate_keys: Sequence[str] = ()) -> Sweep:
+    """Reads every job under ``root`` and groups them by setting (all swept keys but the replicates)."""
+    jobs = [read_job(job) for job in job_dirs(root)]
+    expected = expected_jobs(root)
+    if expected is not None:
+        seen = {j["num"] for j in jobs}
+        for num, overrides in enumerate(expected):
+            if num not in seen:
+                jobs.append(
+                    {
+                        "job": "",
+                        "num": num,
+                        "overrides": " ".join(overrides),
+                        "_overrides": parse_overrides(overrides),
+                        "_config": unstarted_config(root, overrides),
+                        "status": "not started",
+                        "error": "job of the sweep (multirun.yaml) without a folder",
+                    }
+                )
+        jobs.sort(key=lambda j: (j["num"] is None, j["num"] if j["num"] is not None else 0, j["job"]))
+    if not jobs:
+        raise ValueError(f"no Hydra job folders (with .hydra/) under {str(root)!r}.")
+
+    keys = list(PARAMS) + sorted({k for j in jobs for k in j["_overrides"]} - set(PARAMS))
+    for j in jobs:
+        for k in keys:
+            j[k] = resolved(j["_config"], k, j["_overrides"].get(k))
+    varying = [k for k in keys if len({_hashable(j[k]) for j in jobs}) > 1]
+    replicates = [k for k in varying if is_replicate_key(k, replicate_keys)]
+    columns = [k for k in keys if k in PARAMS or (k in varying and k not in replicates)]
+    fixed = {k: jobs[0][k] for k in keys if k not in varying and k not in PARAMS}
+
+    groups: dict[tuple, list[dict]] = {}
+    for j in jobs:
+        groups.setdefault(tuple(_hashable(j[k]) for k in columns), []).append(j)
+    return Sweep(
+        jobs=jobs,
+        groups=[summarize_group(members, columns, replicates) for members in groups.values()],
+        columns=columns,
+        replicate_keys=replicates,
+        fixed=fixed,
+    )
+
+
+def summarize_group(members: list[dict], columns: list[str], replicates: list[str]) -> dict[str, Any]:
+    """Mean over the finished replicates of one setting, with a t interval across them."""
+    ok = [j for j in members if j["status"] == "ok"]
+    row: dict[str, Any] = {k: members[0][k] for k in columns}
+    row.update(jobs=len(members), n=len(ok))
+    row["replicates"] = "; ".join(" ".join(f"{k}={j[k]}" for k in replicates) for j in ok)
+    returns = [float(j["mean_return"]) for j in ok]
+    row["mean_return"] = sum(returns) / len(returns) if ok else None
+    if len(ok) >= 2:
+        row["ci_low"], row["ci_high"] = mean_ci(returns, level=LEVEL)
+        row["ci_over"] = f"{len(ok)} replicates"
+    elif ok:
+        row["ci_low"], row["ci_high"] = ok[0]["ci_low"], ok[0]["ci_high"]
+        row["ci_over"] = f"{ok[0]['episodes']} episodes"
+    else:
+        row["ci_low"] = row["ci_high"] = None
+        row["ci_over"] = ""
+    row["base_count_mean"] = sum(j["base_count_mean"] for j in ok) / len(ok) if ok else None
+    row["relax_total"] = ok[0]["relax_total"] if ok else None
+    bad = len(members) - len(ok)
+    row["status"] = "ok" if not bad else f"{bad} of {len(members)} jobs failed or left no result"
+    return row
+
+
+def _fmt(value: Any, digits: int = 1) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float) and not isinstance(value, bool):
+        return f"{value:.{digits}f}" if math.isfinite(value) else str(value)
+    return str(value)
+
+
+def _value(value: Any) -> str:
+    """A setting as the job used it: ``0.99``, ``relative``, ``True``."""
+    return "" if value is None else str(value)
+
+
+def _short(key: str) -> str:
+    return key.removeprefix("multicalf.")
+
+
+def write_markdown(sweep: Sweep, path: Path) -> None:
+    cols = sweep.columns
+    level = round(100 * LEVEL)
+    lines = []
+    if sweep.replicate_keys:
+        lines += [f"Replicates: {', '.join(sweep.replicate_keys)} (mean and {level}% t interval across them).", ""]
+    head = [*map(_short, cols), "n", "mean return", f"{level}% CI", "CI over", "base actions / episode"]
+    head += ["relax.total()", "status"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for g in sweep.groups:
+        ci = f"[{_fmt(g['ci_low'])}, {_fmt(g['ci_high'])}]" if g["ci_low"] is not None else ""
+        cells = [*(_value(g[k]) for k in cols), f"{g['n']}/{g['jobs']}", _fmt(g["mean_return"]), ci, g["ci_over"]]
+        cells += [_fmt(g["base_count_mean"], 2), _fmt(g["relax_total"], 2), g["status"]]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Jobs:", ""]
+    head = ["job", "overrides", "status", "mean return", f"{level}% bootstrap CI", "episodes", "error"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for j in sweep.jobs:
+        ci = f"[{_fmt(j['ci_low'])}, {_fmt(j['ci_high'])}]" if j["status"] == "ok" else ""
+        cells = [j["job"] or f"({j['num']})", f"`{j['overrides']}`" if j["overrides"] else "", j["status"]]
+        cells += [_fmt(j.get("mean_return")), ci, _fmt(j.get("episodes")), j["error"].replace("|", "\\|")]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    if sweep.fixed:
+        lines += ["Same in every job: " + ", ".join(f"`{k}={_value(v)}`" for k, v in sweep.fixed.items()) + ".", ""]
+    n, bad = len(sweep.jobs), len(sweep.problems)
+    lines.append(f"{n - bad} of {n} jobs finished; {bad} failed or left no result.")
     path.write_text("\n".join(lines) + "\n")
 
 
-def write_heatmaps(rows: list[dict], out: Path) -> list[Path]:
+def public(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in row.items() if not k.startswith("_")}
+
+
+def write_csv(rows: list[dict[str, Any]], first: list[str], path: Path) -> None:
+    fields = first + sorted({k for r in rows for k in r} - set(first))
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def write_heatmaps(sweep: Sweep, out: Path) -> list[Path]:
+    """One heatmap of the mean return over lambda x p_relax per value of the other setting keys."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    ok = [r for r in rows if r["status"] == "ok" and r["multicalf.decay"] and r["multicalf.p_relax"]]
+    others = [k for k in sweep.columns if k not in AXES]
+    shown = [k for k in others if k == "multicalf.nu" or len({_hashable(g[k]) for g in sweep.groups}) > 1]
+    panels: dict[tuple, list[dict]] = {}
+    for g in sweep.groups:
+        if g[AXES[0]] is not None and g[AXES[1]] is not None:
+            panels.setdefault(tuple(_hashable(g[k]) for k in others), []).append(g)
     written = []
-    for nu in sorted({r["multicalf.nu"] for r in ok}):
-        sub = [r for r in ok if r["multicalf.nu"] == nu]
-        decays = sorted({float(r["multicalf.decay"]) for r in sub})
-        ps = sorted({float(r["multicalf.p_relax"]) for r in sub})
+    for sub in panels.values():
+        label = ", ".join(f"{_short(k)}={_value(sub[0][k])}" for k in shown)
+        decays = sorted({float(g[AXES[0]]) for g in sub})
+        ps = sorted({float(g[AXES[1]]) for g in sub})
         grid = np.full((len(decays), len(ps)), np.nan)
-        for r in sub:
-            grid[decays.index(float(r["multicalf.decay"])), ps.index(float(r["multicalf.p_relax"]))] = r["mean_return"]
+        count = np.zeros((len(decays), len(ps)), dtype=int)
+        for g in sub:
+            i, j = decays.index(float(g[AXES[0]])), ps.index(float(g[AXES[1]]))
+            grid[i, j] = np.nan if g["mean_return"] is None else g["mean_return"]
+            count[i, j] = g["n"]
         fig, ax = plt.subplots(figsize=(1.2 * len(ps) + 2, 1.0 * len(decays) + 1.5))
         im = ax.imshow(grid, cmap="viridis", aspect="auto")
-        for i in range(len(decays)):
-            for j in range(len(ps)):
-                ax.text(
-                    j,
-                    i,
-                    "failed" if np.isnan(grid[i, j]) else f"{grid[i, j]:.0f}",
-                    ha="center",
-                    va="center",
-                    color="w",
-                    fontsize=8,
-                )
+        for i, j in itertools.product(range(len(decays)), range(len(ps))):
+            text = "failed" if np.isnan(grid[i, j]) else f"{grid[i, j]:.0f}"
+            if sweep.replicate_keys and not np.isnan(grid[i, j]):
+                text += f"\nn={count[i, j]}"
+            ax.text(j, i, text, ha="center", va="center", color="w", fontsize=8)
         ax.set_xticks(range(len(ps)), [str(p) for p in ps])
         ax.set_yticks(range(len(decays)), [str(d) for d in decays])
         ax.set_xlabel("p_relax")
         ax.set_ylabel("lambda (decay)")
-        ax.set_title(f"Multi-CALF mean return, nu={nu or 'default'}")
+        ax.set_title(f"Multi-CALF mean return, {label}" if label else "Multi-CALF mean return")
         fig.colorbar(im, ax=ax)
         fig.tight_layout()
-        path = out / f"heatmap_nu={nu or 'default'}.png"
+        name = "_".join(f"{_short(k)}={_value(sub[0][k])}" for k in shown) or "all"
+        path = out / f"heatmap_{name.replace('/', '-')}.png"
         fig.savefig(path, dpi=120)
         plt.close(fig)
         written.append(path)
     return written
 
 
-def aggregate(root: Path, out: Path | None = None) -> list[dict]:
-    """Aggregates the jobs under ``root``; returns one row per job folder."""
+def aggregate(root: Path, out: Path | None = None, *, replicate_keys: Sequence[str] = ()) -> Sweep:
+    """Aggregates the jobs under ``root`` into ``out`` (default ``root``); returns what it found."""
     if not root.is_dir():
         raise FileNotFoundError(f"multirun folder {str(root)!r} does not exist.")
     out = out or root
     out.mkdir(parents=True, exist_ok=True)
-    rows = [read_job(job) for job in job_dirs(root)]
-    if not rows:
-        raise ValueError(f"no Hydra job folders (with .hydra/) under {str(root)!r}.")
-    for old in out.glob("heatmap_nu=*.png"):
+    sweep = collect(root, replicate_keys)
+    for old in out.glob("heatmap_*.png"):
         old.unlink()
-    write_markdown(rows, out / "sweep.md")
-    with open(out / "sweep.csv", "w", newline="") as f:
-        fields = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("job", *PARAMS), k))
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
-    (out / "sweep.json").write_text(json.dumps(rows, indent=2, sort_keys=True))
-    write_heatmaps(rows, out)
-    return rows
+    write_markdown(sweep, out / "sweep.md")
+    write_csv([public(g) for g in sweep.groups], sweep.columns, out / "sweep.csv")
+    write_csv([public(j) for j in sweep.jobs], ["job", "num", "overrides", *sweep.columns], out / "jobs.csv")
+    summary = {
+        "columns": sweep.columns,
+        "replicate_keys": sweep.replicate_keys,
+        "fixed": sweep.fixed,
+        "groups": [public(g) for g in sweep.groups],
+        "jobs": [public(j) for j in sweep.jobs],
+    }
+    (out / "sweep.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
+    write_heatmaps(sweep, out)
+    return sweep
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("multirun_dir", type=Path)
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: the multirun folder)")
-    args = parser.parse_args()
-    rows = aggregate(args.multirun_dir, args.out)
+    parser.add_argument(
+        "--replicate-keys",
+        nargs="+",
+        default=[],
+        metavar="KEY",
+        help="more keys whose values are replicates of one setting (keys ending in 'seed' always are)",
+    )
+    args = parser.parse_args(argv)
+    sweep = aggregate(args.multirun_dir, args.out, replicate_keys=args.replicate_keys)
     print((args.out or args.multirun_dir).joinpath("sweep.md").read_text())
-    if any(r["status"] != "ok" for r in rows):
-        print("warning: some jobs failed or are missing (listed above).")
+    if sweep.problems:
+        lines = [f"error: {len(sweep.problems)} of {len(sweep.jobs)} jobs failed or left no result:"]
+        for j in sweep.problems:
+            name = f"job {j['job']}" if j["job"] else f"job #{j['num']}"
+            lines.append(f"  {name} ({j['overrides']}): {j['status']}: {j['error']}")
+        print("\n".join(lines), file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

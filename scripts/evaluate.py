@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 from pathlib import Path
 
 import hydra
@@ -38,6 +39,7 @@ from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 from torchrl_multicalf.training import resolve_path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # config paths are relative to it
+log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's evaluate.log
 
 
 def make_env(cfg: DictConfig, primer) -> EnvBase:
@@ -207,16 +209,19 @@ def write_figures(
 
 @hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    out = Path(cfg.output.dir) if cfg.output.dir else Path(HydraConfig.get().runtime.output_dir)
+    hydra_cfg = HydraConfig.get()
+    out = Path(cfg.output.dir) if cfg.output.dir else Path(hydra_cfg.runtime.output_dir)
     out.mkdir(parents=True, exist_ok=True)
+    overrides = " ".join(hydra_cfg.overrides.task) or "(none)"
     try:
-        return evaluate(cfg, out)
-    except Exception as err:  # recorded for scripts/aggregate.py, then re-raised
+        return evaluate(cfg, out, overrides=overrides)
+    except Exception as err:  # recorded for scripts/aggregate.py and the job's log, then re-raised
         (out / "error.txt").write_text(f"{type(err).__name__}: {err}\n")
+        log.error("evaluation failed (overrides: %s): %s: %s", overrides, type(err).__name__, err)
         raise
 
 
-def evaluate(cfg: DictConfig, out: Path) -> dict:
+def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
     torch.set_num_threads(cfg.num_threads)
     base, alt = make_agents(cfg)
     multicalf = make_multicalf(cfg, base, alt)
@@ -269,7 +274,7 @@ def evaluate(cfg: DictConfig, out: Path) -> dict:
     if cfg.output.figures:
         observations = mc_rollout["observation"].reshape(-1, mc_rollout.shape[-1], mc_rollout["observation"].shape[-1])
         write_figures(out, rows, use_base, alive, counts, multicalf.relax, observations)
-    print(md)
+    log.info("overrides: %s; results in %s\n%s", overrides, out, md)
     return {"rows": rows, "comparison": comparison, **extra}
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
 
@@ -19,20 +20,54 @@ def load(name: str):
         return compose(config_name=name)
 
 
+#: The top-level groups of each composed config, in order (STYLE.md: one vocabulary, grouped the same way).
+GROUPS = {
+    "evaluate": ["env", "agents", "multicalf", "stats", "output", "policies", "num_threads"],
+    "fit_value": ["env", "loss", "optim", "network", "checkpoint"],
+    "ppo": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
+    "td3": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
+    "verify_guarantees": ["task", "pendulum", "env", "base", "multicalf", "check", "output"],
+}
+
+
+def test_every_config_is_listed():
+    assert sorted(GROUPS) == CONFIGS
+
+
 @pytest.mark.parametrize("name", CONFIGS)
 def test_composes(name):
     cfg = load(name)
-    assert "env" in cfg
+    assert list(cfg) == GROUPS[name]
+    # every value resolves: no missing "???" and no broken interpolation
+    assert OmegaConf.missing_keys(cfg) == set()
+    OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
 
 
 def test_training_configs_share_vocabulary():
     td3, ppo = load("td3"), load("ppo")
-    groups = ["env", "collector", "optim", "network", "loss", "logger", "checkpoint"]
-    for cfg in (td3, ppo):
-        assert all(g in cfg for g in groups)
-    for group in ("logger", "checkpoint", "network"):
-        shared = set(td3[group]) & set(ppo[group])
-        assert shared >= {"backend", "exp_name", "eval_interval", "eval_episodes"} if group == "logger" else shared
+    assert list(td3) == list(ppo)
+    # the same logger and network keys; the same env and checkpoint keys apart from what one algorithm needs
+    assert (
+        set(td3.logger)
+        == set(ppo.logger)
+        == {
+            "backend",
+            "exp_name",
+            "eval_interval",
+            "eval_episodes",
+            "progress_bar",
+            "wandb_kwargs",
+        }
+    )
+    assert set(td3.network) == set(ppo.network) == {"activation", "hidden_sizes"}
+    assert set(td3.env) <= set(ppo.env)
+    assert set(ppo.env) - set(td3.env) == {"normalize_observation", "obs_clip", "vecnorm_decay", "vecnorm_eps"}
+    shared = {"interval", "path", "resume", "snapshot_dir", "snapshot_interval", "snapshot_start"}
+    assert set(td3.checkpoint) & set(ppo.checkpoint) == shared
+    assert {"device", "frames_per_batch", "total_frames"} <= set(td3.collector) & set(ppo.collector)
+    for group in ("optim", "loss"):
+        for key in set(td3[group]) & set(ppo[group]):
+            assert type(td3[group][key]) is type(ppo[group][key]), (group, key)
 
 
 def test_every_key_is_commented():
@@ -46,8 +81,9 @@ def test_every_key_is_commented():
             assert "#" in line, f"{path.name}: key without a comment: {line!r}"
 
 
-def test_multicalf_keys_match_constructor():
-    cfg = load("evaluate")
+@pytest.mark.parametrize("name", ["evaluate", "verify_guarantees"])
+def test_multicalf_keys_match_constructor(name):
+    cfg = load(name)
     allowed = set(inspect.signature(MultiCALFModule).parameters) | set(inspect.signature(GeometricRelax).parameters)
     allowed |= {"seed"}  # seeds the generator argument
     assert set(cfg.multicalf) <= allowed, set(cfg.multicalf) - allowed

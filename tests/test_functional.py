@@ -167,11 +167,21 @@ class TestMulticalfStep:
         assert out.value_base_init.flatten().tolist() == [2.0, 1.0]
 
     def test_monotone_guard(self):
-        kw = dict(value_base_init=torch.tensor([[3.0], [1.0]]))
-        assert self._step(**kw).use_base.flatten().tolist() == [False, True]
-        out = self._step(monotone_guard=True, step=torch.tensor([[0], [0]]), **kw)
-        assert out.rho.flatten().tolist() == [0.0, 1.0]  # V_b = 2 < V_b(S0) = 3 in env 0
+        # both envs at step 0 (rho = 1 > U = 0.2) with r_b = 1 > r_a = 0: the base acts in both unless
+        # the guard zeroes rho where V_b = 2 < V_b(S0), i.e. in env 0 (V_b(S0) = 3), not env 1 (1)
+        kw = dict(value_base_init=torch.tensor([[3.0], [1.0]]), step=torch.tensor([[0], [0]]))
+        control = self._step(**kw)
+        assert control.rho.flatten().tolist() == [1.0, 1.0]
+        assert control.use_base.flatten().tolist() == [True, True]
+        out = self._step(monotone_guard=True, **kw)
+        assert out.rho.flatten().tolist() == [0.0, 1.0]
         assert out.use_base.flatten().tolist() == [False, True]
+        assert out.next_base_count.flatten().tolist() == [1, 1]  # env 0 keeps its count, env 1 adds one
+
+    def test_monotone_guard_at_equal_value(self):
+        # the guard is strict: V_b == V_b(S0) keeps rho
+        out = self._step(monotone_guard=True, step=torch.tensor([[0], [0]]), value_base_init=torch.full((2, 1), 2.0))
+        assert out.rho.flatten().tolist() == [1.0, 1.0]
 
     def test_action_shapes_must_match(self):
         with pytest.raises(ValueError, match=r"same shape; got \(2, 1\) \(base\) and \(2, 3\)"):

@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -16,6 +17,17 @@ def test_readme_usage_block_runs(monkeypatch, capsys):
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert blocks, "README has no python example"
     monkeypatch.chdir(ROOT)
-    exec(compile(blocks[0], "README.md", "exec"), {"__name__": "__readme__"})
-    printed = capsys.readouterr().out.split()
-    assert len(printed) == 2  # one line per collector batch
+    namespace = {"__name__": "__readme__"}
+    exec(compile(blocks[0], "README.md", "exec"), namespace)
+    # one line per collector batch (800 frames in batches of 400), each the fraction of base actions
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2, lines
+    fractions = [float(re.fullmatch(r"tensor\(([0-9.e-]+)\)", line).group(1)) for line in lines]
+    assert all(0.0 <= f <= 1.0 for f in fractions)
+    batch = namespace["batch"]  # the last batch: 4 envs x 100 steps
+    assert batch.shape == (4, 100)
+    use_base = batch["multicalf", "use_base"]
+    assert fractions[-1] == pytest.approx(float(use_base.float().mean()), abs=5e-5)  # printed with 4 decimals
+    # the diagnostics are tensordict entries: the executed action is the chosen branch's
+    expected = torch.where(use_base, batch["multicalf", "action_base"], batch["multicalf", "action_alt"])
+    assert torch.equal(batch["action"], expected)

@@ -27,7 +27,7 @@ class TestGeometricRelax:
         relax = GeometricRelax()
         assert (relax.p_relax, relax.decay) == (0.8, 0.99)
 
-    @pytest.mark.parametrize("decay", [1.0, 1.5, -0.1, float("nan")])
+    @pytest.mark.parametrize("decay", [1.0, 1.5, -0.1, float("nan"), float("inf"), float("-inf")])
     def test_non_summable_decay(self, decay):
         with pytest.raises(ValueError, match=r"decay must be in \[0, 1\) .*summable \(Theorem 1\)"):
             GeometricRelax(decay=decay)
@@ -66,10 +66,28 @@ class TestPolynomialRelax:
     def test_total_other_power(self):
         assert PolynomialRelax(p_relax=1.0, power=4.0).total() == pytest.approx(math.pi**4 / 90, rel=1e-10)
 
-    @pytest.mark.parametrize("power", [1.0, 0.5, -2.0])
+    def test_total_near_one(self):
+        # zeta(s) ~ 1 / (s - 1) + Euler-Mascheroni near s = 1
+        assert PolynomialRelax(p_relax=1.0, power=1.0001).total() == pytest.approx(1e4 + 0.5772, rel=1e-8)
+
+    def test_total_large_power(self):
+        # only rho_0 = p_relax is left: 0.5 * (1 + 2**-60 + ...)
+        assert PolynomialRelax(p_relax=0.5, power=60.0).total() == 0.5
+
+    @pytest.mark.parametrize("power", [1.0, 0.5, -2.0, float("nan"), float("-inf")])
     def test_non_summable_power(self, power):
-        with pytest.raises(ValueError, match=r"power must be > 1 .*summable \(Theorem 1\)"):
+        with pytest.raises(ValueError, match=rf"power must be in \(1, inf\) .*summable \(Theorem 1\); got {power}\."):
             PolynomialRelax(power=power)
+
+    def test_infinite_power(self):
+        # power = inf used to be accepted, with total() = nan
+        with pytest.raises(ValueError, match=r"power must be in \(1, inf\) .*; got inf\."):
+            PolynomialRelax(power=float("inf"))
+
+    @pytest.mark.parametrize("p", [float("inf"), float("-inf"), float("nan")])
+    def test_non_finite_p_relax(self, p):
+        with pytest.raises(ValueError, match=rf"p_relax must be a probability in \[0, 1\]; got {p}\."):
+            PolynomialRelax(p_relax=p)
 
 
 class TestRelaxSchedule:

@@ -16,8 +16,12 @@ import torch
 __all__ = ["GeometricRelax", "PolynomialRelax", "RelaxSchedule"]
 
 
+def _is_real(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, float))
+
+
 def _check_p_relax(p_relax: float) -> float:
-    if isinstance(p_relax, bool) or not isinstance(p_relax, (int, float)) or not 0.0 <= p_relax <= 1.0:
+    if not _is_real(p_relax) or not 0.0 <= p_relax <= 1.0:
         raise ValueError(f"p_relax must be a probability in [0, 1]; got {p_relax!r}.")
     return float(p_relax)
 
@@ -88,7 +92,7 @@ class GeometricRelax(RelaxSchedule):
 
     def __init__(self, p_relax: float = 0.8, decay: float = 0.99) -> None:
         self.p_relax = _check_p_relax(p_relax)
-        if isinstance(decay, bool) or not isinstance(decay, (int, float)) or not 0.0 <= decay < 1.0:
+        if not _is_real(decay) or not 0.0 <= decay < 1.0:
             raise ValueError(
                 f"decay must be in [0, 1) for the acceptance probabilities to be summable (Theorem 1); got {decay!r}."
             )
@@ -122,14 +126,6 @@ class GeometricRelax(RelaxSchedule):
         return f"GeometricRelax(p_relax={self.p_relax}, decay={self.decay})"
 
 
-def _zeta(s: float, terms: int = 1000) -> float:
-    """Riemann zeta for ``s > 1`` (direct sum plus the Euler-Maclaurin tail)."""
-    n = terms
-    head = math.fsum(k ** (-s) for k in range(1, n))
-    tail = n ** (1 - s) / (s - 1) + 0.5 * n ** (-s) + s * n ** (-s - 1) / 12
-    return head + tail
-
-
 class PolynomialRelax(RelaxSchedule):
     r""":math:`\rho_t = p_\text{relax}\,(t + 1)^{-\text{power}}`, summable for ``power > 1``.
 
@@ -138,7 +134,7 @@ class PolynomialRelax(RelaxSchedule):
 
     Keyword Args:
         p_relax (float): :math:`\rho_0`, in ``[0, 1]``. Defaults to ``0.8``.
-        power (float): exponent, ``> 1``. Defaults to ``2.0``.
+        power (float): exponent, finite and ``> 1``. Defaults to ``2.0``.
 
     Examples:
         >>> relax = PolynomialRelax(p_relax=1.0, power=2.0)
@@ -146,13 +142,17 @@ class PolynomialRelax(RelaxSchedule):
         [1.0, 0.25, 0.0625]
         >>> round(relax.total(), 6)  # pi^2 / 6
         1.644934
+        >>> PolynomialRelax(power=float("inf"))
+        Traceback (most recent call last):
+        ...
+        ValueError: power must be in (1, inf) for the acceptance probabilities to be summable (Theorem 1); got inf.
     """
 
     def __init__(self, p_relax: float = 0.8, power: float = 2.0) -> None:
         self.p_relax = _check_p_relax(p_relax)
-        if isinstance(power, bool) or not isinstance(power, (int, float)) or not power > 1.0:
+        if not _is_real(power) or not 1.0 < power < math.inf:
             raise ValueError(
-                f"power must be > 1 for the acceptance probabilities to be summable (Theorem 1); got {power!r}."
+                f"power must be in (1, inf) for the acceptance probabilities to be summable (Theorem 1); got {power!r}."
             )
         self.power = float(power)
 
@@ -161,7 +161,9 @@ class PolynomialRelax(RelaxSchedule):
         return self.p_relax * (step.to(dtype) + 1.0).pow(-self.power)
 
     def total(self) -> float:
-        return self.p_relax * _zeta(self.power)
+        # the Riemann zeta function zeta(power) = sum_{t >= 0} (t + 1)**-power, as Hurwitz zeta(power, 1)
+        s = torch.tensor(self.power, dtype=torch.float64)
+        return self.p_relax * float(torch.special.zeta(s, torch.ones((), dtype=torch.float64)))
 
     def __repr__(self) -> str:
         return f"PolynomialRelax(p_relax={self.p_relax}, power={self.power})"

@@ -1,27 +1,48 @@
-"""Small, dependency-free statistics for policy comparisons: bootstrap intervals, paired tests."""
+"""Statistics for policy comparisons, on :mod:`scipy.stats`: bootstrap and t intervals, exact binomial, paired tests.
+
+Each function takes torch tensors (or anything :func:`numpy.asarray` reads), returns plain floats and
+is deterministic given its ``seed``.
+"""
 
 from __future__ import annotations
 
-import itertools
-import math
+import operator
 
+import numpy as np
+import scipy.stats
 import torch
 
-__all__ = ["bootstrap_ci", "clopper_pearson", "paired_sign_flip_test"]
+__all__ = ["bootstrap_ci", "clopper_pearson", "mean_ci", "paired_sign_flip_test"]
+
+
+def _check_level(level: float) -> None:
+    if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level < 1:
+        raise ValueError(f"level must be a confidence level in (0, 1), e.g. 0.95; got {level!r}.")
+
+
+def _as_array(values, name: str) -> np.ndarray:
+    if isinstance(values, torch.Tensor):
+        values = values.detach().to("cpu", torch.float64).numpy()
+    x = np.asarray(values, dtype=np.float64).reshape(-1)
+    if x.size == 0:
+        raise ValueError(f"{name} must hold at least one value; got none.")
+    return x
 
 
 def bootstrap_ci(
     values: torch.Tensor, *, level: float = 0.95, resamples: int = 10_000, seed: int = 0
 ) -> tuple[float, float]:
-    """Percentile bootstrap confidence interval of the mean.
+    """Percentile bootstrap confidence interval of the mean (:func:`scipy.stats.bootstrap`).
 
     Args:
-        values (torch.Tensor): one value per episode, shape ``[N]``.
+        values (torch.Tensor): one value per episode, shape ``[N]`` (flattened).
 
     Keyword Args:
-        level (float): coverage. Defaults to ``0.95``.
+        level (float): coverage, in ``(0, 1)``. Defaults to ``0.95``.
         resamples (int): bootstrap resamples. Defaults to ``10_000``.
-        seed (int): resampling seed (the interval is reproducible). Defaults to ``0``.
+        seed (int): seed of the resampling generator (the interval is reproducible). Defaults to ``0``.
+
+    With a single value every resample is that value, and so is the interval.
 
     Examples:
         >>> lo, hi = bootstrap_ci(torch.tensor([1.0, 2.0, 3.0, 4.0]))
@@ -30,25 +51,68 @@ def bootstrap_ci(
         >>> bootstrap_ci(torch.tensor([5.0, 5.0]))
         (5.0, 5.0)
     """
-    x = torch.as_tensor(values, dtype=torch.float64).flatten()
-    if x.numel() == 0:
-        raise ValueError("values must hold at least one episode; got none.")
-    if not 0 < level < 1:
-        raise ValueError(f"level must be in (0, 1); got {level!r}.")
-    gen = torch.Generator().manual_seed(seed)
-    idx = torch.randint(0, x.numel(), (resamples, x.numel()), generator=gen)
-    means = x[idx].mean(1)
-    alpha = (1 - level) / 2
-    lo, hi = torch.quantile(means, torch.tensor([alpha, 1 - alpha], dtype=torch.float64)).tolist()
+    x = _as_array(values, "values")
+    _check_level(level)
+    if isinstance(resamples, bool) or not isinstance(resamples, int) or resamples < 1:
+        raise ValueError(f"resamples must be a positive int; got {resamples!r}.")
+    if x.size == 1:
+        return float(x[0]), float(x[0])
+    res = scipy.stats.bootstrap(
+        (x,),
+        np.mean,
+        n_resamples=resamples,
+        confidence_level=level,
+        method="percentile",
+        rng=np.random.default_rng(seed),
+    )
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def mean_ci(values, *, level: float = 0.95) -> tuple[float, float]:
+    r"""Student-t confidence interval of the mean: :math:`\bar x \pm t_{n-1}\,s/\sqrt n` (:data:`scipy.stats.t`).
+
+    For a few replicates (e.g. seeds of a sweep) where a bootstrap has too few distinct resamples.
+
+    Args:
+        values (sequence of float or torch.Tensor): the replicates, ``n >= 2`` of them.
+
+    Keyword Args:
+        level (float): coverage, in ``(0, 1)``. Defaults to ``0.95``.
+
+    Examples:
+        >>> lo, hi = mean_ci([1.0, 2.0, 3.0])  # 2 -/+ 4.303 * 1 / sqrt(3)
+        >>> round(lo, 4), round(hi, 4)
+        (-0.4841, 4.4841)
+        >>> mean_ci([7.0, 7.0])
+        (7.0, 7.0)
+    """
+    x = _as_array(values, "values")
+    _check_level(level)
+    if x.size < 2:
+        raise ValueError(f"a confidence interval across replicates needs at least 2 values; got {x.size}.")
+    mean, sem = float(x.mean()), float(scipy.stats.sem(x))
+    if sem == 0.0:
+        return mean, mean
+    lo, hi = scipy.stats.t.interval(level, df=x.size - 1, loc=mean, scale=sem)
     return float(lo), float(hi)
 
 
 def paired_sign_flip_test(a: torch.Tensor, b: torch.Tensor, *, resamples: int = 100_000, seed: int = 0) -> float:
     """Two-sided p-value that paired samples ``a`` and ``b`` have the same mean.
 
-    A sign-flip permutation test on the differences ``a - b``: exact (all ``2**n`` sign patterns)
-    for ``n <= 16`` pairs, Monte Carlo with ``resamples`` patterns otherwise. No normality
-    assumption, which matters for a handful of episode returns.
+    A sign-flip permutation test on the differences ``a - b`` (:func:`scipy.stats.permutation_test`
+    with ``permutation_type="samples"``): exact (all ``2**n`` sign patterns) when ``2**n <= resamples``
+    (``n <= 16`` pairs by default), Monte Carlo with ``resamples`` patterns otherwise, where the
+    p-value is ``(count + 1) / (resamples + 1)`` per side, never 0. No normality assumption, which
+    matters for a handful of episode returns.
+
+    Args:
+        a (torch.Tensor): one value per pair, shape ``[N]`` (flattened).
+        b (torch.Tensor): the paired values, same number.
+
+    Keyword Args:
+        resamples (int): sign patterns drawn when the test is not exact. Defaults to ``100_000``.
+        seed (int): seed of the Monte Carlo generator. Defaults to ``0``.
 
     Examples:
         >>> a = torch.tensor([3.0, 4.0, 5.0, 6.0, 7.0]); b = a - 1.0
@@ -56,25 +120,39 @@ def paired_sign_flip_test(a: torch.Tensor, b: torch.Tensor, *, resamples: int = 
         0.0625
         >>> paired_sign_flip_test(a, a)
         1.0
+        >>> paired_sign_flip_test(torch.ones(30), torch.zeros(30), resamples=999)  # 2 * (0 + 1) / (999 + 1)
+        0.002
     """
-    d = torch.as_tensor(a, dtype=torch.float64).flatten() - torch.as_tensor(b, dtype=torch.float64).flatten()
-    n = d.numel()
-    if n == 0:
-        raise ValueError("a and b must hold at least one pair; got none.")
-    observed = abs(float(d.mean()))
-    if observed == 0.0:
+    x, y = _as_array(a, "a"), _as_array(b, "b")
+    if x.size != y.size:
+        raise ValueError(f"a and b must hold the same number of pairs; got {x.size} and {y.size}.")
+    if isinstance(resamples, bool) or not isinstance(resamples, int) or resamples < 1:
+        raise ValueError(f"resamples must be a positive int; got {resamples!r}.")
+    d = x - y
+    if not np.isfinite(d).all():
+        raise ValueError("a and b must be finite; got a non-finite difference.")
+    if not d.any():
         return 1.0
-    if n <= 16:
-        signs = torch.tensor(list(itertools.product([1.0, -1.0], repeat=n)), dtype=torch.float64)
-    else:
-        gen = torch.Generator().manual_seed(seed)
-        signs = torch.randint(0, 2, (resamples, n), generator=gen).to(torch.float64) * 2 - 1
-    stats = (signs * d).mean(1).abs()
-    return float((stats >= observed - 1e-12).to(torch.float64).mean())
+    res = scipy.stats.permutation_test(
+        (d,),
+        np.mean,
+        permutation_type="samples",
+        n_resamples=resamples,
+        alternative="two-sided",
+        rng=np.random.default_rng(seed),
+    )
+    return float(res.pvalue)
 
 
 def clopper_pearson(successes: int, trials: int, *, level: float = 0.95) -> tuple[float, float]:
-    """Exact (Clopper-Pearson) binomial confidence interval, by bisection on the binomial CDF.
+    """Exact (Clopper-Pearson) binomial confidence interval (:func:`scipy.stats.binomtest`).
+
+    Args:
+        successes (int): number of successes ``k``.
+        trials (int): number of trials ``n > 0``, with ``0 <= k <= n``.
+
+    Keyword Args:
+        level (float): coverage, in ``(0, 1)``. Defaults to ``0.95``.
 
     Examples:
         >>> lo, hi = clopper_pearson(50, 100)
@@ -82,25 +160,17 @@ def clopper_pearson(successes: int, trials: int, *, level: float = 0.95) -> tupl
         (0.3983, 0.6017)
         >>> clopper_pearson(10, 10)[1]
         1.0
+        >>> lo, hi = clopper_pearson(550, 1100)
+        >>> round(lo, 4), round(hi, 4)
+        (0.47, 0.53)
     """
+    try:
+        successes, trials = operator.index(successes), operator.index(trials)
+    except TypeError:
+        raise TypeError(f"successes and trials must be ints; got {successes!r} and {trials!r}.") from None
     if trials <= 0 or not 0 <= successes <= trials:
         raise ValueError(f"need 0 <= successes <= trials and trials > 0; got {successes}/{trials}.")
-    alpha = 1 - level
-
-    def cdf(k: int, p: float) -> float:  # P(X <= k)
-        return math.fsum(math.comb(trials, i) * p**i * (1 - p) ** (trials - i) for i in range(k + 1))
-
-    def solve(f, target: float, increasing: bool) -> float:
-        lo, hi = 0.0, 1.0
-        for _ in range(60):
-            mid = (lo + hi) / 2
-            if (f(mid) < target) == increasing:
-                lo = mid
-            else:
-                hi = mid
-        return (lo + hi) / 2
-
-    # lower: P(X >= k | p) = alpha/2 (increasing in p); upper: P(X <= k | p) = alpha/2 (decreasing)
-    lower = 0.0 if successes == 0 else solve(lambda p: 1 - cdf(successes - 1, p), alpha / 2, True)
-    upper = 1.0 if successes == trials else solve(lambda p: cdf(successes, p), alpha / 2, False)
-    return lower, upper
+    _check_level(level)
+    ci = scipy.stats.binomtest(successes, trials).proportion_ci(confidence_level=level, method="exact")
+    lo, hi = float(ci.low), float(ci.high)
+    return (0.0 if successes == 0 else lo), (1.0 if successes == trials else hi)

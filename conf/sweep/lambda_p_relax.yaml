@@ -1,5 +1,5 @@
 # @package _global_
-# lambda x p_relax at the default nu: python scripts/evaluate.py -m +sweep=lambda_p_relax
+# lambda x p_relax at the configured nu (multicalf.nu): python scripts/evaluate.py -m +sweep=lambda_p_relax
 defaults:
   - override /hydra/launcher: local
 policies: [multicalf]           # evaluate Multi-CALF only

@@ -73,34 +73,3 @@ class TestLQRCertificate:
         A, B, K = system()
         with pytest.raises(ValueError, match="not inside the goal ball"):
             LQRCertificate(A, B, K, w_max=0.01, goal_radius=0.1)
-
-
-class TestLinearSystemEnv:
-    def test_specs(self):
-        from torchrl.envs import check_env_specs
-
-        check_env_specs(LinearSystemEnv(batch_size=[3]))
-
-    def test_dynamics_without_noise(self):
-        env = LinearSystemEnv(batch_size=[2], w_max=0.0)
-        env.set_seed(1)
-        ro = env.rollout(2, LQRController(torch.zeros(1, 2)))  # u = 0: free motion
-        x = ro["observation"][:, 0]
-        assert torch.allclose(ro["next", "observation"][:, 0], x @ env.A.T)
-        assert torch.allclose(ro["next", "reward"][:, 0], -(x * x).sum(-1, keepdim=True))
-
-    def test_partial_reset_keeps_other_envs(self):
-        env = LinearSystemEnv(batch_size=[2])
-        env.set_seed(0)
-        td = env.reset()
-        from tensordict import TensorDict
-
-        td2 = env.reset(
-            TensorDict(_reset=torch.tensor([[True], [False]]), observation=td["observation"], batch_size=[2])
-        )
-        assert torch.equal(td2["observation"][1], td["observation"][1])
-        assert not torch.equal(td2["observation"][0], td["observation"][0])
-
-    def test_invalid(self):
-        with pytest.raises(ValueError, match="goal_radius must be positive"):
-            LinearSystemEnv(goal_radius=0.0)

@@ -33,8 +33,23 @@ class TestTwinQValue:
         assert out["state_action_value"].tolist() == [[expected]]
 
     def test_default_is_min(self):
-        # the authors' research code used max; the TD3 convention (clipped double-Q) is min
-        assert TwinQValue(twin()).reduce == "min"
+        # the authors' research code used max; the TD3 convention (clipped double-Q) is min: q1 = 3, q2 = 7
+        out = TwinQValue(twin())(data())
+        assert out["state_action_value"].tolist() == [[3.0]]
+
+    def test_default_from_td3_loss_is_min(self):
+        spec = Bounded(-1.0, 1.0, shape=(1,))
+        torch.manual_seed(0)
+        loss, _ = make_td3_loss(
+            make_td3_actor(2, spec, hidden_sizes=(4,)), make_td3_qvalue(2, 1, hidden_sizes=(4,)), spec
+        )
+        with torch.no_grad():  # critic 1 = critic 0 + 1 on every parameter: different values
+            loss.qvalue_network_params.apply_(lambda p: p.add_(torch.arange(2.0).reshape(2, *[1] * (p.dim() - 1))))
+        value = TwinQValue.from_td3_loss(loss)
+        td = data()
+        per_critic = [net(td.clone())["state_action_value"] for net in value.qvalue_networks]
+        assert not torch.equal(*per_critic)
+        assert torch.equal(value(td.clone())["state_action_value"], torch.minimum(*per_critic))
 
     def test_from_td3_loss_reads_trained_copies(self):
         spec = Bounded(-1.0, 1.0, shape=(1,))

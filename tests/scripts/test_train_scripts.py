@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import csv
+import math
+import shutil
+from pathlib import Path
+
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_multicalf import MultiCALFModule
-from torchrl_multicalf.agents.checkpoint import read_checkpoint
+from torchrl_multicalf.agents.checkpoint import CheckpointError, read_checkpoint
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 from torchrl_multicalf.envs import make_gym_env
 
@@ -34,6 +40,13 @@ PPO_TINY = [
     "network.hidden_sizes=[16,16]",
     "logger.progress_bar=false",
 ]
+PPO_LR = 3.0e-4  # optim.lr in conf/ppo.yaml, annealed linearly to 0 over the run's updates
+
+
+def scalars(run: Path, exp_name: str, name: str) -> list[tuple[int, float]]:
+    """The rows TorchRL's CSV logger wrote for one scalar: ``(frames, value)``."""
+    with open(run / exp_name / "scalars" / f"{name}.csv") as f:
+        return [(int(step), float(value)) for step, value in csv.reader(f)]
 
 
 @pytest.fixture(scope="module")
@@ -42,11 +55,13 @@ def td3_runs(tmp_path_factory, script_runner):
     script_runner(
         "train_td3.py", *TD3_TINY, "collector.total_frames=200", "checkpoint.interval=100", f"hydra.run.dir={root}/a"
     )
+    # a resumed run continues in its checkpoint's folder: resume a copy, so run a stays as it was
+    shutil.copytree(root / "a", root / "b")
     script_runner(
         "train_td3.py",
         *TD3_TINY,
         "collector.total_frames=400",
-        f"checkpoint.resume={root}/a/td3.pt",
+        f"checkpoint.resume={root}/b/td3.pt",
         f"hydra.run.dir={root}/b",
     )
     return root
@@ -58,11 +73,12 @@ def ppo_runs(tmp_path_factory, script_runner):
     script_runner(
         "train_ppo.py", *PPO_TINY, "collector.total_frames=256", "checkpoint.interval=128", f"hydra.run.dir={root}/a"
     )
+    shutil.copytree(root / "a", root / "b")
     script_runner(
         "train_ppo.py",
         *PPO_TINY,
         "collector.total_frames=512",
-        f"checkpoint.resume={root}/a/ppo.pt",
+        f"checkpoint.resume={root}/b/ppo.pt",
         f"hydra.run.dir={root}/b",
     )
     return root
@@ -72,25 +88,46 @@ class TestTrainTD3:
     def test_outputs(self, td3_runs):
         run = td3_runs / "a"
         assert (run / "learning_curve.png").is_file()
-        assert (run / "td3_Hopper-v5" / "scalars" / "eval" / "reward.csv").is_file()
         payload = read_checkpoint(run / "td3.pt", algo="td3")
         assert payload["frames"] == 200
         assert payload["env_id"] == "Hopper-v5"
+        assert (payload["obs_dim"], payload["action_low"].tolist()) == (11, [-1.0, -1.0, -1.0])
         assert payload["config"]["optim"]["batch_size"] == 16
         assert set(payload["versions"]) == {"torch", "torchrl", "tensordict", "gymnasium", "torchrl_multicalf"}
         assert payload["train_state"]["updates"] == 200  # 100 updates per batch once 100 frames are in
+
+    def test_csv_logs(self, td3_runs):
+        run, exp = td3_runs / "a", "td3_Hopper-v5"
+        # one row per collected batch of 100 frames; one evaluation, at 200 frames (eval_interval)
+        assert [step for step, _ in scalars(run, exp, "train/q_loss")] == [100, 200]
+        assert [step for step, _ in scalars(run, exp, "time/fps")] == [100, 200]
+        ((step, reward),) = scalars(run, exp, "eval/reward")
+        assert step == 200 and math.isfinite(reward)
+        ((_, length),) = scalars(run, exp, "eval/episode_length")
+        assert 1 <= length <= 40  # env.max_episode_steps
+        # the checkpoint's evaluation history is what the logger wrote
+        history = read_checkpoint(run / "td3.pt")["train_state"]["eval_history"]
+        assert history == [[200, reward, scalars(run, exp, "eval/reward_std")[0][1]]]
 
     def test_resume_continues(self, td3_runs):
         a = read_checkpoint(td3_runs / "a" / "td3.pt")
         b = read_checkpoint(td3_runs / "b" / "td3.pt")
         assert b["frames"] == 400
-        assert b["train_state"]["updates"] == a["train_state"]["updates"] + 200
+        assert b["train_state"]["updates"] == a["train_state"]["updates"] + 200 == 400
         # Adam's step counters continued from the checkpoint instead of restarting
         step_a = next(iter(a["train_state"]["opt_critic"]["state"].values()))["step"]
         step_b = next(iter(b["train_state"]["opt_critic"]["state"].values()))["step"]
         assert int(step_b) == int(step_a) + 200
         # evaluation history carries over (evals at 200 in run a; 200 and 400 after resuming)
         assert [int(e[0]) for e in b["train_state"]["eval_history"]] == [200, 400]
+        assert b["train_state"]["eval_history"][0] == a["train_state"]["eval_history"][0]
+        # the CSV logs continue in the run's folder: run a's rows, then the resumed run's, once each
+        exp = "td3_Hopper-v5"
+        assert [s for s, _ in scalars(td3_runs / "b", exp, "train/q_loss")] == [100, 200, 300, 400]
+        eval_b = scalars(td3_runs / "b", exp, "eval/reward")
+        assert [s for s, _ in eval_b] == [200, 400]
+        assert eval_b[0] == scalars(td3_runs / "a", exp, "eval/reward")[0]
+        assert all(math.isfinite(r) for _, r in eval_b)
 
     def test_load_td3_plugs_into_multicalf(self, td3_runs, ppo_runs):
         actor, value = load_td3(td3_runs / "b" / "td3.pt")
@@ -101,35 +138,70 @@ class TestTrainTD3:
         )
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
             ro = env.rollout(10, policy, break_when_any_done=False)
-        assert ro["action"].shape == (2, 10, 3)
+        use_base = ro["multicalf", "use_base"]
+        # the executed action is the chosen branch's, exactly
+        expected = torch.where(use_base, ro["multicalf", "action_base"], ro["multicalf", "action_alt"])
+        assert torch.equal(ro["action"], expected)
         assert bool(torch.isfinite(ro["multicalf", "value_base"]).all())
-        assert ro["multicalf", "step"][0].flatten().tolist()[:3] == [0, 1, 2]
+        assert bool(torch.isfinite(ro["multicalf", "value_alt"]).all())
+        # the per-env step restarts with each episode (InitTracker's is_init)
+        starts = ro["is_init"].squeeze(-1)
+        step = ro["multicalf", "step"].squeeze(-1)
+        for i in range(2):
+            t = 0
+            for k in range(10):
+                t = 0 if starts[i, k] else t + 1
+                assert int(step[i, k]) == t, (i, k)
 
 
 class TestTrainPPO:
     def test_outputs(self, ppo_runs):
-        payload = read_checkpoint(ppo_runs / "a" / "ppo.pt", algo="ppo")
+        run = ppo_runs / "a"
+        payload = read_checkpoint(run / "ppo.pt", algo="ppo")
         assert payload["frames"] == 256
-        assert payload["obs_norm"]["loc"].shape == (11,)
-        assert bool((payload["obs_norm"]["scale"] > 0).all())
-        assert (ppo_runs / "a" / "learning_curve.png").is_file()
+        assert payload["train_state"]["updates"] == 16  # 2 batches x 2 epochs x 128 / 32 minibatches
+        assert (run / "learning_curve.png").is_file()
+
+    def test_frozen_normalisation_is_vecnorms(self, ppo_runs):
+        # obs_norm freezes VecNorm's running statistics at the checkpoint: loc = sum / count,
+        # scale = sqrt(max(ssq / count - loc**2, eps)), and the configured clip
+        payload = read_checkpoint(ppo_runs / "a" / "ppo.pt")
+        stats = payload["train_state"]["vecnorm"]["_extra_state"]
+        count = stats["observation_count"]
+        loc = stats["observation_sum"] / count
+        scale = (stats["observation_ssq"] / count - loc**2).clamp_min(payload["config"]["env"]["vecnorm_eps"]).sqrt()
+        assert torch.equal(payload["obs_norm"]["loc"], loc.float())
+        assert torch.equal(payload["obs_norm"]["scale"], scale.float())
+        assert payload["obs_norm"]["clip"] == 10.0
+
+    def test_csv_logs(self, ppo_runs):
+        run, exp = ppo_runs / "a", "ppo_Hopper-v5"
+        # the learning rate after each batch's last update: lr * (1 - u / 16) with u = 7, then 15
+        lr = scalars(run, exp, "train/lr")
+        assert [s for s, _ in lr] == [128, 256]
+        assert [v for _, v in lr] == pytest.approx([PPO_LR * 9 / 16, PPO_LR / 16], rel=1e-12)
+        ((step, reward),) = scalars(run, exp, "eval/reward")
+        assert step == 256 and math.isfinite(reward)
 
     def test_resume_continues(self, ppo_runs):
         a = read_checkpoint(ppo_runs / "a" / "ppo.pt")
         b = read_checkpoint(ppo_runs / "b" / "ppo.pt")
         assert b["frames"] == 512
-        assert b["train_state"]["updates"] == 2 * a["train_state"]["updates"]
+        assert (a["train_state"]["updates"], b["train_state"]["updates"]) == (16, 32)
         # VecNorm statistics continued: the observation count kept growing
         count_a = a["train_state"]["vecnorm"]["_extra_state"]["observation_count"]
         count_b = b["train_state"]["vecnorm"]["_extra_state"]["observation_count"]
         assert float(count_b.max()) > float(count_a.max())
+        # the annealing continues over the resumed run's 32 updates: u = 23, then 31
+        lr = scalars(ppo_runs / "b", "ppo_Hopper-v5", "train/lr")
+        assert [s for s, _ in lr] == [128, 256, 384, 512]
+        assert [v for _, v in lr[2:]] == pytest.approx([PPO_LR * 9 / 32, PPO_LR / 32], rel=1e-12)
+        assert [int(e[0]) for e in b["train_state"]["eval_history"]] == [256, 512]
 
     def test_load_ppo_normalises_raw_observations(self, ppo_runs):
         payload = read_checkpoint(ppo_runs / "b" / "ppo.pt")
         actor, value = load_ppo(ppo_runs / "b" / "ppo.pt")
         assert value.out_keys == ["state_value"]
-        from tensordict import TensorDict
-
         obs = payload["obs_norm"]["loc"] + 3 * payload["obs_norm"]["scale"]
         td = TensorDict(observation=obs.unsqueeze(0), batch_size=[1])
         with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -141,7 +213,5 @@ class TestTrainPPO:
 
 
 def test_wrong_algo_for_loader(td3_runs):
-    from torchrl_multicalf.agents.checkpoint import CheckpointError
-
     with pytest.raises(CheckpointError, match="holds a 'td3' agent; expected 'ppo'"):
         load_ppo(td3_runs / "a" / "td3.pt")
