@@ -31,7 +31,18 @@ napoleon_google_docstring = True
 napoleon_numpy_docstring = False
 myst_heading_anchors = 3
 suppress_warnings = ["myst.header", "config.cache"]
-nitpicky = False
+# Every reference to this package must resolve (-W turns a broken one into an error). The build runs offline
+# (CI has no network), so intersphinx inventories cannot be fetched: references to the libraries we build on
+# are accepted unresolved instead of linked.
+nitpicky = True
+nitpick_ignore_regex = [
+    (r"py:.*", r"(torch|tensordict|torchrl|numpy|np|scipy|omegaconf|hydra|gymnasium|matplotlib)(\..*)?"),
+    (r"py:.*", r"(Tensor|TensorDict|TensorDictBase|TensorDictModuleBase|TensorDictSequential|TensorDictPrimer)"),
+    (r"py:.*", r"(NestedKey|Bounded|Composite|ExplorationType|EnvBase|Transform|Logger|ValueOperator|TD3Loss)"),
+    (r"py:.*", r"(SoftUpdate|ClipPPOLoss|GAE|DictConfig|ExportedProgram|Path|os\.PathLike|path-like|optional)"),
+    (r"py:.*", r"(Sequence|Mapping|Any|Literal|Callable|Iterable|NamedTuple|ABC|Module|nn\.Module)"),
+    (r"py:.*", r"(int|float|str|bool|dict|list|tuple|None|sequence of .*|callable)"),
+]
 
 sphinx_gallery_conf = {
     "examples_dirs": "tutorials",

@@ -36,7 +36,7 @@ import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_multicalf.stats import mean_ci
+from torchrl_multicalf.experiments.stats import mean_ci
 
 #: Shown for every job, swept or not: the resolved values, never "default".
 PARAMS = ("multicalf.decay", "multicalf.p_relax", "multicalf.nu", "multicalf.improvement")

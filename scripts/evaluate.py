@@ -33,10 +33,10 @@ from torchrl.envs import (
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.evaluation import first_episode_mask, first_episode_stats
-from torchrl_multicalf.stats import bootstrap_ci, paired_sign_flip_test
+from torchrl_multicalf.experiments.evaluation import first_episode_mask, first_episode_stats
+from torchrl_multicalf.experiments.stats import bootstrap_ci, paired_sign_flip_test
+from torchrl_multicalf.experiments.training import resolve_path
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
-from torchrl_multicalf.training import resolve_path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # config paths are relative to it
 log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's evaluate.log

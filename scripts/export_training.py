@@ -13,7 +13,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-from torchrl_multicalf.training import plot_learning_curve
+from torchrl_multicalf.experiments.training import plot_learning_curve
 
 ROOT = Path(__file__).resolve().parents[1]
 

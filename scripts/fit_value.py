@@ -18,9 +18,9 @@ from omegaconf import DictConfig
 
 from torchrl_multicalf.agents import make_ppo_value
 from torchrl_multicalf.agents.checkpoint import library_versions, save_checkpoint
+from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.modules.energy_swing_up import EnergySwingUpController
-from torchrl_multicalf.training import config_to_dict
+from torchrl_multicalf.experiments.training import config_to_dict
 
 
 def discounted_returns(reward: torch.Tensor, gamma: float) -> torch.Tensor:

@@ -39,7 +39,7 @@ from torchrl_multicalf.agents.checkpoint import (
 )
 from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
 from torchrl_multicalf.envs.gym_factory import make_gym_env
-from torchrl_multicalf.training import (
+from torchrl_multicalf.experiments.training import (
     StopRequest,
     check_env_id,
     config_to_dict,

@@ -3,7 +3,7 @@
 ``x' = A x + B u + w`` (a double integrator, ``|w|_inf <= w_max``), goal set ``G = {|x| <= r_G}``.
 The alternative is LQR, whose goal-reaching certificate ``beta(d, t)`` (and so ``tau_f`` and
 Theorem 2's overshoot bound ``delta``) is computed in closed form
-(:class:`~torchrl_multicalf.modules.lqr.LQRCertificate`). The base is an LQR controller steering to
+(:class:`~torchrl_multicalf.controllers.lqr.LQRCertificate`). The base is an LQR controller steering to
 a wrong point ``c`` with critic ``-(x-c)'P(x-c)``, so it keeps looking better to the rule while it
 pulls away from G: a stress case. Runs base alone, alternative alone, and Multi-CALF with
 ``monotone_guard`` off and on, over ``env.num_envs`` episodes, and writes ``report.md``,
@@ -32,13 +32,15 @@ from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, 
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents.loaders import load_td3, load_value
+from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
+from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
+from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
+from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.envs.goal_distance import BoxGoalDistance
-from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
-from torchrl_multicalf.guarantees import reaching_times
-from torchrl_multicalf.modules.energy_swing_up import EnergySwingUpController
-from torchrl_multicalf.modules.lqr import LQRCertificate, LQRController, QuadraticValue, lqr_gain
-from torchrl_multicalf.stats import clopper_pearson
+from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
+from torchrl_multicalf.experiments.guarantees import reaching_times
+from torchrl_multicalf.experiments.linear_system import LinearSystemEnv, double_integrator
+from torchrl_multicalf.experiments.stats import clopper_pearson
 
 
 class _Shifted(LQRController):

@@ -91,8 +91,8 @@ def test_aoti_package_matches_the_exported_program(hopper_rollout, tmp_path):
         a_p, u_p, *state_p = package(*inputs, *state_p)
         assert torch.equal(u, u_p)
         torch.testing.assert_close(a_p, a, rtol=0, atol=1e-5)
-        for s, s_p in zip(state, state_p, strict=True):
-            torch.testing.assert_close(s_p, s, rtol=0, atol=1e-5)
+        for s, s_p in zip(state, state_p, strict=True):  # values of ~300: allow an ulp of fused arithmetic
+            torch.testing.assert_close(s_p, s, rtol=1e-6, atol=1e-5)
 
 
 def test_step_function_refuses_branches_reading_other_keys():

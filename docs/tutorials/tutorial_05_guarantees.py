@@ -5,7 +5,7 @@ The guarantees, observed: a linear system and Pendulum
 The alternative policy carries the guarantee; Multi-CALF lets the base act only finitely often.
 On a double integrator with bounded noise and an LQR alternative, the certificate
 :math:`\\beta(d, t)` is known in closed form
-(:class:`~torchrl_multicalf.modules.lqr.LQRCertificate`), so the bounds can be compared with
+(:class:`~torchrl_multicalf.controllers.lqr.LQRCertificate`), so the bounds can be compared with
 observed runs. The base here steers to a *wrong* point, and its critic keeps telling the rule
 that it is improving: the stress case.
 """
@@ -18,12 +18,14 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents.loaders import load_value
+from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
+from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
+from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
+from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.envs.goal_distance import BoxGoalDistance
-from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
-from torchrl_multicalf.guarantees import reaching_times
-from torchrl_multicalf.modules.energy_swing_up import EnergySwingUpController
-from torchrl_multicalf.modules.lqr import LQRCertificate, LQRController, QuadraticValue, lqr_gain
+from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
+from torchrl_multicalf.experiments.guarantees import reaching_times
+from torchrl_multicalf.experiments.linear_system import LinearSystemEnv, double_integrator
 
 A, B = double_integrator(0.1)
 K, P = lqr_gain(A, B, R=torch.eye(1, dtype=torch.float64) * 0.1)
@@ -83,7 +85,7 @@ print(
 # Pendulum-v1: the energy swing-up controller as the alternative
 # --------------------------------------------------------------
 # On Pendulum there is no closed-form certificate, but the mechanism is the same. The alternative is
-# :class:`~torchrl_multicalf.modules.energy_swing_up.EnergySwingUpController` with its fitted value
+# :class:`~torchrl_multicalf.controllers.energy_swing_up.EnergySwingUpController` with its fitted value
 # (shipped, ``scripts/fit_value.py``); the base is a controller that pumps energy *away* from upright,
 # with a critic that praises exactly that. ``BoxGoalDistance`` logs the distance to the goal box.
 

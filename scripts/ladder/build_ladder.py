@@ -25,7 +25,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl_multicalf.agents.checkpoint import read_checkpoint, sha256_of
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.evaluation import first_episode_stats
+from torchrl_multicalf.experiments.evaluation import first_episode_stats
 
 ROOT = Path(__file__).resolve().parents[2]
 COLUMNS = ["file", "algo", "seed", "frames", "eval_return_mean", "eval_return_std", "eval_episodes"]

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from torchrl_multicalf.agents.checkpoint import read_checkpoint, save_checkpoint
-from torchrl_multicalf.training import _read_scalar_csv
+from torchrl_multicalf.experiments.training import _read_scalar_csv
 
 from .conftest import ROOT
 from .test_train_scripts import PPO_TINY, TD3_TINY

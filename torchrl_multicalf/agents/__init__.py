@@ -1,5 +1,6 @@
-"""TD3/PPO builders and checkpoint I/O."""
+"""TD3/PPO builders, checkpoint I/O and the loaders (``load_td3``, ``load_ppo``, ``load_value``)."""
 
+from torchrl_multicalf.agents.loaders import load_ppo, load_td3, load_value
 from torchrl_multicalf.agents.ppo import make_ppo_actor, make_ppo_loss, make_ppo_value
 from torchrl_multicalf.agents.td3 import (
     make_td3_actor,
@@ -9,6 +10,9 @@ from torchrl_multicalf.agents.td3 import (
 )
 
 __all__ = [
+    "load_ppo",
+    "load_td3",
+    "load_value",
     "make_ppo_actor",
     "make_ppo_loss",
     "make_ppo_value",

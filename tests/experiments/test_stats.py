@@ -10,7 +10,7 @@ import pytest
 import scipy.stats
 import torch
 
-from torchrl_multicalf.stats import bootstrap_ci, clopper_pearson, mean_ci, paired_sign_flip_test
+from torchrl_multicalf.experiments.stats import bootstrap_ci, clopper_pearson, mean_ci, paired_sign_flip_test
 
 
 class TestClopperPearson:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_multicalf.evaluation import first_episode_mask, first_episode_stats
+from torchrl_multicalf.experiments.evaluation import first_episode_mask, first_episode_stats
 from torchrl_multicalf.testing import ConstantActor, MockEnv
 
 

@@ -9,8 +9,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import check_env_specs
 
-from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
-from torchrl_multicalf.modules.lqr import LQRController
+from torchrl_multicalf.controllers.lqr import LQRController
+from torchrl_multicalf.experiments.linear_system import LinearSystemEnv, double_integrator
 
 
 def test_double_integrator():

@@ -9,8 +9,9 @@ import pytest
 import scipy.linalg
 import torch
 
-from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
-from torchrl_multicalf.modules.lqr import LQRCertificate, LQRController, lqr_gain
+from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
+from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
+from torchrl_multicalf.experiments.linear_system import LinearSystemEnv, double_integrator
 
 R = torch.eye(1, dtype=torch.float64) * 0.1
 

@@ -14,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 from torchrl.record.loggers import Logger, get_logger
 
-from torchrl_multicalf.evaluation import first_episode_stats
+from torchrl_multicalf.experiments.evaluation import first_episode_stats
 
 __all__ = [
     "StopRequest",

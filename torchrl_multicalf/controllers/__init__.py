@@ -1,0 +1,12 @@
+"""Alternative policies that come with certificates: the controllers and critics of the paper's guarantee checks.
+
+Each is a ``TensorDictModuleBase`` that plugs into :class:`~torchrl_multicalf.MultiCALFModule` as the
+alternative's actor or critic.
+"""
+
+from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
+from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
+from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
+from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
+
+__all__ = ["EnergySwingUpController", "LQRCertificate", "LQRController", "QuadraticValue", "lqr_gain"]
