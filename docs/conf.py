@@ -41,7 +41,9 @@ nitpick_ignore_regex = [
     (r"py:.*", r"(NestedKey|Bounded|Composite|ExplorationType|EnvBase|Transform|Logger|ValueOperator|TD3Loss)"),
     (r"py:.*", r"(SoftUpdate|ClipPPOLoss|GAE|DictConfig|ExportedProgram|Path|os\.PathLike|path-like|optional)"),
     (r"py:.*", r"(Sequence|Mapping|Any|Literal|Callable|Iterable|NamedTuple|ABC|Module|nn\.Module)"),
-    (r"py:.*", r"(int|float|str|bool|dict|list|tuple|None|sequence of .*|callable)"),
+    (r"py:.*", r"(int|float|str|bool|dict|list|tuple|None|sequence|sequence of .*|callable)"),
+    (r"py:.*", r"(collections|pathlib|abc|typing)\..*"),
+    (r"py:.*", r"(TensorSpec|TensorDictModule|ProbabilisticActor|Reduce|Improvement|BatchMode)"),
 ]
 
 sphinx_gallery_conf = {

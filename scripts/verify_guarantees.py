@@ -3,7 +3,7 @@
 ``x' = A x + B u + w`` (a double integrator, ``|w|_inf <= w_max``), goal set ``G = {|x| <= r_G}``.
 The alternative is LQR, whose goal-reaching certificate ``beta(d, t)`` (and so ``tau_f`` and
 Theorem 2's overshoot bound ``delta``) is computed in closed form
-(:class:`~torchrl_multicalf.controllers.lqr.LQRCertificate`). The base is an LQR controller steering to
+(:class:`~torchrl_multicalf.controllers.lqr_certificate.LQRCertificate`). The base is an LQR controller steering to
 a wrong point ``c`` with critic ``-(x-c)'P(x-c)``, so it keeps looking better to the rule while it
 pulls away from G: a stress case. Runs base alone, alternative alone, and Multi-CALF with
 ``monotone_guard`` off and on, over ``env.num_envs`` episodes, and writes ``report.md``,

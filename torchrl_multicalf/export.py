@@ -26,7 +26,7 @@ class MultiCALFStepFunction(nn.Module):
     The state tensors are :data:`~torchrl_multicalf.keys.STATE_KEYS` in that order, each
     ``[*batch, 1]`` (``step`` and ``base_count`` int64). The coins ``uniform`` are an input, so the
     caller owns the randomness (a ``torch.Generator`` cannot be exported). This is what
-    :func:`export_policy` traces; it reuses the policy's own branches and rule.
+    :func:`~torchrl_multicalf.export_policy` traces; it reuses the policy's own branches and rule.
 
     Args:
         policy (MultiCALFModule): the policy to wrap.
@@ -106,10 +106,11 @@ def export_policy(
 
     The program is a pure function with explicit state: inputs ``(observation, is_init, uniform,
     *state)``, outputs ``(action, use_base, *next_state)``, the state in
-    :data:`~torchrl_multicalf.keys.STATE_KEYS` order (see :class:`MultiCALFStepFunction`). Load it
-    with ``torch.export.load(path).module()`` in a process that imports only ``torch``; feed the
-    next state back at each step, ``is_init=True`` at an episode's first step, and coins
-    ``uniform`` drawn from ``[0, 1)``. The batch size is fixed to the example's.
+    :data:`~torchrl_multicalf.keys.STATE_KEYS` order (see
+    :class:`~torchrl_multicalf.export.MultiCALFStepFunction`). Load it with
+    ``torch.export.load(path).module()`` in a process that imports only ``torch``; feed the next
+    state back at each step, ``is_init=True`` at an episode's first step, and coins ``uniform``
+    drawn from ``[0, 1)``. The batch size is fixed to the example's.
 
     The trace freezes the exploration type: export under the one you deploy with (the default,
     ``DETERMINISTIC``, takes each actor's mode). With ``aoti_package_path`` the program is also

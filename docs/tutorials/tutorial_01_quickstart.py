@@ -4,7 +4,7 @@ Quickstart: two policies, one collector
 
 Combine a base and an alternative actor-critic with :class:`~torchrl_multicalf.MultiCALFModule` and
 collect with TorchRL's :class:`~torchrl.collectors.Collector` over a batched env. The mock env and
-critics of :mod:`torchrl_multicalf.testing` stand in for trained agents (see the Hopper tutorial
+critics of ``torchrl_multicalf.testing`` stand in for trained agents (see the Hopper tutorial
 for real ones): the base pushes with ``+1`` and its critic grows with the step index; the
 alternative pushes with ``-1`` and its critic is flat.
 """

@@ -5,7 +5,7 @@ The guarantees, observed: a linear system and Pendulum
 The alternative policy carries the guarantee; Multi-CALF lets the base act only finitely often.
 On a double integrator with bounded noise and an LQR alternative, the certificate
 :math:`\\beta(d, t)` is known in closed form
-(:class:`~torchrl_multicalf.controllers.lqr.LQRCertificate`), so the bounds can be compared with
+(:class:`~torchrl_multicalf.controllers.lqr_certificate.LQRCertificate`), so the bounds can be compared with
 observed runs. The base here steers to a *wrong* point, and its critic keeps telling the rule
 that it is improving: the stress case.
 """

@@ -53,7 +53,7 @@ def load_td3(
     """Loads a TD3 checkpoint as ``(actor, value)``, ready for :class:`~torchrl_multicalf.MultiCALFModule`.
 
     The actor is deterministic (``"observation"`` -> ``"action"``); the value is
-    :class:`~torchrl_multicalf.modules.TwinQValue` over the trained twin critics.
+    :class:`~torchrl_multicalf.TwinQValue` over the trained twin critics.
 
     Args:
         path (path-like): a checkpoint written by ``scripts/train_td3.py``.
@@ -98,7 +98,8 @@ def load_ppo(
 ) -> tuple[TensorDictSequential, TensorDictSequential]:
     """Loads a PPO checkpoint as ``(actor, value)``, each carrying its observation normalisation.
 
-    Both read the raw ``"observation"``; an :class:`ObservationNormalizer` with the training's
+    Both read the raw ``"observation"``; an
+    :class:`~torchrl_multicalf.agents.observation_normalizer.ObservationNormalizer` with the training's
     frozen ``VecNorm`` statistics writes ``"observation_normalized"`` first. The actor writes
     ``"action"`` (the squashed mean under ``DETERMINISTIC``), the value ``"state_value"``.
 

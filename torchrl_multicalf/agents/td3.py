@@ -149,7 +149,7 @@ def make_td3_loss(
     """``TD3Loss`` with twin critics and its ``SoftUpdate`` target updater.
 
     Note that the loss holds *copies* of the critic parameters (``loss.qvalue_network_params``);
-    :class:`~torchrl_multicalf.modules.TwinQValue` reads the trained ones from there.
+    :class:`~torchrl_multicalf.TwinQValue` reads the trained ones from there.
 
     Args:
         actor (TensorDictSequential): the deterministic actor.

@@ -33,7 +33,7 @@ class LinearSystemEnv(EnvBase):
     :math:`w_{\max}` box. Actions are clipped to ``[-u_max, u_max]``.
 
     Args:
-        A (torch.Tensor): ``[n, n]`` dynamics. Defaults to :func:`double_integrator`'s.
+        A (torch.Tensor): ``[n, n]`` dynamics. Defaults to ``double_integrator()``'s.
         B (torch.Tensor): ``[n, m]`` input matrix.
 
     Keyword Args:

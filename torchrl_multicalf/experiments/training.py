@@ -63,7 +63,7 @@ def open_logger(
 ) -> Logger | None:
     """TorchRL's :func:`~torchrl.record.loggers.get_logger` writing under ``run_dir``, resumed in place.
 
-    ``state`` is a saved :meth:`Logger.state_dict` (from a checkpoint): the CSV/TensorBoard logs
+    ``state`` is a saved ``Logger.state_dict()`` (from a checkpoint): the CSV/TensorBoard logs
     continue in ``run_dir`` with their counters. The saved ``log_dir`` is never used, so a
     checkpoint cannot point the logger at another folder. An empty backend disables logging.
 
@@ -84,7 +84,7 @@ def open_logger(
 class StopRequest:
     """Turns SIGINT and SIGTERM into a flag that a training loop checks between batches.
 
-    Inside the ``with`` block the first signal sets :attr:`signal_name` (the loop then writes a
+    Inside the ``with`` block the first signal sets ``signal_name`` (the loop then writes a
     final checkpoint and returns); a second SIGINT interrupts at once. The previous handlers are
     restored on exit.
 

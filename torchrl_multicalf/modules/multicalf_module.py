@@ -45,7 +45,7 @@ class MultiCALFModule(TensorDictModuleBase):
     Args:
         base_actor (TensorDictModuleBase): the base policy :math:`\pi_b`, writing ``action_key``.
         base_value (TensorDictModuleBase): its critic (one out_key), e.g. a
-            :class:`~torchrl_multicalf.modules.TwinQValue` for TD3.
+            :class:`~torchrl_multicalf.TwinQValue` for TD3.
         alt_actor (TensorDictModuleBase): the alternative policy :math:`\pi_a`.
         alt_value (TensorDictModuleBase): its critic (one out_key), e.g. PPO's ``ValueOperator``.
 
