@@ -3,7 +3,7 @@ env:
   name: Hopper-v5              # Gymnasium id, or "mock" for the package's MockEnv (no MuJoCo)
   seed: 0                      # seed of the batched eval env: every policy sees the same initial states
   max_episode_steps: 1000      # episode horizon (StepCounter truncation)
-  num_envs: 10                 # episodes per policy = sub-envs of one batched env (one episode each)
+  num_envs: 30                 # episodes per policy = sub-envs of one batched env (one episode each)
   batch_mode: serial           # serial | parallel
 agents:
   base: checkpoints/hopper-v5/td3.pt   # base policy checkpoint (TD3); relative to the repository root

@@ -3,9 +3,14 @@
 # TD3 seeds 1 and 2 to 600k frames with a weights-only snapshot every 25k frames from 300k, and PPO seeds 1 and 2
 # to 1M frames with a snapshot every 100k frames. Each run resumes from its own checkpoint when re-launched, so
 # the script can be stopped and started again. Usage (from the repository root):
-#   nohup bash scripts/ladder/train_ladder.sh outputs/ladder > outputs/ladder.log 2>&1 &
+#   nohup bash scripts/ladder/train_ladder.sh outputs/ladder [td3:1 ppo:1 ppo:2 td3:2] > outputs/ladder.log 2>&1 &
+# The optional list names the runs (algo:seed) in order; by default all four.
+# Then ship the snapshots: python scripts/ladder/build_ladder.py outputs/ladder/td3_s1 outputs/ladder/ppo_s1 ...
 set -uo pipefail
 root="${1:-outputs/ladder}"
+shift || true
+runs=("$@")
+if [ ${#runs[@]} -eq 0 ]; then runs=(td3:1 ppo:1 ppo:2 td3:2); fi
 mkdir -p "$root"
 run() {  # algo seed extra-overrides...
   local algo="$1" seed="$2"; shift 2
@@ -22,7 +27,11 @@ run() {  # algo seed extra-overrides...
 }
 td3=(collector.total_frames=600_000 checkpoint.snapshot_interval=25_000 checkpoint.snapshot_start=300_000)
 ppo=(collector.total_frames=1_000_000 checkpoint.snapshot_interval=100_000)
-run td3 1 "${td3[@]}"
-run ppo 1 "${ppo[@]}"
-run ppo 2 "${ppo[@]}"
-run td3 2 "${td3[@]}"
+for spec in "${runs[@]}"; do
+  algo="${spec%%:*}" seed="${spec##*:}"
+  case "$algo" in
+    td3) run td3 "$seed" "${td3[@]}" ;;
+    ppo) run ppo "$seed" "${ppo[@]}" ;;
+    *) echo "[ladder] unknown run $spec (expected td3:<seed> or ppo:<seed>)"; exit 2 ;;
+  esac
+done
