@@ -133,3 +133,28 @@ class TestForeignCheckpoints:
         load_ppo(copy, sha256=sha256_of(copy).upper())
         with pytest.raises(CheckpointError, match=r"does not match the given sha256: expected 0{64}, got [0-9a-f]{64}"):
             load_ppo(copy, sha256="0" * 64)
+
+
+def test_rng_state_is_torchrls_and_old_format_still_restores():
+    import random
+
+    import numpy as np
+
+    state = rng_state()
+    assert {"python", "torch_cpu", "numpy"} <= set(state)
+    # the first round's format (kept in older checkpoints) still restores
+    np_state = np.random.get_state()
+    old = {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+            "pos": int(np_state[2]),
+            "has_gauss": int(np_state[3]),
+            "cached_gaussian": float(np_state[4]),
+        },
+        "python": list(random.getstate()[1]),
+        "python_version": random.getstate()[0],
+    }
+    a, b, c = torch.rand(2), np.random.rand(), random.random()
+    set_rng_state(old)
+    assert torch.equal(torch.rand(2), a) and np.random.rand() == b and random.random() == c

@@ -294,28 +294,24 @@ def _action_dim(payload: dict[str, Any]) -> int | None:
 
 
 def rng_state() -> dict[str, Any]:
-    """The torch, numpy and Python RNG states, as ``weights_only``-loadable data.
+    """The torch, numpy and Python RNG states, ``weights_only``-safe (TorchRL's ``GlobalRNGState``).
 
     Examples:
         >>> s = rng_state(); a = torch.rand(1); set_rng_state(s); bool(torch.rand(1) == a)
         True
     """
-    np_state: Any = np.random.get_state()
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": {
-            "keys": torch.from_numpy(np_state[1].astype(np.int64)),
-            "pos": int(np_state[2]),
-            "has_gauss": int(np_state[3]),
-            "cached_gaussian": float(np_state[4]),
-        },
-        "python": list(random.getstate()[1]),
-        "python_version": random.getstate()[0],
-    }
+    from torchrl.checkpoint import GlobalRNGState
+
+    return GlobalRNGState().state_dict()
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
-    """Restores what :func:`rng_state` returned."""
+    """Restores what :func:`rng_state` returned (or the first round's own format, for older checkpoints)."""
+    if "torch_cpu" in state:
+        from torchrl.checkpoint import GlobalRNGState
+
+        GlobalRNGState().load_state_dict(state)
+        return
     torch.set_rng_state(state["torch"])
     n = state["numpy"]
     np.random.set_state(
