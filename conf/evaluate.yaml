@@ -12,6 +12,7 @@ agents:
 multicalf:
   p_relax: 0.8                 # rho_0 of the geometric schedule rho_t = p_relax * decay**t
   decay: 0.99                  # lambda of that schedule, in [0, 1)
+  budget: null                 # expected base actions per episode; when set, decay = 1 - p_relax / budget (overrides decay)
   nu: 0.01                     # threshold for updating the best-seen values v†
   improvement: relative        # relative | paper (see docs: concepts)
   monotone_guard: false        # Theorem 2's condition: rho = 0 where V_b(s) < V_b(S_0)

@@ -68,12 +68,19 @@ def make_agents(cfg: DictConfig):
     return base, alt
 
 
+def relax_of(m: DictConfig) -> GeometricRelax:
+    """The geometric schedule of ``multicalf``: from ``budget`` (expected base actions) when set, else ``decay``."""
+    if m.get("budget") is not None:
+        return GeometricRelax.for_budget(m.budget, p_relax=m.p_relax)
+    return GeometricRelax(p_relax=m.p_relax, decay=m.decay)
+
+
 def make_multicalf(cfg: DictConfig, base, alt) -> MultiCALFModule:
     m = cfg.multicalf
     return MultiCALFModule(
         *base,
         *alt,
-        relax=GeometricRelax(p_relax=m.p_relax, decay=m.decay),
+        relax=relax_of(m),
         nu=m.nu,
         improvement=m.improvement,
         monotone_guard=m.monotone_guard,

@@ -86,4 +86,6 @@ def test_multicalf_keys_match_constructor(name):
     cfg = load(name)
     allowed = set(inspect.signature(MultiCALFModule).parameters) | set(inspect.signature(GeometricRelax).parameters)
     allowed |= {"seed"}  # seeds the generator argument
+    allowed |= set(inspect.signature(GeometricRelax.for_budget).parameters) - {"base_actions"}
+    allowed |= {"budget"}  # GeometricRelax.for_budget(budget, p_relax=...)
     assert set(cfg.multicalf) <= allowed, set(cfg.multicalf) - allowed

@@ -106,3 +106,38 @@ class TestRelaxSchedule:
     def test_abstract(self):
         with pytest.raises(TypeError):
             RelaxSchedule()  # type: ignore[abstract]
+
+
+class TestBudgetAndHorizon:
+    @pytest.mark.parametrize("budget", [0.8, 1.0, 5.0, 80.0, 1234.5])
+    def test_geometric_for_budget_spends_exactly_the_budget(self, budget):
+        relax = GeometricRelax.for_budget(budget, p_relax=0.8)
+        assert relax.total() == pytest.approx(budget, rel=1e-12)
+        assert relax.p_relax == 0.8
+
+    @pytest.mark.parametrize("budget", [0.9, 2.0, 10.0])
+    def test_polynomial_for_budget_spends_the_budget(self, budget):
+        relax = PolynomialRelax.for_budget(budget, p_relax=0.8)
+        assert relax.total() == pytest.approx(budget, rel=1e-9)
+
+    @pytest.mark.parametrize("bad", [0.5, float("inf"), float("nan"), -1.0])
+    def test_budget_refused(self, bad):
+        with pytest.raises(ValueError, match="base_actions must be"):
+            GeometricRelax.for_budget(bad, p_relax=0.8)
+        with pytest.raises(ValueError, match="base_actions must be"):
+            PolynomialRelax.for_budget(bad if bad != 0.5 else 0.8, p_relax=0.8)
+
+    @pytest.mark.parametrize(
+        "relax",
+        [GeometricRelax(0.8, 0.99), GeometricRelax(0.3, 0.5), GeometricRelax(1.0, 0.0), PolynomialRelax(0.8, 1.5)],
+    )
+    @pytest.mark.parametrize("eps", [0.5, 0.01, 1e-4])
+    def test_horizon_is_the_first_step_below_eps(self, relax, eps):
+        t = relax.horizon(eps)
+        rho = relax(torch.arange(t + 1, dtype=torch.int64))
+        assert bool(rho[t] < eps)
+        assert t == 0 or bool((rho[:t] >= eps).all())
+
+    def test_horizon_eps_checked(self):
+        with pytest.raises(ValueError, match=r"eps must be in \(0, 1\]; got 0.0"):
+            GeometricRelax().horizon(0.0)

@@ -56,6 +56,35 @@ class RelaxSchedule(ABC):
             raise TypeError(f"step must be an integer tensor; got dtype {step.dtype}.")
         return self.rho(step)
 
+    def horizon(self, eps: float, *, max_steps: int = 10**9) -> int:
+        r"""The first step :math:`t` with :math:`\rho_t < \varepsilon`: after it the base is (almost) never accepted.
+
+        Found by doubling then bisection, so it assumes :math:`\rho_t` is non-increasing (true for
+        every schedule here); subclasses with a closed form override it.
+
+        Examples:
+            >>> PolynomialRelax(p_relax=1.0, power=2.0).horizon(0.01)   # (t + 1)**-2 < 0.01 from t = 10 on
+            10
+        """
+        if not _is_real(eps) or not 0.0 < eps <= 1.0:
+            raise ValueError(f"eps must be in (0, 1]; got {eps!r}.")
+
+        def below(t: int) -> bool:
+            return bool(self(torch.tensor([t], dtype=torch.int64))[0] < eps)
+
+        if below(0):
+            return 0
+        hi = 1
+        while not below(hi):
+            hi *= 2
+            if hi > max_steps:
+                raise ValueError(f"rho_t stays >= eps={eps} beyond max_steps={max_steps}.")
+        lo = hi // 2  # not below at lo, below at hi
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            lo, hi = (lo, mid) if below(mid) else (mid, hi)
+        return hi
+
     def survival(self, t: int, *, horizon: int = 100_000) -> float:
         r""":math:`\prod_{k \ge t} (1 - \rho_k)`: probability that the base never acts from step ``t`` on.
 
@@ -69,6 +98,11 @@ class RelaxSchedule(ABC):
         steps = torch.arange(t, t + horizon, dtype=torch.int64)
         rho = self(steps).to(torch.float64).clamp(0.0, 1.0)
         return float(torch.exp(torch.log1p(-rho).sum()))
+
+
+def _zeta(power: float) -> float:
+    s = torch.tensor(power, dtype=torch.float64)
+    return float(torch.special.zeta(s, torch.ones((), dtype=torch.float64)))
 
 
 class GeometricRelax(RelaxSchedule):
@@ -104,6 +138,49 @@ class GeometricRelax(RelaxSchedule):
 
     def total(self) -> float:
         return self.p_relax / (1.0 - self.decay)
+
+    @classmethod
+    def for_budget(cls, base_actions: float, *, p_relax: float = 0.8) -> GeometricRelax:
+        r"""The schedule whose expected number of base actions per episode is at most ``base_actions``.
+
+        :math:`\sum_t p\,\lambda^t = p / (1 - \lambda)`, so :math:`\lambda = 1 - p / \text{base\_actions}`.
+
+        Args:
+            base_actions (float): the budget :math:`B \ge p_\text{relax}` (:meth:`total` equals it).
+
+        Keyword Args:
+            p_relax (float): :math:`\rho_0`. Defaults to ``0.8``.
+
+        Examples:
+            >>> relax = GeometricRelax.for_budget(80, p_relax=0.8)
+            >>> round(relax.decay, 6), round(relax.total(), 6), relax.horizon(0.01)
+            (0.99, 80.0, 437)
+            >>> GeometricRelax.for_budget(0.5, p_relax=0.8)
+            Traceback (most recent call last):
+            ...
+            ValueError: base_actions must be >= p_relax=0.8 (the first step alone may spend p_relax); got 0.5.
+        """
+        p = _check_p_relax(p_relax)
+        if not _is_real(base_actions) or not math.isfinite(base_actions) or base_actions < p or base_actions <= 0:
+            raise ValueError(
+                f"base_actions must be >= p_relax={p} (the first step alone may spend p_relax); got {base_actions!r}."
+            )
+        return cls(p_relax=p, decay=1.0 - p / float(base_actions))
+
+    def horizon(self, eps: float, *, max_steps: int = 10**9) -> int:
+        """The first ``t`` with ``p_relax * decay**t < eps`` (closed form, checked at the boundary)."""
+        if not _is_real(eps) or not 0.0 < eps <= 1.0:
+            raise ValueError(f"eps must be in (0, 1]; got {eps!r}.")
+        if self.p_relax < eps:
+            return 0
+        if self.decay == 0.0:
+            return 1
+        t = max(0, math.floor(math.log(eps / self.p_relax) / math.log(self.decay)))
+        while self.p_relax * self.decay**t >= eps:  # floating-point boundary: step to the first one below
+            t += 1
+        while t > 0 and self.p_relax * self.decay ** (t - 1) < eps:
+            t -= 1
+        return t
 
     def corollary1_bound(self, t: int) -> float:
         r"""Corollary 1's lower bound on :math:`P(T \le t\,\tau_f)`, for ``t >= 1``.
@@ -159,6 +236,33 @@ class PolynomialRelax(RelaxSchedule):
     def rho(self, step: torch.Tensor) -> torch.Tensor:
         dtype = torch.get_default_dtype()
         return self.p_relax * (step.to(dtype) + 1.0).pow(-self.power)
+
+    @classmethod
+    def for_budget(cls, base_actions: float, *, p_relax: float = 0.8) -> PolynomialRelax:
+        r"""The schedule with :meth:`total` equal to ``base_actions``: solves :math:`p\,\zeta(\text{power}) = B`.
+
+        Args:
+            base_actions (float): the budget, ``> p_relax`` (:math:`\zeta > 1`).
+
+        Keyword Args:
+            p_relax (float): :math:`\rho_0`. Defaults to ``0.8``.
+
+        Examples:
+            >>> relax = PolynomialRelax.for_budget(1.644934, p_relax=1.0)
+            >>> round(relax.power, 4), round(relax.total(), 5)
+            (2.0, 1.64493)
+        """
+        p = _check_p_relax(p_relax)
+        if not _is_real(base_actions) or not math.isfinite(base_actions) or p <= 0 or base_actions <= p:
+            raise ValueError(f"base_actions must be finite and > p_relax={p}; got {base_actions!r}.")
+        target = float(base_actions) / p
+        lo, hi = 1.0 + 1e-12, 2.0
+        while _zeta(hi) > target:
+            hi *= 2.0
+        for _ in range(200):  # zeta is decreasing on (1, inf): bisection
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _zeta(mid) > target else (lo, mid)
+        return cls(p_relax=p, power=0.5 * (lo + hi))
 
     def total(self) -> float:
         # the Riemann zeta function zeta(power) = sum_{t >= 0} (t + 1)**-power, as Hurwitz zeta(power, 1)

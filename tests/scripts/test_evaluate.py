@@ -81,3 +81,8 @@ def test_checkpoint_paths_resolve_from_any_working_directory(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (tmp_path / "out" / "results.json").is_file()
+
+
+def test_budget_sets_the_schedule(tmp_path, script_runner):
+    script_runner("evaluate.py", *MOCK, "multicalf.budget=5", "multicalf.p_relax=0.5", f"hydra.run.dir={tmp_path}/e")
+    assert results(tmp_path / "e")["relax_total"] == pytest.approx(5.0)
