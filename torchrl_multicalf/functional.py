@@ -8,6 +8,7 @@ are thin shells around :func:`multicalf_step`, so the rule is written once.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal, NamedTuple
 
 import torch
@@ -150,6 +151,7 @@ class MultiCALFStep(NamedTuple):
     next_v_dagger_base: torch.Tensor
     next_v_dagger_alt: torch.Tensor
     value_base_init: torch.Tensor
+    uniform: torch.Tensor
 
 
 def multicalf_step(
@@ -165,7 +167,7 @@ def multicalf_step(
     v_dagger_alt: torch.Tensor,
     value_base_init: torch.Tensor,
     rho_fn,
-    uniform: torch.Tensor,
+    uniform: torch.Tensor | Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     nu: float,
     improvement: Improvement = "relative",
     monotone_guard: bool = False,
@@ -182,7 +184,8 @@ def multicalf_step(
 
     The per-env tensors have shape ``[*B, 1]``; actions ``[*B, *A]``. ``validate=False`` skips
     the option and shape checks (for callers that ran them once, e.g.
-    :class:`~torchrl_multicalf.modules.rule.MultiCALFRule`).
+    :class:`~torchrl_multicalf.modules.rule.MultiCALFRule`). ``uniform`` may be a callable
+    ``(step, value_base_init) -> coins`` of the counters after the episode-start reset.
 
     Examples:
         >>> one = torch.ones(2, 1)
@@ -209,6 +212,8 @@ def multicalf_step(
     v_dagger_base = torch.where(is_init, _safe_reference(value_base, finite_base), v_dagger_base)
     v_dagger_alt = torch.where(is_init, _safe_reference(value_alt, finite_alt), v_dagger_alt)
     value_base_init = torch.where(is_init, value_base, value_base_init)
+    if callable(uniform):  # coins keyed by the post-reset counters (see MultiCALFRule's seed=)
+        uniform = uniform(step, value_base_init)
     rho = rho_fn(step)
     if rho.dtype != value_base.dtype:
         rho = rho.to(value_base.dtype)
@@ -232,4 +237,5 @@ def multicalf_step(
         next_v_dagger_base=new_vdb,
         next_v_dagger_alt=new_vda,
         value_base_init=value_base_init,
+        uniform=uniform,
     )

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from typing import Literal
 
 import torch
@@ -56,6 +57,10 @@ def counter_coins(seed: int, episode_key: torch.Tensor, step: torch.Tensor, *, d
     h = (bits * _MIX + (step.to(torch.int64) & _MASK32) * 0x2C1B3C6D + ((int(seed) * 0x297A2D39) & _MASK32)) & _MASK32
     h = _mix32(h)
     return ((h >> 8).to(torch.float64) * 2.0**-24).to(dtype)
+
+
+def _seeded_coins(seed: int, dtype: torch.dtype, step: torch.Tensor, value_base_init: torch.Tensor) -> torch.Tensor:
+    return counter_coins(seed, value_base_init, step, dtype=dtype)
 
 
 def _shape(t: torch.Tensor) -> list[int]:
@@ -232,8 +237,14 @@ class MultiCALFRule(nn.Module):
         ``state`` holds :data:`~torchrl_multicalf.keys.STATE_KEYS`; ``uniform`` (the coins) is
         drawn by :meth:`coins` when not given. ``diagnostics`` has the names chosen at construction.
         """
-        if uniform is None:
-            uniform = self.coins(is_init, state, value_base)
+        coins: torch.Tensor | Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+        if uniform is not None:
+            coins = uniform
+        elif self.seed is not None:
+            # keyed by the counters multicalf_step resets, so the reset is not computed twice
+            coins = functools.partial(_seeded_coins, self.seed, value_base.dtype)
+        else:
+            coins = self.coins(is_init, state, value_base)
         out = multicalf_step(
             action_base=action_base,
             action_alt=action_alt,
@@ -246,7 +257,7 @@ class MultiCALFRule(nn.Module):
             v_dagger_alt=state.get("v_dagger_alt"),
             value_base_init=state.get("value_base_init"),
             rho_fn=self.relax,
-            uniform=uniform,
+            uniform=coins,
             nu=self.nu,
             improvement=self.improvement,
             monotone_guard=self.monotone_guard,
@@ -257,7 +268,7 @@ class MultiCALFRule(nn.Module):
             "rho": out.rho,
             "value_base": value_base,
             "value_alt": value_alt,
-            "uniform": uniform,
+            "uniform": out.uniform,
             "nonfinite": out.nonfinite,
             "action_base": action_base,
             "action_alt": action_alt,
