@@ -1,4 +1,4 @@
-# Evaluate TD3 alone, PPO alone and Multi-CALF (TD3 base, PPO alternative) on the same episodes.
+# Evaluate the base alone, the alternative alone and Multi-CALF on the same episodes (default: shipped TD3 base, PPO alternative).
 env:
   name: Hopper-v5              # Gymnasium id, or "mock" for the package's MockEnv (no MuJoCo)
   seed: 0                      # seed of the batched eval env: every policy sees the same initial states
@@ -6,9 +6,12 @@ env:
   num_envs: 30                 # episodes per policy = sub-envs of one batched env (one episode each)
   batch_mode: serial           # serial | parallel
 agents:
-  base: checkpoints/hopper-v5/td3.pt   # base policy checkpoint (TD3); relative to the repository root
-  alt: checkpoints/hopper-v5/ppo.pt    # alternative policy checkpoint (PPO)
-  base_reduce: min             # twin-critic reduction for V_b(s) = Q(s, pi_b(s)): min | mean | max
+  base: checkpoints/hopper-v5/td3.pt   # base policy checkpoint (TD3 or PPO); relative to the repository root
+  alt: checkpoints/hopper-v5/ppo.pt    # alternative policy checkpoint (TD3 or PPO)
+  base_reduce: min             # TD3 twin-critic reduction for V(s) = Q(s, pi(s)): min | mean | max
+  swap: false                  # exchange the roles: agents.alt acts as the base, agents.base as the alternative
+cache:
+  dir: null                    # folder where single-policy episodes are kept and reused across jobs (null: none)
 multicalf:
   p_relax: 0.8                 # rho_0 of the geometric schedule rho_t = p_relax * decay**t
   decay: 0.99                  # lambda of that schedule, in [0, 1)

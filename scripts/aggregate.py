@@ -17,6 +17,12 @@ folder at all (from ``multirun.yaml``). If any job failed or left no result, the
 written and the script exits with status 1, naming those jobs. The outputs (``sweep.md``,
 ``sweep.csv`` (one row per setting), ``jobs.csv`` (one row per job), ``sweep.json``, ``heatmap_*.png``)
 are rewritten from scratch, so running it twice gives the same files.
+
+A sweep over pairs (``agents.base`` and ``agents.alt`` swept, e.g. ``+sweep=pairs``) also gets the map:
+``pairs.md`` / ``pairs.csv`` (per cell: Multi-CALF minus the better component with its paired CI, the
+return gap and each component's fall rate), ``pairs_heatmap_*.png`` (one per role assignment,
+``agents.swap``) and ``pairs_scatter.png`` (the gain against the gap and against the fall rates); see
+:func:`torchrl_multicalf.experiments.pair_map.write_pair_map`.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_multicalf.experiments.pair_map import PAIR_KEYS, write_pair_map
 from torchrl_multicalf.experiments.stats import mean_ci
 
 #: Shown for every job, swept or not: the resolved values, never "default".
@@ -145,6 +152,23 @@ def read_job(job: Path) -> dict[str, Any]:
             relax_total=data["relax_total"],
             error="",
         )
+        singles = [r for r in data["rows"] if r["policy"] != "Multi-CALF"]
+        pair = data.get("pair", {})
+        for role, name in (("base", pair.get("base_policy")), ("alt", pair.get("alt_policy"))):
+            single = next((r for r in singles if r["policy"] == name), None)
+            if single is not None:
+                row[f"{role}_mean_return"] = single["mean_return"]
+                row[f"{role}_fall_rate"] = single.get("fall_rate")
+        best = data.get("comparison")
+        if best is not None and "ci_low" in best:
+            row.update(
+                better=best["against"],
+                gain=best["mean_difference"],
+                gain_ci_low=best["ci_low"],
+                gain_ci_high=best["ci_high"],
+                gain_p=best["p_value"],
+                verdict=best["verdict"],
+            )
     elif error.is_file():
         row.update(status="failed", error=error.read_text().strip())
     else:
@@ -370,7 +394,12 @@ def aggregate(root: Path, out: Path | None = None, *, replicate_keys: Sequence[s
         "jobs": [public(j) for j in sweep.jobs],
     }
     (out / "sweep.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
-    write_heatmaps(sweep, out)
+    for old in (*out.glob("pairs_*.png"), out / "pairs.md", out / "pairs.csv"):
+        old.unlink(missing_ok=True)
+    if any(k in sweep.columns for k in PAIR_KEYS[:2]):  # a sweep over pairs: the map instead of lambda x p_relax
+        write_pair_map([public(j) for j in sweep.jobs if j["status"] == "ok"], out)
+    else:
+        write_heatmaps(sweep, out)
     return sweep
 
 

@@ -1,9 +1,16 @@
-"""Evaluate TD3 alone, PPO alone and Multi-CALF on the same episodes; write the paper's Table 1.
+"""Evaluate the base alone, the alternative alone and Multi-CALF on the same episodes; write the paper's Table 1.
 
-Run ``python scripts/evaluate.py`` (shipped Hopper-v5 checkpoints, 10 episodes each, 1000 steps).
+Run ``python scripts/evaluate.py`` (shipped Hopper-v5 checkpoints: TD3 base, PPO alternative, 30 episodes each,
+1000 steps). Any two checkpoints of ``scripts/train_td3.py`` / ``scripts/train_ppo.py`` can be combined, in either
+role: ``python scripts/evaluate.py agents.base=A.pt agents.alt=B.pt`` (``agents.swap=true`` exchanges the roles).
 Every policy runs on a batched env seeded identically, so episode ``i`` starts from the same
-state for all three; actors are deterministic and the acceptance coin is seeded. Outputs, in the
-run folder: ``results.{md,csv,json}``, ``returns.png``, ``base_fraction.png`` (fraction of base
+state for all three; actors are deterministic and the acceptance coin is seeded. The output ends with a
+recommendation: the paired gain or loss of Multi-CALF against each component with its bootstrap CI, whether
+combining pays against the better one (CI above 0), costs (below) or is inconclusive, and the base actions spent
+against the budget ``relax.total()``. With ``cache.dir`` set, a single policy's episodes are stored there (keyed by
+the checkpoint's SHA-256 and the env settings) and reused by later jobs, e.g. across the cells of a sweep over pairs.
+
+Outputs, in the run folder: ``results.{md,csv,json}``, ``returns.png``, ``base_fraction.png`` (fraction of base
 actions against the step index, beside ``rho_t``), ``base_count.png`` (base actions per episode
 against ``relax.total()``) and ``policy_states.png`` (which policy acted in which states).
 """
@@ -11,8 +18,11 @@ against ``relax.total()``) and ``policy_states.png`` (which policy acted in whic
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import logging
+import os
+import tempfile
 from pathlib import Path
 
 import hydra
@@ -31,9 +41,11 @@ from torchrl.envs import (
 )
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
-from torchrl_multicalf.agents.loaders import load_ppo, load_td3
+from torchrl_multicalf.agents.checkpoint import sha256_of
+from torchrl_multicalf.agents.loaders import agent_algo, load_agent
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.experiments.evaluation import first_episode_mask, first_episode_stats
+from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_mask, first_episode_stats
+from torchrl_multicalf.experiments.pair_map import verdict
 from torchrl_multicalf.experiments.stats import bootstrap_ci, paired_sign_flip_test
 from torchrl_multicalf.experiments.training import resolve_path
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
@@ -57,15 +69,28 @@ def make_env(cfg: DictConfig, primer) -> EnvBase:
     )
 
 
+def agent_paths(cfg: DictConfig) -> tuple[Path, Path]:
+    """The base's and the alternative's checkpoint paths (``agents.swap`` exchanges them)."""
+    base, alt = (resolve_path(p, REPO_ROOT) for p in (cfg.agents.base, cfg.agents.alt))
+    return (alt, base) if cfg.agents.swap else (base, alt)
+
+
 def make_agents(cfg: DictConfig):
     if cfg.env.name == "mock":  # base pushes x up (reward +0.5), alternative gives reward 0.2
         base = (ConstantActor([0.5]), LinearValue([0.0, 1.0, 1.0], in_keys=["observation", "action"]))
         alt = (ConstantActor([0.2]), LinearValue([0.1, 0.0], bias=1.0))
         return base, alt
-    root = REPO_ROOT
-    base = load_td3(resolve_path(cfg.agents.base, root), reduce=cfg.agents.base_reduce, env_id=cfg.env.name)
-    alt = load_ppo(resolve_path(cfg.agents.alt, root), env_id=cfg.env.name)
-    return base, alt
+    return tuple(load_agent(p, reduce=cfg.agents.base_reduce, env_id=cfg.env.name) for p in agent_paths(cfg))
+
+
+def policy_names(cfg: DictConfig) -> dict[str, str]:
+    """Table names: the algorithms (``TD3``, ``PPO``), with the role added when both are the same algorithm."""
+    if cfg.env.name == "mock":
+        return {"base": "base", "alt": "alternative"}
+    base, alt = (agent_algo(p).upper() for p in agent_paths(cfg))
+    if base == alt:
+        return {"base": f"{base} (base)", "alt": f"{alt} (alternative)"}
+    return {"base": base, "alt": alt}
 
 
 def relax_of(m: DictConfig) -> GeometricRelax:
@@ -97,7 +122,50 @@ def run_policy(cfg: DictConfig, policy, primer=None):
     return rollout
 
 
-def summarize(name: str, returns: torch.Tensor, lengths: torch.Tensor, cfg: DictConfig) -> dict:
+def episode_results(rollout) -> dict[str, list]:
+    """Per-episode ``returns``, ``lengths`` and ``falls`` (terminated) of each env's first episode."""
+    returns, lengths, _ = first_episode_stats(rollout)
+    return {
+        "returns": returns.reshape(-1).tolist(),
+        "lengths": lengths.reshape(-1).tolist(),
+        "falls": first_episode_falls(rollout).reshape(-1).tolist(),
+    }
+
+
+def cache_file(cfg: DictConfig, checkpoint: Path) -> Path:
+    """Where ``checkpoint``'s episodes alone are cached: keyed by its SHA-256 and every env setting."""
+    key = json.dumps(
+        {
+            "sha256": sha256_of(checkpoint),
+            "env": cfg.env.name,
+            "seed": cfg.env.seed,
+            "num_envs": cfg.env.num_envs,
+            "max_episode_steps": cfg.env.max_episode_steps,
+        },
+        sort_keys=True,
+    )
+    return resolve_path(cfg.cache.dir, REPO_ROOT) / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.json"
+
+
+def single_policy_results(cfg: DictConfig, policy, checkpoint: Path | None) -> dict[str, list]:
+    """A single policy's episodes: from ``cache.dir`` when cached there, else run (and cached, atomically)."""
+    if checkpoint is None or cfg.cache.dir is None:
+        return episode_results(run_policy(cfg, policy))
+    path = cache_file(cfg, checkpoint)
+    if path.is_file():
+        log.info("single-policy episodes of %s read from %s", checkpoint, path)
+        return json.loads(path.read_text())["episodes"]
+    episodes = episode_results(run_policy(cfg, policy))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump({"checkpoint": str(checkpoint), "episodes": episodes}, f)
+    os.replace(tmp, path)  # concurrent jobs may both write: same content, last rename wins
+    return episodes
+
+
+def summarize(name: str, episodes: dict[str, list], cfg: DictConfig) -> dict:
+    returns = torch.tensor(episodes["returns"])
     lo, hi = bootstrap_ci(returns, level=cfg.stats.level, resamples=cfg.stats.bootstrap_resamples, seed=cfg.stats.seed)
     return {
         "policy": name,
@@ -106,33 +174,66 @@ def summarize(name: str, returns: torch.Tensor, lengths: torch.Tensor, cfg: Dict
         "std_return": float(returns.std()) if returns.numel() > 1 else 0.0,
         "ci_low": lo,
         "ci_high": hi,
-        "mean_length": float(lengths.float().mean()),
+        "mean_length": float(torch.tensor(episodes["lengths"], dtype=torch.float64).mean()),
+        "fall_rate": float(torch.tensor(episodes["falls"], dtype=torch.float64).mean()),
         "returns": [float(r) for r in returns],
     }
 
 
-def write_tables(out: Path, rows: list[dict], comparison: dict | None, extra: dict) -> str:
+def compare(mc: torch.Tensor, other: torch.Tensor, against: str, cfg: DictConfig) -> dict:
+    """Multi-CALF minus one component, paired by episode: mean, bootstrap CI, sign-flip p and the verdict."""
+    diff = mc - other
+    lo, hi = bootstrap_ci(diff, level=cfg.stats.level, resamples=cfg.stats.bootstrap_resamples, seed=cfg.stats.seed)
+    return {
+        "against": against,
+        "pairs": int(diff.numel()),
+        "mean_difference": float(diff.mean()),
+        "ci_low": lo,
+        "ci_high": hi,
+        "p_value": paired_sign_flip_test(mc, other),
+        "verdict": verdict(lo, hi),
+    }
+
+
+def write_tables(out: Path, rows: list[dict], comparisons: list[dict], extra: dict) -> str:
     level = round(100 * extra["level"])
     lines = [
-        f"| policy | mean return | std | {level}% bootstrap CI | mean episode length | episodes |",
-        "|---|---|---|---|---|---|",
+        f"| policy | mean return | std | {level}% bootstrap CI | mean episode length | falls | episodes |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['policy']} | {r['mean_return']:.1f} | {r['std_return']:.1f} | "
-            f"[{r['ci_low']:.1f}, {r['ci_high']:.1f}] | {r['mean_length']:.1f} | {r['episodes']} |"
+            f"[{r['ci_low']:.1f}, {r['ci_high']:.1f}] | {r['mean_length']:.1f} | {r['fall_rate']:.0%} | "
+            f"{r['episodes']} |"
         )
     lines.append("")
-    if comparison is not None:
+    for c in comparisons:
         lines.append(
-            f"Paired comparison (same initial states): Multi-CALF - {comparison['against']} = "
-            f"{comparison['mean_difference']:.1f} per episode, sign-flip permutation p = {comparison['p_value']:.4f} "
-            f"({comparison['pairs']} pairs)."
+            f"Paired comparison (same initial states): Multi-CALF - {c['against']} = {c['mean_difference']:.1f} "
+            f"per episode, {level}% bootstrap CI [{c['ci_low']:.1f}, {c['ci_high']:.1f}] "
+            f"(half-width {(c['ci_high'] - c['ci_low']) / 2:.1f}), sign-flip permutation p = {c['p_value']:.4f} "
+            f"({c['pairs']} pairs)."
         )
     lines += [
+        "",
         f"Multi-CALF base actions per episode: mean {extra['base_count_mean']:.2f}, max {extra['base_count_max']}, "
         f"bound relax.total() = {extra['relax_total']:.2f}.",
     ]
+    if comparisons:
+        best = comparisons[0]
+        sentence = {
+            "pays": "combining **pays**: the CI of the gain lies above 0",
+            "costs": "combining **costs**: the CI of the difference lies below 0",
+            "inconclusive": "**inconclusive**: the CI of the difference contains 0",
+        }[best["verdict"]]
+        lines += [
+            "",
+            f"Recommendation: against the better component ({best['against']}), {sentence} "
+            f"({best['mean_difference']:+.1f} per episode, [{best['ci_low']:+.1f}, {best['ci_high']:+.1f}]); "
+            f"it spent {extra['base_count_mean']:.1f} base actions per episode of a budget of "
+            f"{extra['relax_total']:.1f}.",
+        ]
     md = "\n".join(lines) + "\n"
     (out / "results.md").write_text(md)
     with open(out / "results.csv", "w", newline="") as f:
@@ -140,7 +241,9 @@ def write_tables(out: Path, rows: list[dict], comparison: dict | None, extra: di
         writer.writeheader()
         for r in rows:
             writer.writerow({k: v for k, v in r.items() if k != "returns"})
-    (out / "results.json").write_text(json.dumps({"rows": rows, "comparison": comparison, **extra}, indent=2))
+    comparison = comparisons[0] if comparisons else None
+    payload = {"rows": rows, "comparison": comparison, "comparisons": comparisons, **extra}
+    (out / "results.json").write_text(json.dumps(payload, indent=2))
     return md
 
 
@@ -232,39 +335,28 @@ def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
     torch.set_num_threads(cfg.num_threads)
     base, alt = make_agents(cfg)
     multicalf = make_multicalf(cfg, base, alt)
-    names = {"base": "TD3", "alt": "PPO"} if cfg.env.name != "mock" else {"base": "base", "alt": "alternative"}
+    names = policy_names(cfg)
+    files: dict[str, Path | None] = {"base": None, "alt": None}
+    if cfg.env.name != "mock":
+        files["base"], files["alt"] = agent_paths(cfg)
 
     unknown = set(cfg.policies) - {"base", "alt", "multicalf"}
     if unknown or "multicalf" not in cfg.policies:
         raise ValueError(
             f"policies must be a subset of [base, alt, multicalf] that includes multicalf; got {list(cfg.policies)}."
         )
-    rows, per_policy = [], {}
-    candidates = (
-        ("base", names["base"], base[0], None),
-        ("alt", names["alt"], alt[0], None),
-        ("multicalf", "Multi-CALF", multicalf, multicalf.make_tensordict_primer()),
-    )
-    for key, name, policy, primer in candidates:
-        if key not in cfg.policies:
-            continue
-        rollout = run_policy(cfg, policy, primer)
-        returns, lengths, _ = first_episode_stats(rollout)
-        returns, lengths = returns.reshape(-1), lengths.reshape(-1)
-        per_policy[name] = (returns, rollout)
-        rows.append(summarize(name, returns, lengths, cfg))
+    rows, returns = [], {}
+    for key, agent in (("base", base), ("alt", alt)):
+        if key in cfg.policies:
+            episodes = single_policy_results(cfg, agent[0], files[key])
+            rows.append(summarize(names[key], episodes, cfg))
+            returns[names[key]] = torch.tensor(episodes["returns"])
+    mc_rollout = run_policy(cfg, multicalf, multicalf.make_tensordict_primer())
+    rows.append(summarize("Multi-CALF", episode_results(mc_rollout), cfg))
+    mc_returns = torch.tensor(rows[-1]["returns"])
 
-    mc_returns, mc_rollout = per_policy["Multi-CALF"]
-    singles = [r for r in rows if r["policy"] != "Multi-CALF"]
-    comparison = None
-    if singles:
-        best = max(singles, key=lambda r: r["mean_return"])["policy"]
-        comparison = {
-            "against": best,
-            "pairs": int(mc_returns.numel()),
-            "mean_difference": float((mc_returns - per_policy[best][0]).mean()),
-            "p_value": paired_sign_flip_test(mc_returns, per_policy[best][0]),
-        }
+    singles = sorted(rows[:-1], key=lambda r: -r["mean_return"])  # the better component first
+    comparisons = [compare(mc_returns, returns[r["policy"]], r["policy"], cfg) for r in singles]
     alive = first_episode_mask(mc_rollout["next", "done"]).squeeze(-1).reshape(-1, mc_rollout.shape[-1])
     use_base = mc_rollout["multicalf", "use_base"].squeeze(-1).reshape(-1, mc_rollout.shape[-1])
     counts = (use_base & alive).sum(-1)
@@ -275,14 +367,20 @@ def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
         "base_count_per_episode": counts.tolist(),
         "last_base_step": [int(torch.nonzero(r).max()) if r.any() else -1 for r in (use_base & alive)],
         "relax_total": multicalf.relax.total(),
+        "pair": {
+            "base": str(files["base"]) if files["base"] else names["base"],
+            "alt": str(files["alt"]) if files["alt"] else names["alt"],
+            "base_policy": names["base"],
+            "alt_policy": names["alt"],
+        },
         "config": {"env": cfg.env.name, "seed": cfg.env.seed, **{k: cfg.multicalf[k] for k in cfg.multicalf}},
     }
-    md = write_tables(out, rows, comparison, extra)
+    md = write_tables(out, rows, comparisons, extra)
     if cfg.output.figures:
         observations = mc_rollout["observation"].reshape(-1, mc_rollout.shape[-1], mc_rollout["observation"].shape[-1])
         write_figures(out, rows, use_base, alive, counts, multicalf.relax, observations)
     log.info("overrides: %s; results in %s\n%s", overrides, out, md)
-    return {"rows": rows, "comparison": comparison, **extra}
+    return {"rows": rows, "comparison": comparisons[0] if comparisons else None, "comparisons": comparisons, **extra}
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ def load(name: str):
 
 #: The top-level groups of each composed config, in order (STYLE.md: one vocabulary, grouped the same way).
 GROUPS = {
-    "evaluate": ["env", "agents", "multicalf", "stats", "output", "policies", "num_threads"],
+    "evaluate": ["env", "agents", "cache", "multicalf", "stats", "output", "policies", "num_threads"],
     "fit_value": ["env", "loss", "optim", "network", "checkpoint"],
     "ppo": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
     "td3": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],

@@ -29,3 +29,26 @@ class TestFirstEpisodeStats:
         mask = first_episode_mask(done)
         assert mask[1, 2].squeeze(-1).tolist() == [True, True, False, False]
         assert bool(mask[0].all())
+
+
+class TestFirstEpisodeFalls:
+    def test_termination_is_a_fall_truncation_is_not(self):
+        from tensordict import TensorDict
+
+        from torchrl_multicalf.experiments.evaluation import first_episode_falls
+
+        done = torch.zeros(3, 5, 1, dtype=torch.bool)
+        term = torch.zeros(3, 5, 1, dtype=torch.bool)
+        done[0, 1] = term[0, 1] = True  # env 0 falls at step 1
+        done[1, 4] = True  # env 1 is truncated at step 4
+        done[2, 2] = True  # env 2: truncated first, then falls in its second episode
+        done[2, 4] = term[2, 4] = True
+        ro = TensorDict({"next": {"done": done, "terminated": term}}, batch_size=[3, 5])
+        assert first_episode_falls(ro).tolist() == [True, False, False]
+
+    def test_mock_env_rollout(self):
+        from torchrl_multicalf.experiments.evaluation import first_episode_falls
+
+        # MockEnv terminates an episode at its length: env 0 ends (twice) within 5 steps, env 1 never does
+        ro = MockEnv([2, 9]).rollout(5, ConstantActor([0.5]), break_when_any_done=False)
+        assert first_episode_falls(ro).tolist() == [True, False]

@@ -86,3 +86,40 @@ def test_checkpoint_paths_resolve_from_any_working_directory(tmp_path):
 def test_budget_sets_the_schedule(tmp_path, script_runner):
     script_runner("evaluate.py", *MOCK, "multicalf.budget=5", "multicalf.p_relax=0.5", f"hydra.run.dir={tmp_path}/e")
     assert results(tmp_path / "e")["relax_total"] == pytest.approx(5.0)
+
+
+def test_recommendation_against_each_component(tmp_path, script_runner):
+    script_runner("evaluate.py", *MOCK, f"hydra.run.dir={tmp_path}")
+    r = results(tmp_path)
+    means = {row["policy"]: row["mean_return"] for row in r["rows"]}
+    # one paired comparison per component, the better one first; its verdict follows its CI
+    assert [c["against"] for c in r["comparisons"]] == sorted(["base", "alternative"], key=lambda k: -means[k])
+    assert r["comparison"] == r["comparisons"][0]
+    mc = r["rows"][-1]["returns"]
+    for c in r["comparisons"]:
+        other = next(row["returns"] for row in r["rows"] if row["policy"] == c["against"])
+        assert c["mean_difference"] == pytest.approx(sum(m - o for m, o in zip(mc, other, strict=True)) / len(mc))
+        assert c["ci_low"] <= c["mean_difference"] <= c["ci_high"]
+        expected = "pays" if c["ci_low"] > 0 else "costs" if c["ci_high"] < 0 else "inconclusive"
+        assert c["verdict"] == expected
+    md = (tmp_path / "results.md").read_text()
+    assert f"Recommendation: against the better component ({r['comparison']['against']})" in md
+    assert md.count("Paired comparison") == 2
+    assert [row["fall_rate"] for row in r["rows"]] == [1.0, 1.0, 1.0]  # MockEnv episodes end by termination
+
+
+@pytest.mark.mujoco
+def test_swap_and_single_policy_cache(tmp_path, script_runner):
+    small = ["env.num_envs=2", "env.max_episode_steps=30", "stats.bootstrap_resamples=200", "output.figures=false"]
+    cache = f"cache.dir={tmp_path}/cache"
+    script_runner("evaluate.py", *small, cache, f"hydra.run.dir={tmp_path}/a")
+    script_runner("evaluate.py", *small, cache, "agents.swap=true", f"hydra.run.dir={tmp_path}/b")
+    a, b = results(tmp_path / "a"), results(tmp_path / "b")
+    assert [row["policy"] for row in a["rows"]] == ["TD3", "PPO", "Multi-CALF"]
+    assert [row["policy"] for row in b["rows"]] == ["PPO", "TD3", "Multi-CALF"]
+    assert (b["pair"]["base_policy"], Path(b["pair"]["base"]).name) == ("PPO", "ppo.pt")
+    # each single policy ran once and was read back from the cache in the second job
+    assert len(list((tmp_path / "cache").glob("*.json"))) == 2
+    assert "read from" in (tmp_path / "b" / "evaluate.log").read_text()
+    assert a["rows"][0] == b["rows"][1] and a["rows"][1] == b["rows"][0]
+    assert a["rows"][2] != b["rows"][2]  # the roles matter for the combination

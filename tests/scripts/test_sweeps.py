@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import importlib.util
 import json
 import math
@@ -269,3 +270,39 @@ class TestAggregate:
     def test_no_jobs(self, tmp_path):
         with pytest.raises(ValueError, match="no Hydra job folders"):
             load_aggregate().aggregate(tmp_path)
+
+
+class TestPairMap:
+    """A sweep over pairs (agents.base x agents.alt x agents.swap) gets the map instead of lambda x p_relax heatmaps."""
+
+    def test_mock_sweep_over_pairs(self, tmp_path):
+        sweep = tmp_path / "pairs"
+        proc = multirun(
+            "agents.base=a.pt,b.pt", "agents.alt=c.pt", "agents.swap=false,true", f"hydra.sweep.dir={sweep}"
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        result = load_aggregate().aggregate(sweep)
+        assert [j["status"] for j in result.jobs] == ["ok"] * 4
+        rows = list(csv.DictReader(open(sweep / "pairs.csv")))
+        # the cells in job order, with the roles each ran with (swap exchanges the labels)
+        assert [(r["base_policy"], r["alt_policy"], r["agents.swap"]) for r in rows] == [
+            ("a", "c", "False"),
+            ("c", "a", "True"),
+            ("b", "c", "False"),
+            ("c", "b", "True"),
+        ]
+        first = json.loads((sweep / "0" / "results.json").read_text())
+        best = first["comparison"]
+        assert rows[0]["gain"] == str(best["mean_difference"])
+        assert rows[0]["verdict"] == best["verdict"]
+        base, alt = first["rows"][0], first["rows"][1]
+        assert float(rows[0]["gap"]) == pytest.approx(base["mean_return"] - alt["mean_return"])
+        md = (sweep / "pairs.md").read_text()
+        assert md.startswith(
+            f"4 cells: Multi-CALF **pays** against the better component in {[r['verdict'] for r in rows].count('pays')}"
+        )
+        assert sorted(p.name for p in sweep.glob("*.png")) == [
+            "pairs_heatmap_swap=False.png",
+            "pairs_heatmap_swap=True.png",
+            "pairs_scatter.png",
+        ]

@@ -1,6 +1,6 @@
-"""TD3/PPO builders, checkpoint I/O and the loaders (``load_td3``, ``load_ppo``, ``load_value``)."""
+"""TD3/PPO builders, checkpoint I/O and the loaders (``load_td3``, ``load_ppo``, ``load_agent``, ``load_value``)."""
 
-from torchrl_multicalf.agents.loaders import load_ppo, load_td3, load_value
+from torchrl_multicalf.agents.loaders import agent_algo, load_agent, load_ppo, load_td3, load_value
 from torchrl_multicalf.agents.ppo import make_ppo_actor, make_ppo_loss, make_ppo_value
 from torchrl_multicalf.agents.td3 import (
     make_td3_actor,
@@ -10,6 +10,8 @@ from torchrl_multicalf.agents.td3 import (
 )
 
 __all__ = [
+    "agent_algo",
+    "load_agent",
     "load_ppo",
     "load_td3",
     "load_value",

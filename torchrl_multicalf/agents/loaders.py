@@ -152,6 +152,53 @@ def load_ppo(
     return actor.to(device).eval(), value.to(device).eval()
 
 
+def load_agent(
+    path: str | os.PathLike,
+    *,
+    reduce: Literal["min", "mean", "max"] = "min",
+    device: torch.device | str | None = None,
+    **checks: Any,
+) -> tuple[TensorDictModuleBase, TensorDictModuleBase]:
+    """Loads a TD3 or a PPO checkpoint as ``(actor, value)``, whichever algorithm it holds.
+
+    For a policy that may take either role (base or alternative), e.g. a ladder snapshot:
+    dispatches to :func:`load_td3` (with ``reduce``) or :func:`load_ppo` by the checkpoint's ``algo``.
+
+    Args:
+        path (path-like): a checkpoint written by ``scripts/train_td3.py`` or ``scripts/train_ppo.py``.
+
+    Keyword Args:
+        reduce (str): TD3's twin-critic reduction, as for :func:`load_td3`. Defaults to ``"min"``.
+        device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
+        **checks: as for :func:`load_td3`.
+
+    Raises:
+        CheckpointError: as :func:`~torchrl_multicalf.agents.checkpoint.read_checkpoint`, or the file
+            holds neither a TD3 nor a PPO agent (e.g. a fitted value).
+
+    Examples:
+        >>> actor, value = load_agent("checkpoints/hopper-v5/ppo.pt")
+        >>> type(value).__name__, agent_algo("checkpoints/hopper-v5/td3.pt")
+        ('TensorDictSequential', 'td3')
+    """
+    algo = agent_algo(path)
+    if algo == "td3":
+        return load_td3(path, reduce=reduce, device=device, **checks)
+    if algo == "ppo":
+        return load_ppo(path, device=device, **checks)
+    raise CheckpointError(f"checkpoint {str(path)!r} holds a {algo!r} model; load_agent expects 'td3' or 'ppo'.")
+
+
+def agent_algo(path: str | os.PathLike) -> str:
+    """The ``algo`` a checkpoint holds (``"td3"``, ``"ppo"`` or ``"value"``), read with ``weights_only=True``.
+
+    Examples:
+        >>> agent_algo("checkpoints/hopper-v5/td3.pt")
+        'td3'
+    """
+    return str(read_checkpoint(path)["algo"])
+
+
 def load_value(
     path: str | os.PathLike, *, device: torch.device | str | None = None, **checks: Any
 ) -> TensorDictModuleBase:

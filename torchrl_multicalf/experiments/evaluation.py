@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["first_episode_mask", "first_episode_stats"]
+__all__ = ["first_episode_falls", "first_episode_mask", "first_episode_stats"]
 
 
 def first_episode_mask(done: torch.Tensor, *, time_dim: int = -2) -> torch.Tensor:
@@ -62,3 +62,24 @@ def first_episode_stats(
     lengths = mask.sum((-2, -1))
     finished = done.any(-2).squeeze(-1)
     return returns, lengths, finished
+
+
+def first_episode_falls(rollout: TensorDictBase, *, terminated_key=("next", "terminated")) -> torch.Tensor:
+    """Per-env flag: the first episode ended by termination (a fall), not by truncation or the rollout's end.
+
+    Args:
+        rollout (TensorDictBase): output of ``env.rollout(..., break_when_any_done=False)``.
+
+    Keyword Args:
+        terminated_key (NestedKey): the termination entry. Defaults to ``("next", "terminated")``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> done = torch.tensor([[0, 1, 0], [0, 0, 1], [0, 0, 0]], dtype=torch.bool).unsqueeze(-1)
+        >>> term = torch.tensor([[0, 1, 0], [0, 0, 0], [0, 0, 0]], dtype=torch.bool).unsqueeze(-1)
+        >>> ro = TensorDict({"next": {"done": done, "terminated": term}}, batch_size=[3, 3])
+        >>> first_episode_falls(ro).tolist()   # env 1 was truncated, env 2 never ended
+        [True, False, False]
+    """
+    mask = first_episode_mask(rollout.get(("next", "done")))
+    return (rollout.get(terminated_key) & mask).any(-2).squeeze(-1)
