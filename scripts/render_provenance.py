@@ -5,6 +5,8 @@ Usage (headless MuJoCo needs ``MUJOCO_GL=egl``)::
     MUJOCO_GL=egl python scripts/render_provenance.py --base checkpoints/hopper-v5/td3.pt \\
         --alt checkpoints/hopper-v5/ppo.pt --out docs/results/videos/shipped_pair.gif
 
+Either checkpoint may be TD3 or PPO (``load_agent``), in either role.
+
 Each frame carries a coloured bar (orange: the base acted, blue: the alternative), ``rho_t`` and the running base
 count against ``relax.total()``. The episode is deterministic (actors' modes), coins from ``--coin-seed``.
 """
@@ -21,7 +23,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.envs.utils import step_mdp
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
-from torchrl_multicalf.agents import load_ppo, load_td3
+from torchrl_multicalf.agents import load_agent
 from torchrl_multicalf.envs import make_gym_env
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,8 +56,8 @@ def main() -> None:
     args = parser.parse_args()
     relax = GeometricRelax(p_relax=0.8, decay=0.99)
     policy = MultiCALFModule(
-        *load_td3(args.base, env_id="Hopper-v5"),
-        *load_ppo(args.alt, env_id="Hopper-v5"),
+        *load_agent(args.base, env_id="Hopper-v5"),
+        *load_agent(args.alt, env_id="Hopper-v5"),
         relax=relax,
         seed=args.coin_seed,
     )
