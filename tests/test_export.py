@@ -111,3 +111,34 @@ def test_step_function_refuses_branches_reading_other_keys():
 def test_step_function_refuses_other_policies():
     with pytest.raises(TypeError, match="policy must be a MultiCALFModule; got ConstantActor"):
         MultiCALFStepFunction(ConstantActor([1.0]))
+
+
+@pytest.mark.parametrize("comparator", ["relative", "same_critic"])
+def test_k_candidates_export_replays_the_module(tmp_path, comparator):
+    from torchrl.envs import Compose, InitTracker, TransformedEnv
+
+    from torchrl_multicalf import GeometricRelax
+    from torchrl_multicalf.keys import state_shape
+    from torchrl_multicalf.testing import MockEnv
+
+    def q(w, b):
+        return LinearValue(w, bias=b, in_keys=["observation", "action"], out_key="state_action_value")
+
+    bases = [(ConstantActor([1.0]), q([0.5, 0.3, 0.1], 0.2)), (ConstantActor([2.0]), q([1.0, -0.2, 0.3], 1.0))]
+    alt = (ConstantActor([-1.0]), LinearValue([0.2, -0.1], bias=1.0))
+    policy = MultiCALFModule.from_policies(bases, alt, relax=GeometricRelax(0.9, 0.8), comparator=comparator, seed=2)
+    env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), policy.make_tensordict_primer()))
+    ro = env.rollout(12, policy, break_when_any_done=False)
+    assert ro["multicalf", "use_base"].any() and not ro["multicalf", "use_base"].all()
+    step = torch.export.load(export_policy(policy, ro["observation"][:, 0], tmp_path / "k.pt2")).module()
+    state = [
+        torch.zeros(2, *state_shape(n, 2), dtype=torch.int64 if n in ("step", "base_count") else torch.float32)
+        for n in STATE_KEYS
+    ]
+    for t in range(12):
+        action, use_base, *state = step(
+            ro["observation"][:, t], ro["is_init"][:, t], ro["multicalf", "uniform"][:, t], *state
+        )
+        assert action.tolist() == ro["action"][:, t].tolist(), t
+        assert use_base.tolist() == ro["multicalf", "use_base"][:, t].tolist()
+        assert state[0].tolist() == ro["next", "multicalf", "v_dagger_base"][:, t].tolist()

@@ -18,6 +18,7 @@ def test_state_keys():
 def test_diagnostic_keys():
     assert DIAGNOSTIC_KEYS == (
         "use_base",
+        "choice",
         "rho",
         "value_base",
         "value_alt",
@@ -42,7 +43,7 @@ def test_state_specs():
 
 
 def test_rule_zero_state_matches_the_specs():
-    state = MultiCALFRule.zero_state(torch.Size([3]))
+    state = MultiCALFRule().zero_state(torch.Size([3]))
     specs = state_specs()
     for name in STATE_KEYS:
         assert state[name].dtype == specs[name].dtype

@@ -11,7 +11,7 @@ from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from torchrl_multicalf.keys import STATE_KEYS
+from torchrl_multicalf.keys import STATE_KEYS, state_shape
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
 from torchrl_multicalf.modules.rule import MultiCALFRule
 
@@ -24,7 +24,8 @@ class MultiCALFStepFunction(nn.Module):
     ``(observation, is_init, uniform, *state) -> (action, use_base, *next_state)``.
 
     The state tensors are :data:`~torchrl_multicalf.keys.STATE_KEYS` in that order, each
-    ``[*batch, 1]`` (``step`` and ``base_count`` int64). The coins ``uniform`` are an input, so the
+    ``[*batch, 1]`` (``step`` and ``base_count`` int64; ``v_dagger_base`` and ``value_base_init``
+    ``[*batch, K]`` for a policy with K base candidates). The coins ``uniform`` are an input, so the
     caller owns the randomness (a ``torch.Generator`` cannot be exported). This is what
     :func:`~torchrl_multicalf.export_policy` traces; it reuses the policy's own branches and rule.
 
@@ -52,7 +53,7 @@ class MultiCALFStepFunction(nn.Module):
         if not isinstance(policy, MultiCALFModule):
             raise TypeError(f"policy must be a MultiCALFModule; got {type(policy).__name__}.")
         observation_key = unravel_key(observation_key)
-        reads = {unravel_key(k) for k in (*policy._base.in_keys, *policy._alt.in_keys)}
+        reads = {unravel_key(k) for b in (*policy._bases, policy._alt) for k in b.in_keys}
         if reads != {observation_key}:
             raise ValueError(
                 f"export needs branches that read one observation entry {observation_key!r}; these read "
@@ -66,6 +67,8 @@ class MultiCALFStepFunction(nn.Module):
             nu=rule.nu,
             improvement=rule.improvement,
             monotone_guard=rule.monotone_guard,
+            comparator=rule.comparator,
+            num_bases=rule.num_bases,
             diagnostics=("use_base",),
             owner="MultiCALFStepFunction",
         )
@@ -73,20 +76,30 @@ class MultiCALFStepFunction(nn.Module):
     def forward(self, observation: torch.Tensor, is_init: torch.Tensor, uniform: torch.Tensor, *state: torch.Tensor):
         batch = observation.shape[:-1]
         td = TensorDict({self.observation_key: observation}, batch_size=batch)
-        action_base, value_base = self.policy._base(td)
-        action_alt, value_alt = self.policy._alt(td)
+        action_base, value_base, action_alt, value_alt = self.policy.branches(td, batch_shape=batch)
+        value_at_alt = self.policy.values_at(td, action_alt) if self.rule.needs_value_at_alt else None
         state_td = TensorDict(dict(zip(STATE_KEYS, state, strict=True)), batch_size=batch)
         action, diagnostics, next_state = self.rule(
-            action_base, action_alt, value_base, value_alt, is_init, state_td, uniform=uniform
+            action_base,
+            action_alt,
+            value_base,
+            value_alt,
+            is_init,
+            state_td,
+            uniform=uniform,
+            value_base_at_alt=value_at_alt,
         )
         return (action, diagnostics["use_base"], *[next_state.get(name).clone() for name in STATE_KEYS])
 
 
-def _example_inputs(observation: torch.Tensor) -> tuple[torch.Tensor, ...]:
+def _example_inputs(observation: torch.Tensor, num_bases: int = 1) -> tuple[torch.Tensor, ...]:
     # one tensor per input: export ties aliased example inputs together
     shape = (*observation.shape[:-1], 1)
     state = [
-        torch.zeros(shape, dtype=torch.int64 if name in ("step", "base_count") else observation.dtype)
+        torch.zeros(
+            (*observation.shape[:-1], *state_shape(name, num_bases)),
+            dtype=torch.int64 if name in ("step", "base_count") else observation.dtype,
+        )
         for name in STATE_KEYS
     ]
     observation = observation.detach().clone(memory_format=torch.contiguous_format)
@@ -148,7 +161,7 @@ def export_policy(
         ([-1.0, -1.0], [1, 1])
     """
     step = MultiCALFStepFunction(policy, observation_key=observation_key).eval()
-    inputs = _example_inputs(example_observation)
+    inputs = _example_inputs(example_observation, policy.num_bases)
     with set_exploration_type(exploration_type), torch.no_grad():
         program = torch.export.export(step, inputs, strict=False)
     path = Path(path)

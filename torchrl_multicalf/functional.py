@@ -13,10 +13,22 @@ from typing import Literal, NamedTuple
 
 import torch
 
-__all__ = ["IMPROVEMENTS", "MultiCALFStep", "multicalf_select", "multicalf_step", "safe_reference"]
+__all__ = [
+    "COMPARATORS",
+    "IMPROVEMENTS",
+    "MultiCALFStep",
+    "multicalf_select",
+    "multicalf_step",
+    "safe_reference",
+]
 
 Improvement = Literal["relative", "paper"]
 IMPROVEMENTS: tuple[str, ...] = ("relative", "paper")
+#: The named comparators: the two improvement ratios, and the base critic scoring both actions.
+COMPARATORS: tuple[str, ...] = ("relative", "paper", "same_critic")
+#: A comparator callable: ``(value_base, value_alt, v_dagger_base, v_dagger_alt) -> margin``, the margin
+#: ``[*B, K]`` positive where candidate ``k`` beats the alternative, larger for a more preferred candidate.
+Comparator = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 def _check_nu(nu: float) -> None:
@@ -29,6 +41,14 @@ def _check_nu(nu: float) -> None:
 def _check_improvement(improvement: str) -> None:
     if improvement not in IMPROVEMENTS:
         raise ValueError(f"improvement must be one of {IMPROVEMENTS}; got {improvement!r}.")
+
+
+def _check_comparator(comparator) -> None:
+    if not callable(comparator) and comparator not in COMPARATORS:
+        raise ValueError(
+            f"comparator must be one of {COMPARATORS} or a callable (value_base, value_alt, v_dagger_base, "
+            f"v_dagger_alt) -> margin; got {comparator!r}."
+        )
 
 
 def _ratio(delta: torch.Tensor, v_dagger: torch.Tensor, improvement: str, eps: float) -> torch.Tensor:
@@ -152,6 +172,37 @@ class MultiCALFStep(NamedTuple):
     next_v_dagger_alt: torch.Tensor
     value_base_init: torch.Tensor
     uniform: torch.Tensor
+    choice: torch.Tensor
+
+
+def _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps):
+    """``[*B, K]``: how much each candidate beats the alternative (positive: it does)."""
+    if comparator == "same_critic":
+        if value_base_at_alt is None:
+            raise ValueError(
+                "comparator='same_critic' needs value_base_at_alt, the base critics at the alternative's action."
+            )
+        return value_base - value_base_at_alt
+    if callable(comparator):
+        margin = comparator(value_base, value_alt, v_dagger_base, v_dagger_alt)
+        if margin.shape != value_base.shape:
+            raise ValueError(
+                f"the comparator returned a margin of shape {list(margin.shape)}; expected {list(value_base.shape)} "
+                "(one per env and candidate, like value_base)."
+            )
+        return margin
+    r_base = _ratio(value_base - v_dagger_base, v_dagger_base, comparator, eps)
+    r_alt = _ratio(value_alt - v_dagger_alt, v_dagger_alt, comparator, eps)
+    return r_base - r_alt
+
+
+def _choose(margin, eligible, rho, uniform, finite_alt):
+    """The best eligible candidate (ties: the lower index) and whether it is accepted."""
+    margin = torch.where(eligible & (margin == margin), margin, float("-inf"))
+    best = margin.argmax(-1, keepdim=True)
+    eligible_best = eligible.gather(-1, best)
+    use_base = (uniform < rho) & (margin.gather(-1, best) > 0) & eligible_best & finite_alt
+    return best, use_base, eligible_best
 
 
 def multicalf_step(
@@ -173,6 +224,8 @@ def multicalf_step(
     monotone_guard: bool = False,
     eps: float = 1e-8,
     validate: bool = True,
+    comparator: str | Comparator | None = None,
+    value_base_at_alt: torch.Tensor | None = None,
 ) -> MultiCALFStep:
     r"""One full step of Algorithm 1 for a batch of envs, episode starts included.
 
@@ -185,7 +238,23 @@ def multicalf_step(
     The per-env tensors have shape ``[*B, 1]``; actions ``[*B, *A]``. ``validate=False`` skips
     the option and shape checks (for callers that ran them once, e.g.
     :class:`~torchrl_multicalf.modules.rule.MultiCALFRule`). ``uniform`` may be a callable
-    ``(step, value_base_init) -> coins`` of the counters after the episode-start reset.
+    ``(step, value_base_init) -> coins`` of the counters after the episode-start reset (given the
+    first candidate's ``value_base_init``).
+
+    **K candidates.** With ``value_base``, ``v_dagger_base`` and ``value_base_init`` of shape
+    ``[*B, K]`` and ``action_base`` ``[*B, K, *A]``, each candidate has its own best-seen value,
+    updated by the :math:`\nu` rule; the candidate that beats the alternative by the largest margin
+    (finite values only; ties go to the lower index) is accepted with probability :math:`\rho_t`, else
+    the alternative acts. ``monotone_guard`` excludes a candidate whose value fell below its
+    :math:`V_k(S_0)`. ``choice`` is the acting candidate's index, ``K`` for the alternative.
+
+    **Comparators.** ``comparator`` (default: ``improvement``) decides when a candidate beats the
+    alternative: ``"relative"`` / ``"paper"`` compare the improvement ratios :math:`r_k > r_a`;
+    ``"same_critic"`` compares the candidate's own critic on both actions,
+    :math:`Q_k(s, a_k) > Q_k(s, a_a)` (``value_base_at_alt`` holds :math:`Q_k(s, a_a)`); a callable
+    ``(value_base, value_alt, v_dagger_base, v_dagger_alt) -> margin`` of shape ``[*B, K]`` (positive
+    where the candidate wins) is the user's own. The guarantee does not depend on it: the candidate
+    still acts only with probability :math:`\rho_t`.
 
     Examples:
         >>> one = torch.ones(2, 1)
@@ -198,14 +267,23 @@ def multicalf_step(
         >>> out.action.tolist(), out.next_step.flatten().tolist(), out.next_base_count.flatten().tolist()
         ([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], [1, 3], [0, 2])
     """
+    comparator = improvement if comparator is None else comparator
+    num_bases = value_base.shape[-1]
     if validate:
-        if action_base.shape != action_alt.shape:
+        expected = (
+            action_alt.shape
+            if num_bases == 1
+            else (*action_alt.shape[: value_base.dim() - 1], num_bases, *action_alt.shape[value_base.dim() - 1 :])
+        )
+        if action_base.shape != torch.Size(expected):
             raise ValueError(
                 "the base and alternative actions must have the same shape; got "
-                f"{tuple(action_base.shape)} (base) and {tuple(action_alt.shape)} (alternative)."
+                f"{tuple(action_base.shape)} (base) and {tuple(action_alt.shape)} (alternative); with K > 1 "
+                "candidates the base's has a candidate dimension after the batch."
             )
         _check_nu(nu)
         _check_improvement(improvement)
+        _check_comparator(comparator)
     finite_base, finite_alt = _finite(value_base), _finite(value_alt)
     step = torch.where(is_init, 0, step)
     base_count = torch.where(is_init, 0, base_count)
@@ -213,20 +291,51 @@ def multicalf_step(
     v_dagger_alt = torch.where(is_init, _safe_reference(value_alt, finite_alt), v_dagger_alt)
     value_base_init = torch.where(is_init, value_base, value_base_init)
     if callable(uniform):  # coins keyed by the post-reset counters (see MultiCALFRule's seed=)
-        uniform = uniform(step, value_base_init)
+        uniform = uniform(step, value_base_init if num_bases == 1 else value_base_init[..., :1])
     rho = rho_fn(step)
     if rho.dtype != value_base.dtype:
         rho = rho.to(value_base.dtype)
-    if monotone_guard:
-        rho = torch.where(value_base < value_base_init, 0.0, rho)
-    finite = (finite_base, finite_alt)
-    use_base, new_vdb, new_vda = _select(
-        value_base, value_alt, v_dagger_base, v_dagger_alt, rho, uniform, *finite, nu, improvement, eps
-    )
-    nonfinite = ~(finite_base & finite_alt)
-    extra = max(action_base.dim() - use_base.dim(), -1)
+    if num_bases == 1 and comparator in IMPROVEMENTS:  # the paper's two-policy rule, as printed
+        if monotone_guard:
+            rho = torch.where(value_base < value_base_init, 0.0, rho)
+        use_base, new_vdb, new_vda = _select(
+            value_base,
+            value_alt,
+            v_dagger_base,
+            v_dagger_alt,
+            rho,
+            uniform,
+            finite_base,
+            finite_alt,
+            nu,
+            comparator,
+            eps,
+        )
+        best = torch.zeros_like(use_base, dtype=torch.int64)
+    else:
+        margin = _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps)
+        eligible = finite_base
+        if monotone_guard:
+            eligible = eligible & (value_base >= value_base_init)
+        best, use_base, eligible_best = _choose(margin, eligible, rho, uniform, finite_alt)
+        if monotone_guard:
+            rho = torch.where(eligible_best, rho, 0.0)
+        new_vdb = torch.where((value_base - v_dagger_base >= nu) & finite_base, value_base, v_dagger_base)
+        new_vda = torch.where((value_alt - v_dagger_alt >= nu) & finite_alt, value_alt, v_dagger_alt)
+        use_base = use_base.expand(rho.shape) if use_base.shape != rho.shape else use_base
+    nonfinite = ~(finite_base.all(-1, keepdim=True) & finite_alt) if num_bases > 1 else ~(finite_base & finite_alt)
+    if num_bases > 1:  # the chosen candidate's action: gather along the candidate dimension
+        dim = value_base.dim() - 1
+        index = best.reshape(best.shape + (1,) * (action_base.dim() - dim - 1)).expand(
+            *action_base.shape[:dim], 1, *action_base.shape[dim + 1 :]
+        )
+        action_base_chosen = action_base.gather(dim, index).squeeze(dim)
+    else:
+        action_base_chosen = action_base
+    extra = max(action_base_chosen.dim() - use_base.dim(), -1)
     mask = use_base if extra == 0 else use_base.reshape(use_base.shape[:-1] + (1,) * (extra + 1))
-    action = torch.where(mask, action_base, action_alt)
+    action = torch.where(mask, action_base_chosen, action_alt)
+    choice = torch.where(use_base, best, num_bases)
     return MultiCALFStep(
         action=action,
         use_base=use_base,
@@ -238,4 +347,5 @@ def multicalf_step(
         next_v_dagger_alt=new_vda,
         value_base_init=value_base_init,
         uniform=uniform,
+        choice=choice,
     )

@@ -7,9 +7,11 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 
-__all__ = ["DIAGNOSTIC_KEYS", "STATE_KEYS", "make_state_primer"]
+__all__ = ["DIAGNOSTIC_KEYS", "PER_CANDIDATE_STATE", "STATE_KEYS", "make_state_primer", "state_shape", "state_specs"]
 
-#: Per-env state, read at the root and written to ``("next", state_key, name)``.
+#: Per-env state, read at the root and written to ``("next", state_key, name)``. With K base candidates
+#: (:meth:`~torchrl_multicalf.MultiCALFModule.from_policies`) ``v_dagger_base`` and ``value_base_init`` have K
+#: entries per env (one per candidate), the others one.
 STATE_KEYS: tuple[str, ...] = (
     "v_dagger_base",
     "v_dagger_alt",
@@ -20,6 +22,7 @@ STATE_KEYS: tuple[str, ...] = (
 #: Per-step diagnostics, written at the root under ``state_key``.
 DIAGNOSTIC_KEYS: tuple[str, ...] = (
     "use_base",
+    "choice",
     "rho",
     "value_base",
     "value_alt",
@@ -29,12 +32,30 @@ DIAGNOSTIC_KEYS: tuple[str, ...] = (
     "action_alt",
 )
 _INT_STATE = ("step", "base_count")
+#: The state entries with one value per base candidate.
+PER_CANDIDATE_STATE: tuple[str, ...] = ("v_dagger_base", "value_base_init")
 
 
-def state_specs(device: torch.device | str | None = None) -> dict[str, Unbounded]:
-    """Unbatched specs of the state entries (shape ``(1,)``; ``step``/``base_count`` int64)."""
+def state_shape(name: str, num_bases: int = 1) -> tuple[int]:
+    """The unbatched shape of state entry ``name``: ``(num_bases,)`` for the per-candidate ones, else ``(1,)``."""
+    return (num_bases,) if name in PER_CANDIDATE_STATE else (1,)
+
+
+def state_specs(device: torch.device | str | None = None, *, num_bases: int = 1) -> dict[str, Unbounded]:
+    """Unbatched specs of the state entries (``step``/``base_count`` int64; see :func:`state_shape`).
+
+    Examples:
+        >>> {k: tuple(v.shape) for k, v in state_specs(num_bases=3).items()}
+        {'v_dagger_base': (3,), 'v_dagger_alt': (1,), 'step': (1,), 'base_count': (1,), 'value_base_init': (3,)}
+    """
+    if isinstance(num_bases, bool) or not isinstance(num_bases, int) or num_bases < 1:
+        raise ValueError(f"num_bases must be an int >= 1 (the number of base candidates); got {num_bases!r}.")
     return {
-        name: Unbounded(shape=(1,), dtype=torch.int64 if name in _INT_STATE else torch.float32, device=device)
+        name: Unbounded(
+            shape=state_shape(name, num_bases),
+            dtype=torch.int64 if name in _INT_STATE else torch.float32,
+            device=device,
+        )
         for name in STATE_KEYS
     }
 
@@ -44,6 +65,7 @@ def make_state_primer(
     *,
     extra_specs: dict | None = None,
     device: torch.device | str | None = None,
+    num_bases: int = 1,
 ) -> TensorDictPrimer:
     """A ``TensorDictPrimer`` registering Multi-CALF's state under ``state_key`` (zeros at reset).
 
@@ -54,13 +76,14 @@ def make_state_primer(
         extra_specs (dict, optional): more unbatched entries to register under ``state_key``.
             Defaults to ``None``.
         device (torch.device, optional): spec device. Defaults to ``None``.
+        num_bases (int): the number of base candidates. Defaults to ``1``.
 
     Examples:
         >>> primer = make_state_primer()
         >>> sorted(primer.primers["multicalf"].keys())
         ['base_count', 'step', 'v_dagger_alt', 'v_dagger_base', 'value_base_init']
     """
-    specs = state_specs(device)
+    specs = state_specs(device, num_bases=num_bases)
     if extra_specs:
         specs.update(extra_specs)
     return TensorDictPrimer(

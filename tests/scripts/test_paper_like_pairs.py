@@ -9,7 +9,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def load_script():
-    spec = importlib.util.spec_from_file_location("paper_like_pairs", ROOT / "scripts" / "ladder" / "paper_like_pairs.py")
+    path = ROOT / "scripts" / "ladder" / "paper_like_pairs.py"
+    spec = importlib.util.spec_from_file_location("paper_like_pairs", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

@@ -12,6 +12,7 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 
+from torchrl_multicalf.functional import Comparator
 from torchrl_multicalf.keys import STATE_KEYS, state_specs
 from torchrl_multicalf.modules.branch import TensorDictBranch, check_module
 from torchrl_multicalf.modules.rule import MultiCALFRule
@@ -77,6 +78,12 @@ class MultiCALFTransform(TensorDictPrimer):
         nu (float): threshold for updating :math:`v^\dagger`. Defaults to ``0.01``.
         improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
         monotone_guard (bool): Theorem 2's condition (see ``MultiCALFModule``). Defaults to ``False``.
+        comparator (str or callable, optional): when a base candidate beats the alternative (see
+            :class:`~torchrl_multicalf.MultiCALFModule`); ``"same_critic"`` evaluates ``base_value`` on the
+            alternative's action too. Defaults to ``None``: ``improvement``.
+        more_bases (sequence of (actor, value) pairs): base candidates 1..K-1 besides the proposal
+            (candidate 0), each an actor and its critic, as in
+            :meth:`~torchrl_multicalf.MultiCALFModule.from_policies`. Defaults to ``()``.
         seed (int, optional): counter-based coins (see :class:`~torchrl_multicalf.MultiCALFModule`).
             Defaults to ``None``.
         generator (torch.Generator, optional): source of the coins (single process only).
@@ -114,6 +121,8 @@ class MultiCALFTransform(TensorDictPrimer):
         nu: float = 0.01,
         improvement: Literal["relative", "paper"] = "relative",
         monotone_guard: bool = False,
+        comparator: str | Comparator | None = None,
+        more_bases: Sequence[tuple[TensorDictModuleBase, TensorDictModuleBase]] = (),
         seed: int | None = None,
         generator: torch.Generator | None = None,
         action_key: NestedKey = "action",
@@ -127,21 +136,31 @@ class MultiCALFTransform(TensorDictPrimer):
             (alt_value, "alt_value"),
         ):
             check_module(module, name)
+        more_bases = list(more_bases)
+        for k, pair in enumerate(more_bases, start=1):
+            if not isinstance(pair, (tuple, list)) or len(pair) != 2:
+                raise ValueError(f"more_bases must hold (actor, value) pairs; entry {k - 1} is {pair!r}.")
+            check_module(pair[0], f"more_bases[{k - 1}] actor")
+            check_module(pair[1], f"more_bases[{k - 1}] value")
+        num_bases = 1 + len(more_bases)
         rule = MultiCALFRule(
             relax=relax,
             nu=nu,
             improvement=improvement,
             monotone_guard=monotone_guard,
+            comparator=comparator,
+            num_bases=num_bases,
             seed=seed,
             generator=generator,
             diagnostics=diagnostics,
             owner="MultiCALFTransform",
         )
-        specs = dict(state_specs())
-        scalar_dtype = {"use_base": torch.bool, "nonfinite": torch.bool}
+        specs = dict(state_specs(num_bases=num_bases))
+        scalar_dtype = {"use_base": torch.bool, "nonfinite": torch.bool, "choice": torch.int64}
         for name in rule.diagnostics:
             if name not in _ACTION_DIAGNOSTICS:
-                specs[name] = Unbounded(shape=(1,), dtype=scalar_dtype.get(name, torch.float32))
+                shape = (num_bases,) if name == "value_base" else (1,)
+                specs[name] = Unbounded(shape=shape, dtype=scalar_dtype.get(name, torch.float32))
         super().__init__(Composite({state_key: Composite(specs)}), default_value=0, expand_specs=True)
         self.rule = rule
         self.alt_actor = alt_actor
@@ -151,9 +170,25 @@ class MultiCALFTransform(TensorDictPrimer):
         self.is_init_key = unravel_key(is_init_key)
         self.state_key = state_key
         self._prefix = state_key if isinstance(state_key, tuple) else (state_key,)
+        self.more_bases = torch.nn.ModuleList([torch.nn.ModuleList(pair) for pair in more_bases])
         self._base = TensorDictBranch("base", base_value, action_key=action_key, extra_inputs=[action_key])
+        self._more = [
+            TensorDictBranch(f"base{k}", actor, value, action_key=action_key)
+            for k, (actor, value) in enumerate(more_bases, start=1)
+        ]
         self._alt = TensorDictBranch("alt", alt_actor, alt_value, action_key=action_key)
         self._names = {**self._base.describe(), **self._alt.describe(), "base_actor": "the policy (base proposal)"}
+        self._more_names = [
+            {
+                **self._alt.describe(),
+                "base_actor": b.describe()[f"{b.name}_actor"],
+                "base_value": b.describe()[f"{b.name}_value"],
+            }
+            for b in self._more
+        ]
+        critics = [base_value, *(value for _, value in more_bases)]
+        names = ["base_value", *(f"more_bases[{k}] value" for k in range(len(more_bases)))]
+        self._at_alt = rule.critic_branches(critics, self.action_key, names)
 
     relax = property(lambda self: self.rule.relax)
     nu = property(lambda self: self.rule.nu)
@@ -178,7 +213,10 @@ class MultiCALFTransform(TensorDictPrimer):
         action = parent.full_action_spec_unbatched[self.action_key]
         for name in _ACTION_DIAGNOSTICS:
             if name in self.rule.diagnostics and name not in state.keys():
-                state[name] = Unbounded(shape=(*state.shape, *action.shape), dtype=action.dtype, device=state.device)
+                candidates = (self.rule.num_bases,) if name == "action_base" and self.rule.num_bases > 1 else ()
+                state[name] = Unbounded(
+                    shape=(*state.shape, *candidates, *action.shape), dtype=action.dtype, device=state.device
+                )
                 self.default_value[(*self._prefix, name)] = 0
         return super().transform_observation_spec(observation_spec)
 
@@ -213,12 +251,22 @@ class MultiCALFTransform(TensorDictPrimer):
             )
         with torch.no_grad():
             _, value_base = self._base(tensordict)
+            more = [branch(tensordict) for branch in self._more]
             action_alt, value_alt = self._alt(tensordict)
             action_base = proposal.clone()
-            self.rule.check_inputs(
-                is_init.shape[:-1], action_base, action_alt, value_base, value_alt, names=self._names
+            batch = is_init.shape[:-1]
+            self.rule.check_inputs(batch, action_base, action_alt, value_base, value_alt, names=self._names)
+            for (a, v), names in zip(more, self._more_names, strict=True):
+                self.rule.check_inputs(batch, a, action_alt, v, value_alt, names=names)
+            if more:
+                action_base = torch.stack([action_base, *(a for a, _ in more)], len(batch))
+                value_base = torch.cat([value_base, *(v for _, v in more)], -1)
+            value_at_alt = None
+            if self._at_alt:
+                value_at_alt = torch.cat([b.value_at(tensordict, action_alt) for b in self._at_alt], -1)
+            action, diagnostics, next_state = self.rule(
+                action_base, action_alt, value_base, value_alt, is_init, state, value_base_at_alt=value_at_alt
             )
-            action, diagnostics, next_state = self.rule(action_base, action_alt, value_base, value_alt, is_init, state)
             try:
                 proposal.copy_(action)
             except RuntimeError as err:

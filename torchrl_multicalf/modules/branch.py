@@ -74,6 +74,27 @@ class TensorDictBranch:
         self._actor_desc = f"{name}_actor ({type(modules[0]).__name__})" if len(modules) > 1 else f"the {name} action"
         self._value_desc = f"{name}_value ({type(modules[-1]).__name__}, key {self.value_key!r})"
 
+    def value_at(self, tensordict: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
+        """The critic's value with ``action`` in place of any action in ``tensordict`` (e.g. a Q-function
+        scoring another policy's action, as the ``"same_critic"`` comparator does).
+
+        Examples:
+            >>> from tensordict import TensorDict
+            >>> from torchrl_multicalf.testing import LinearValue
+            >>> q = TensorDictBranch("base", LinearValue([0.0, 0.0, 1.0], in_keys=["observation", "action"]))
+            >>> td = TensorDict(observation=torch.ones(2, 2), action=torch.zeros(2, 1), batch_size=[2])
+            >>> q.value_at(td, torch.full((2, 1), 3.0)).flatten().tolist()
+            [3.0, 3.0]
+        """
+        inputs = tensordict.select(*[k for k in self.in_keys if k != self.action_key], strict=False)
+        inputs.set(self.action_key, action)
+        for module in self.modules:
+            inputs = module(inputs)
+        value = inputs.get(self.value_key, None)
+        if value is None:
+            raise KeyError(f"{self._value_desc} did not write its value key {self.value_key!r}.")
+        return value
+
     def describe(self) -> dict[str, str]:
         """The names used in error messages for this branch's actor and critic."""
         return {f"{self.name}_actor": self._actor_desc, f"{self.name}_value": self._value_desc}

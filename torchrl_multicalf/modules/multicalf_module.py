@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from tensordict import TensorDictBase
@@ -11,6 +11,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.envs import TensorDictPrimer
 
+from torchrl_multicalf.functional import Comparator
 from torchrl_multicalf.keys import STATE_KEYS, make_state_primer
 from torchrl_multicalf.modules.branch import TensorDictBranch, check_module
 from torchrl_multicalf.modules.rule import MultiCALFRule
@@ -42,10 +43,20 @@ class MultiCALFModule(TensorDictModuleBase):
     ``value_alt``, ``uniform``, ``action_base`` and ``action_alt``, and the executed action to
     ``action_key``.
 
+    **More than one base candidate.** :meth:`from_policies` (or sequences of K actors and K critics as
+    ``base_actor`` and ``base_value``) combines K base candidates with one alternative: every critic
+    is evaluated, each candidate keeps its own :math:`v^\dagger` (``v_dagger_base`` and
+    ``value_base_init`` then have K entries per env), and the candidate that beats the alternative
+    by the largest margin is accepted with probability :math:`\rho_t`. One :math:`\rho_t` for all,
+    so ``relax.total()`` still bounds the expected number of non-alternative actions
+    (``base_count``). The diagnostic ``choice`` (int64) is the acting candidate's index, K for the
+    alternative; ``use_base = choice < K``. With K = 1 it is the two-policy rule.
+
     Args:
-        base_actor (TensorDictModuleBase): the base policy :math:`\pi_b`, writing ``action_key``.
-        base_value (TensorDictModuleBase): its critic (one out_key), e.g. a
-            :class:`~torchrl_multicalf.TwinQValue` for TD3.
+        base_actor (TensorDictModuleBase or sequence of them): the base policy :math:`\pi_b`, writing
+            ``action_key`` (or K candidates).
+        base_value (TensorDictModuleBase or sequence of them): its critic (one out_key), e.g. a
+            :class:`~torchrl_multicalf.TwinQValue` for TD3 (or one per candidate).
         alt_actor (TensorDictModuleBase): the alternative policy :math:`\pi_a`.
         alt_value (TensorDictModuleBase): its critic (one out_key), e.g. PPO's ``ValueOperator``.
 
@@ -55,6 +66,13 @@ class MultiCALFModule(TensorDictModuleBase):
         improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
         monotone_guard (bool): set :math:`\rho_t = 0` where :math:`V_b(s) < V_b(S_0)`
             (Theorem 2's condition). Defaults to ``False``.
+        comparator (str or callable, optional): when a base candidate beats the alternative:
+            ``"relative"`` / ``"paper"`` (the improvement ratios, as ``improvement``), ``"same_critic"``
+            (the candidate's critic scores its action above the alternative's, :math:`Q_b(s, a_b) > Q_b(s, a_a)`:
+            both actions on one scale; needs base critics that read the action, e.g.
+            :class:`~torchrl_multicalf.TwinQValue`) or a callable ``(value_base, value_alt, v_dagger_base,
+            v_dagger_alt) -> margin`` with the margin ``[*batch, K]`` positive where the candidate wins.
+            Defaults to ``None``: ``improvement``.
         seed (int, optional): counter-based coins (:func:`~torchrl_multicalf.modules.rule.counter_coins`):
             the same decisions for the same seed whatever the process layout, and nothing to share
             between collector workers. Defaults to ``None``.
@@ -98,8 +116,8 @@ class MultiCALFModule(TensorDictModuleBase):
 
     def __init__(
         self,
-        base_actor: TensorDictModuleBase,
-        base_value: TensorDictModuleBase,
+        base_actor: TensorDictModuleBase | Sequence[TensorDictModuleBase],
+        base_value: TensorDictModuleBase | Sequence[TensorDictModuleBase],
         alt_actor: TensorDictModuleBase,
         alt_value: TensorDictModuleBase,
         *,
@@ -107,6 +125,7 @@ class MultiCALFModule(TensorDictModuleBase):
         nu: float = 0.01,
         improvement: Literal["relative", "paper"] = "relative",
         monotone_guard: bool = False,
+        comparator: str | Comparator | None = None,
         seed: int | None = None,
         generator: torch.Generator | None = None,
         action_key: NestedKey = "action",
@@ -115,40 +134,117 @@ class MultiCALFModule(TensorDictModuleBase):
         diagnostics: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
-        for module, name in (
-            (base_actor, "base_actor"),
-            (base_value, "base_value"),
-            (alt_actor, "alt_actor"),
-            (alt_value, "alt_value"),
-        ):
-            check_module(module, name)
+        base_actors = list(base_actor) if isinstance(base_actor, Sequence) else [base_actor]
+        base_values = list(base_value) if isinstance(base_value, Sequence) else [base_value]
+        if not base_actors or len(base_actors) != len(base_values):
+            raise ValueError(
+                f"base_actor and base_value must be one module each or sequences of the same length K >= 1; got "
+                f"{len(base_actors)} actors and {len(base_values)} critics."
+            )
+        many = len(base_actors) > 1
+        for k, (actor, value) in enumerate(zip(base_actors, base_values, strict=True)):
+            check_module(actor, f"base_actor[{k}]" if many else "base_actor")
+            check_module(value, f"base_value[{k}]" if many else "base_value")
+        check_module(alt_actor, "alt_actor")
+        check_module(alt_value, "alt_value")
         self.rule = MultiCALFRule(
             relax=relax,
             nu=nu,
             improvement=improvement,
             monotone_guard=monotone_guard,
+            comparator=comparator,
+            num_bases=len(base_actors),
             seed=seed,
             generator=generator,
             diagnostics=diagnostics,
             owner="MultiCALFModule",
         )
-        self.base_actor = base_actor
-        self.base_value = base_value
+        self.action_key = unravel_key(action_key)
+        self.base_actor = base_actors[0]
+        self.base_value = base_values[0]
+        # candidates 1..K-1 (empty for K = 1, so a two-policy module's state_dict keeps its keys)
+        self.more_base_actors = torch.nn.ModuleList(base_actors[1:])
+        self.more_base_values = torch.nn.ModuleList(base_values[1:])
         self.alt_actor = alt_actor
         self.alt_value = alt_value
-        self.action_key = unravel_key(action_key)
         self.is_init_key = unravel_key(is_init_key)
         self.state_key = state_key
-        self._base = TensorDictBranch("base", base_actor, base_value, action_key=action_key)
+        self._bases = [
+            TensorDictBranch(f"base{k}" if many else "base", a, v, action_key=action_key)
+            for k, (a, v) in enumerate(zip(base_actors, base_values, strict=True))
+        ]
+        self._base = self._bases[0]
         self._alt = TensorDictBranch("alt", alt_actor, alt_value, action_key=action_key)
-        self._names = {**self._base.describe(), **self._alt.describe()}
+        value_names = [f"base_value[{k}]" if many else "base_value" for k in range(len(base_values))]
+        self._at_alt = self.rule.critic_branches(base_values, self.action_key, value_names)
+        self._names = [{**b.describe(), **self._alt.describe()} for b in self._bases]
+        if many:
+            for k, names in enumerate(self._names):
+                names["base_actor"] = names.pop(f"base{k}_actor")
+                names["base_value"] = names.pop(f"base{k}_value")
         state_in = [self._key(name) for name in STATE_KEYS]
-        self.in_keys = list(dict.fromkeys([*self._base.in_keys, *self._alt.in_keys, self.is_init_key, *state_in]))
+        branch_keys = [k for b in self._bases for k in b.in_keys]
+        self.in_keys = list(dict.fromkeys([*branch_keys, *self._alt.in_keys, self.is_init_key, *state_in]))
         self.out_keys = [
             self.action_key,
             *[self._key(n) for n in self.rule.diagnostics],
             *[("next", *self._key(name)) for name in STATE_KEYS],
         ]
+
+    @classmethod
+    def from_policies(
+        cls,
+        bases: Sequence[tuple[TensorDictModuleBase, TensorDictModuleBase]],
+        alternative: tuple[TensorDictModuleBase, TensorDictModuleBase],
+        **rule_options: Any,
+    ) -> MultiCALFModule:
+        """K >= 1 base candidates ``(actor, value)`` and one alternative ``(actor, value)``.
+
+        ``rule_options`` are the keyword arguments of the constructor (``relax``, ``nu``, ``comparator``,
+        ``seed``, ...). With one base it is ``MultiCALFModule(*bases[0], *alternative, **rule_options)``.
+
+        Examples:
+            >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
+            >>> from torchrl_multicalf import GeometricRelax
+            >>> from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
+            >>> policy = MultiCALFModule.from_policies(
+            ...     [(ConstantActor([1.0]), LinearValue([1.0, 0.0])),    # V_0 = t
+            ...      (ConstantActor([2.0]), LinearValue([2.0, 0.0]))],   # V_1 = 2t
+            ...     (ConstantActor([-1.0]), LinearValue([0.0, 0.0])),   # the alternative: flat value
+            ...     relax=GeometricRelax(p_relax=1.0, decay=0.5), seed=0,
+            ... )
+            >>> env = TransformedEnv(MockEnv([5]), Compose(InitTracker(), policy.make_tensordict_primer()))
+            >>> ro = env.rollout(4, policy)
+            >>> ro["multicalf", "choice"].flatten().tolist()   # 2 is the alternative; a tie goes to 0
+            [2, 1, 0, 2]
+            >>> ro["next", "multicalf", "v_dagger_base"][0, :3].tolist()   # one best-seen value per candidate
+            [[0.0, 0.0], [1.0, 2.0], [2.0, 4.0]]
+        """
+        bases = list(bases)
+        if not bases or any(not isinstance(b, (tuple, list)) or len(b) != 2 for b in bases):
+            raise ValueError(f"bases must be a non-empty sequence of (actor, value) pairs; got {bases!r}.")
+        if not isinstance(alternative, (tuple, list)) or len(alternative) != 2:
+            raise ValueError(f"alternative must be one (actor, value) pair; got {alternative!r}.")
+        actors = [a for a, _ in bases]
+        values = [v for _, v in bases]
+        if len(bases) == 1:
+            return cls(actors[0], values[0], *alternative, **rule_options)
+        return cls(actors, values, *alternative, **rule_options)
+
+    @property
+    def num_bases(self) -> int:
+        """The number of base candidates K."""
+        return self.rule.num_bases
+
+    @property
+    def base_actors(self) -> list[TensorDictModuleBase]:
+        """The K base actors, in candidate order."""
+        return [self.base_actor, *self.more_base_actors]
+
+    @property
+    def base_values(self) -> list[TensorDictModuleBase]:
+        """The K base critics, in candidate order."""
+        return [self.base_value, *self.more_base_values]
 
     # the rule's options, readable on the module as before
     relax = property(lambda self: self.rule.relax)
@@ -166,7 +262,7 @@ class MultiCALFModule(TensorDictModuleBase):
         Append it to the env together with :class:`~torchrl.envs.InitTracker`.
         ``torchrl.modules.utils.get_primers_from_module`` finds it too.
         """
-        return make_state_primer(self.state_key)
+        return make_state_primer(self.state_key, num_bases=self.num_bases)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         is_init = tensordict.get(self.is_init_key, None)
@@ -178,16 +274,38 @@ class MultiCALFModule(TensorDictModuleBase):
                 "InitTracker() and policy.make_tensordict_primer() to the env, e.g. "
                 "env.append_transform(Compose(InitTracker(), policy.make_tensordict_primer()))."
             )
-        action_base, value_base = self._base(tensordict)
-        action_alt, value_alt = self._alt(tensordict)
-        batch_shape = is_init.shape[:-1]
-        self.rule.check_inputs(batch_shape, action_base, action_alt, value_base, value_alt, names=self._names)
-        action, diagnostics, next_state = self.rule(action_base, action_alt, value_base, value_alt, is_init, state)
+        action_base, value_base, action_alt, value_alt = self.branches(tensordict, batch_shape=is_init.shape[:-1])
+        value_at_alt = self.values_at(tensordict, action_alt) if self._at_alt else None
+        action, diagnostics, next_state = self.rule(
+            action_base, action_alt, value_base, value_alt, is_init, state, value_base_at_alt=value_at_alt
+        )
         tensordict.set(self.action_key, action)
         for name, value in diagnostics.items():
             state.set(name, value)
         tensordict.set(("next", self.state_key), next_state)
         return tensordict
+
+    def branches(
+        self, tensordict: TensorDictBase, *, batch_shape: torch.Size
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Runs every branch (the bases in order, then the alternative) and checks their outputs.
+
+        Returns ``(action_base, value_base, action_alt, value_alt)``: for one candidate the base's are
+        ``[*batch, *A]`` and ``[*batch, 1]``, for K candidates stacked as ``[*batch, K, *A]`` and ``[*batch, K]``.
+        """
+        proposals = [branch(tensordict) for branch in self._bases]
+        action_alt, value_alt = self._alt(tensordict)
+        for (action, value), names in zip(proposals, self._names, strict=True):
+            self.rule.check_inputs(batch_shape, action, action_alt, value, value_alt, names=names)
+        if len(proposals) == 1:
+            return (*proposals[0], action_alt, value_alt)
+        action_base = torch.stack([a for a, _ in proposals], len(batch_shape))
+        return action_base, torch.cat([v for _, v in proposals], -1), action_alt, value_alt
+
+    def values_at(self, tensordict: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
+        """Each base critic at ``action`` (``[*batch, K]``): what the ``"same_critic"`` comparator compares."""
+        values = [branch.value_at(tensordict, action) for branch in self._at_alt]
+        return values[0] if len(values) == 1 else torch.cat(values, -1)
 
     def extra_repr(self) -> str:
         return f"state_key={self.state_key!r}"

@@ -8,10 +8,19 @@ from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import unravel_key
 from torch import nn
 
-from torchrl_multicalf.functional import _check_improvement, _check_nu, multicalf_step
-from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, STATE_KEYS
+from torchrl_multicalf.functional import (
+    IMPROVEMENTS,
+    Comparator,
+    _check_comparator,
+    _check_improvement,
+    _check_nu,
+    multicalf_step,
+)
+from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, STATE_KEYS, state_shape
+from torchrl_multicalf.modules.branch import TensorDictBranch
 from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
 
 __all__ = ["MultiCALFRule", "counter_coins"]
@@ -83,6 +92,12 @@ class MultiCALFRule(nn.Module):
         improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
         monotone_guard (bool): :math:`\rho_t = 0` where :math:`V_b(s) < V_b(S_0)` (Theorem 2's
             condition). Defaults to ``False``.
+        comparator (str or callable, optional): when a base candidate beats the alternative:
+            ``"relative"`` / ``"paper"`` (the improvement ratios; giving one sets ``improvement``),
+            ``"same_critic"`` (the candidate's own critic on both actions, :math:`Q_k(s, a_k) > Q_k(s, a_a)`)
+            or a callable ``(value_base, value_alt, v_dagger_base, v_dagger_alt) -> margin`` (see
+            :func:`~torchrl_multicalf.functional.multicalf_step`). Defaults to ``None``: ``improvement``.
+        num_bases (int): the number of base candidates K. Defaults to ``1``.
         seed (int, optional): counter-based coins (:func:`counter_coins`): the same decisions for
             the same seed whatever the process layout, batch position or compile mode. Defaults to
             ``None``.
@@ -112,12 +127,24 @@ class MultiCALFRule(nn.Module):
         nu: float = 0.01,
         improvement: Literal["relative", "paper"] = "relative",
         monotone_guard: bool = False,
+        comparator: str | Comparator | None = None,
+        num_bases: int = 1,
         seed: int | None = None,
         generator: torch.Generator | None = None,
         diagnostics: Sequence[str] | None = None,
         owner: str = "MultiCALFRule",
     ) -> None:
         super().__init__()
+        if comparator is not None:
+            _check_comparator(comparator)
+            if comparator in IMPROVEMENTS:
+                if improvement != "relative" and improvement != comparator:
+                    raise ValueError(
+                        f"comparator={comparator!r} and improvement={improvement!r} disagree; give one of them."
+                    )
+                improvement = comparator  # type: ignore[assignment]
+        if isinstance(num_bases, bool) or not isinstance(num_bases, int) or num_bases < 1:
+            raise ValueError(f"num_bases must be an int >= 1 (the number of base candidates); got {num_bases!r}.")
         relax = GeometricRelax() if relax is None else relax
         if not isinstance(relax, RelaxSchedule):
             raise TypeError(
@@ -140,6 +167,8 @@ class MultiCALFRule(nn.Module):
         self.nu = float(nu)
         self.improvement = improvement
         self.monotone_guard = bool(monotone_guard)
+        self.comparator: str | Comparator = improvement if comparator is None else comparator
+        self.num_bases = num_bases
         self.seed = seed
         self.generator = generator
         self.diagnostics: tuple[str, ...] = tuple(d for d in DIAGNOSTIC_KEYS if d in diagnostics)
@@ -201,13 +230,38 @@ class MultiCALFRule(nn.Module):
             )
 
     # ------------------------------------------------------------------ state
-    @staticmethod
-    def zero_state(batch_shape: torch.Size, device=None, dtype=torch.float32) -> TensorDict:
-        """The per-env state at zero (what the primer writes at reset), shape ``[*batch, 1]`` each."""
-        shape = (*batch_shape, 1)
+    @property
+    def needs_value_at_alt(self) -> bool:
+        """Whether :meth:`forward` needs ``value_base_at_alt`` (the ``"same_critic"`` comparator)."""
+        return self.comparator == "same_critic"
+
+    def critic_branches(self, critics: Sequence[nn.Module], action_key, names: Sequence[str]) -> list[TensorDictBranch]:
+        """The base critics as branches that score another action (for ``"same_critic"``; else ``[]``).
+
+        Raises ``ValueError`` naming the critic (``names[k]``) when one does not read ``action_key``.
+        """
+        if not self.needs_value_at_alt:
+            return []
+        for critic, name in zip(critics, names, strict=True):
+            if action_key not in [unravel_key(key) for key in critic.in_keys]:
+                raise ValueError(
+                    f"comparator='same_critic' scores both actions with the base critic, so {name} must read the "
+                    f"action {action_key!r} (a Q-function such as TwinQValue); it reads {list(critic.in_keys)}."
+                )
+        return [
+            TensorDictBranch(f"{name}_at_alt", critic, action_key=action_key, extra_inputs=[action_key])
+            for critic, name in zip(critics, names, strict=True)
+        ]
+
+    def zero_state(self, batch_shape: torch.Size, device=None, dtype=torch.float32) -> TensorDict:
+        """The per-env state at zero (what the primer writes at reset): ``[*batch, K]`` or ``[*batch, 1]`` each."""
         return TensorDict(
             {
-                name: torch.zeros(shape, dtype=torch.int64 if name in ("step", "base_count") else dtype, device=device)
+                name: torch.zeros(
+                    (*batch_shape, *state_shape(name, self.num_bases)),
+                    dtype=torch.int64 if name in ("step", "base_count") else dtype,
+                    device=device,
+                )
                 for name in STATE_KEYS
             },
             batch_size=batch_shape,
@@ -217,7 +271,7 @@ class MultiCALFRule(nn.Module):
     def coins(self, is_init: torch.Tensor, state: TensorDictBase, value_base: torch.Tensor) -> torch.Tensor:
         """This step's coins :math:`U_t`, shape of ``is_init``."""
         if self.seed is not None:
-            key = torch.where(is_init, value_base, state.get("value_base_init"))
+            key = torch.where(is_init, value_base[..., :1], state.get("value_base_init")[..., :1])
             step = torch.where(is_init, 0, state.get("step"))
             return counter_coins(self.seed, key, step, dtype=value_base.dtype)
         return torch.rand(is_init.shape, generator=self.generator, device=value_base.device, dtype=value_base.dtype)
@@ -231,11 +285,14 @@ class MultiCALFRule(nn.Module):
         is_init: torch.Tensor,
         state: TensorDictBase,
         uniform: torch.Tensor | None = None,
+        value_base_at_alt: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], TensorDict]:
         """One step for a batch of envs: ``(action, diagnostics, next_state)``.
 
         ``state`` holds :data:`~torchrl_multicalf.keys.STATE_KEYS`; ``uniform`` (the coins) is
         drawn by :meth:`coins` when not given. ``diagnostics`` has the names chosen at construction.
+        With K candidates, ``value_base`` is ``[*batch, K]`` and ``action_base`` ``[*batch, K, *action]``;
+        ``value_base_at_alt`` (same shape as ``value_base``) is needed by the ``"same_critic"`` comparator.
         """
         coins: torch.Tensor | Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
         if uniform is not None:
@@ -262,9 +319,12 @@ class MultiCALFRule(nn.Module):
             improvement=self.improvement,
             monotone_guard=self.monotone_guard,
             validate=False,
+            comparator=self.comparator,
+            value_base_at_alt=value_base_at_alt,
         )
         available = {
             "use_base": out.use_base,
+            "choice": out.choice,
             "rho": out.rho,
             "value_base": value_base,
             "value_alt": value_alt,
@@ -289,7 +349,10 @@ class MultiCALFRule(nn.Module):
 
     def extra_repr(self) -> str:
         coins = f"seed={self.seed}" if self.seed is not None else ("generator" if self.generator else "global RNG")
+        comparator = (
+            self.comparator if isinstance(self.comparator, str) else getattr(self.comparator, "__name__", "callable")
+        )
         return (
-            f"relax={self.relax!r}, nu={self.nu}, improvement={self.improvement!r}, "
-            f"monotone_guard={self.monotone_guard}, coins={coins}"
+            f"relax={self.relax!r}, nu={self.nu}, improvement={self.improvement!r}, comparator={comparator!r}, "
+            f"num_bases={self.num_bases}, monotone_guard={self.monotone_guard}, coins={coins}"
         )
