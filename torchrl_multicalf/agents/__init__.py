@@ -1,7 +1,8 @@
-"""TD3/PPO builders, checkpoint I/O and the loaders (``load_td3``, ``load_ppo``, ``load_value``)."""
+"""TD3/PPO builders, checkpoint I/O, the loaders (``load_td3``, ``load_ppo``, ``load_value``) and ``from_sb3``."""
 
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3, load_value
 from torchrl_multicalf.agents.ppo import make_ppo_actor, make_ppo_loss, make_ppo_value
+from torchrl_multicalf.agents.sb3 import from_sb3
 from torchrl_multicalf.agents.td3 import (
     make_td3_actor,
     make_td3_exploration,
@@ -10,6 +11,7 @@ from torchrl_multicalf.agents.td3 import (
 )
 
 __all__ = [
+    "from_sb3",
     "load_ppo",
     "load_td3",
     "load_value",
