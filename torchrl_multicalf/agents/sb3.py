@@ -51,6 +51,10 @@ def _flat(tensor: torch.Tensor, dim: int) -> torch.Tensor:
 class _SB3Action(nn.Module):
     """SB3's action for ``model.predict(obs, deterministic=...)``, in the env's action space."""
 
+    net: Any
+    low: torch.Tensor
+    high: torch.Tensor
+
     def __init__(self, policy: nn.Module, algo: str, low: torch.Tensor, high: torch.Tensor, squash: bool) -> None:
         super().__init__()
         # TD3/DDPG/SAC: the actor network alone (its output is tanh-squashed to [-1, 1]);
@@ -82,6 +86,10 @@ class _SB3Action(nn.Module):
 class _SB3QValue(nn.Module):
     """Critic ``index`` of an SB3 ``ContinuousCritic`` at an env-space action (rescaled to [-1, 1] first)."""
 
+    critic: Any
+    low: torch.Tensor
+    high: torch.Tensor
+
     def __init__(self, critic: nn.Module, index: int, low: torch.Tensor, high: torch.Tensor) -> None:
         super().__init__()
         self.critic = critic
@@ -102,6 +110,8 @@ class _SB3QValue(nn.Module):
 
 class _SB3StateValue(nn.Module):
     """``ActorCriticPolicy.predict_values``, shape ``[*batch, 1]``."""
+
+    policy: Any
 
     def __init__(self, policy: nn.Module) -> None:
         super().__init__()
@@ -162,7 +172,9 @@ def _check_bounds(spec: TensorSpec | None, low: torch.Tensor, high: torch.Tensor
         )
 
 
-def _normalizer(vec_normalize: Any, sb3: Any, obs_shape: tuple[int, ...], key: NestedKey) -> ObservationNormalizer | None:
+def _normalizer(
+    vec_normalize: Any, sb3: Any, obs_shape: tuple[int, ...], key: NestedKey
+) -> ObservationNormalizer | None:
     if isinstance(vec_normalize, (str, os.PathLike)):
         with open(vec_normalize, "rb") as file:  # what VecNormalize.load does, without needing a VecEnv
             vec_normalize = pickle.load(file)
@@ -257,15 +269,15 @@ def from_sb3(
     Stable-Baselines3.
 
     Examples:
-        >>> import numpy as np
         >>> from stable_baselines3 import TD3
         >>> from tensordict import TensorDict
         >>> model = TD3("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [8]}, seed=0, device="cpu")
         >>> actor, value = from_sb3(model)
         >>> obs = torch.tensor([[1.0, 0.0, 0.0], [-1.0, 0.0, 1.0]])
-        >>> td = value(actor(TensorDict(observation=obs, batch_size=[2])))
+        >>> with torch.no_grad():
+        ...     td = value(actor(TensorDict(observation=obs, batch_size=[2])))
         >>> expected, _ = model.predict(obs.numpy(), deterministic=True)
-        >>> bool(np.allclose(td["action"].numpy(), expected)), td["state_action_value"].shape
+        >>> torch.equal(td["action"], torch.from_numpy(expected)), td["state_action_value"].shape
         (True, torch.Size([2, 1]))
     """
     sb3 = _import_sb3()
@@ -273,32 +285,33 @@ def from_sb3(
         raise ValueError(f"algo must be one of {tuple(sorted(_ALGOS))} or None; got {algo!r}.")
     if reduce is not None and reduce not in _REDUCE:
         raise ValueError(f"reduce must be one of {_REDUCE} or None; got {reduce!r}.")
-    if isinstance(model, (str, os.PathLike)):
+    if not isinstance(model, (str, os.PathLike)):
+        algorithm: Any = model
+    else:
         if algo is None:
             raise ValueError(
-                f"algo is needed to load {str(model)!r} (e.g. algo='td3'): the .zip is loaded with that "
-                "class's load()."
+                f"algo is needed to load {str(model)!r} (e.g. algo='td3'): the .zip is loaded with that class's load()."
             )
         classes = {"ddpg": sb3.DDPG, "td3": sb3.TD3, "sac": sb3.SAC, "ppo": sb3.PPO, "a2c": sb3.A2C}
-        model = classes[algo].load(model, device="cpu")
-    kind = _algo_of(model, sb3)
+        algorithm = classes[algo].load(model, device="cpu")
+    kind = _algo_of(algorithm, sb3)
     if algo is not None and algo != kind:
-        raise ValueError(f"algo={algo!r} was given, but the model is a {type(model).__name__} ({kind!r}).")
+        raise ValueError(f"algo={algo!r} was given, but the model is a {type(algorithm).__name__} ({kind!r}).")
     if reduce is not None and kind not in ("td3", "sac"):
         what = "its first critic" if kind == "ddpg" else "policy.predict_values"
         raise ValueError(
             f"reduce combines the twin critics of TD3 and SAC; a {kind.upper()} model's value is {what}, "
             f"so leave reduce unset; got reduce={reduce!r}."
         )
-    obs_shape = _box_shape(model.observation_space, "observation")
-    act_shape = _box_shape(model.action_space, "action")
+    obs_shape = _box_shape(algorithm.observation_space, "observation")
+    act_shape = _box_shape(algorithm.action_space, "action")
     _check_spec(observation_spec, "observation_spec", obs_shape, observation_key)
-    _check_bounds(_check_spec(action_spec, "action_spec", act_shape, action_key), *_bounds(model))
+    _check_bounds(_check_spec(action_spec, "action_spec", act_shape, action_key), *_bounds(algorithm))
     norm = None if vec_normalize is None else _normalizer(vec_normalize, sb3, obs_shape, observation_key)
     obs_in = NORMALIZED_KEY if norm is not None else observation_key
 
-    policy = _copy_policy(model.policy)
-    low, high = _bounds(model)
+    policy = _copy_policy(algorithm.policy)
+    low, high = _bounds(algorithm)
     actor_core = TensorDictModule(
         _SB3Action(policy, kind, low, high, squash=bool(policy.squash_output)),
         in_keys=[obs_in],
