@@ -20,6 +20,7 @@ BUDGETS = {
     "tutorial_04_sweeps": 180,
     "tutorial_05_guarantees": 120,
     "tutorial_06_bring_your_own": 60,
+    "tutorial_07_sb3": 120,
 }
 
 
