@@ -198,6 +198,21 @@ def _normalizer(
     return ObservationNormalizer(mean, scale, clip=float(vec_normalize.clip_obs), in_key=key, out_key=NORMALIZED_KEY)
 
 
+def _copy_policy(policy: Any) -> Any:
+    """A fresh policy with the same weights, rebuilt as ``BasePolicy.save``/``load`` do (on the CPU).
+
+    ``copy.deepcopy`` fails on a policy that has run: its distribution keeps non-leaf tensors.
+    """
+    clone = type(policy)(**policy._get_constructor_parameters())
+    clone.load_state_dict(policy.state_dict())
+    return clone.to("cpu")
+
+
+def _bounds(model: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    space = model.action_space
+    return torch.as_tensor(space.low, dtype=torch.float32), torch.as_tensor(space.high, dtype=torch.float32)
+
+
 def from_sb3(
     model: BaseAlgorithm | str | os.PathLike,
     *,
@@ -218,7 +233,8 @@ def from_sb3(
     A2C's Gaussian mean is clipped to the Box as ``predict`` does). Under
     ``set_exploration_type(ExplorationType.RANDOM)`` (a collector's default) SAC, PPO and A2C
     sample from their distribution instead, as ``predict(obs, deterministic=False)``; TD3 and DDPG
-    stay deterministic (SB3 adds their exploration noise outside the policy).
+    stay deterministic (SB3 adds their exploration noise outside the policy). With gSDE the branch
+    draws its own exploration matrix, so its samples are not the model's.
 
     The value is the critic of that policy:
 
@@ -339,18 +355,3 @@ def from_sb3(
         actor = TensorDictSequential(norm, actor_core)
         value = TensorDictSequential(copy.deepcopy(norm), value_core, selected_out_keys=[value_key])
     return actor.to(device).eval(), value.to(device).eval()
-
-
-def _copy_policy(policy: Any) -> Any:
-    """A fresh policy with the same weights, rebuilt as ``BasePolicy.save``/``load`` do (on the CPU).
-
-    ``copy.deepcopy`` fails on a policy that has run: its distribution keeps non-leaf tensors.
-    """
-    clone = type(policy)(**policy._get_constructor_parameters())
-    clone.load_state_dict(policy.state_dict())
-    return clone.to("cpu")
-
-
-def _bounds(model: Any) -> tuple[torch.Tensor, torch.Tensor]:
-    space = model.action_space
-    return torch.as_tensor(space.low, dtype=torch.float32), torch.as_tensor(space.high, dtype=torch.float32)
