@@ -1,7 +1,9 @@
-"""TD3/PPO builders, checkpoint I/O and the loaders (``load_td3``, ``load_ppo``, ``load_agent``, ``load_value``)."""
+"""TD3/PPO builders, checkpoint I/O, the loaders (``load_td3``, ``load_ppo``, ``load_agent``, ``load_value``) and
+``from_sb3``."""
 
 from torchrl_multicalf.agents.loaders import agent_algo, load_agent, load_ppo, load_td3, load_value
 from torchrl_multicalf.agents.ppo import make_ppo_actor, make_ppo_loss, make_ppo_value
+from torchrl_multicalf.agents.sb3 import from_sb3
 from torchrl_multicalf.agents.td3 import (
     make_td3_actor,
     make_td3_exploration,
@@ -11,6 +13,7 @@ from torchrl_multicalf.agents.td3 import (
 
 __all__ = [
     "agent_algo",
+    "from_sb3",
     "load_agent",
     "load_ppo",
     "load_td3",
