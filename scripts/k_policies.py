@@ -1,0 +1,246 @@
+"""More than two policies and other comparators (pre-registered in docs/results/k_policies.md).
+
+Hopper-v5, on the checkpoint ladder: the alternative is the PPO ladder file with the highest manifest mean, the
+base candidates the TD3 files ranked by manifest mean (K = 1, 2, 3: the top K), each comparator (``relative``,
+``paper``, ``same_critic``), 30 episodes on fresh initial states (env seed 2). Every single policy runs once on the
+same states; each Multi-CALF run is compared, paired by episode, with the best single policy and with the
+two-policy (K = 1) Multi-CALF of the same comparator.
+
+The linear system (LQR alternative, bases steering to wrong points, ``scripts/verify_guarantees.py``'s stress case)
+and Pendulum-v1 (energy controller; bases the shipped TD3 and the stress-case controller): goal-reaching rates with
+Clopper-Pearson intervals for each comparator that the bases' critics allow and each K.
+
+Run from the repository root: ``python scripts/k_policies.py --out docs/results/k_policies`` (``--only hopper``,
+``linear`` or ``pendulum`` runs one part).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from torchrl_multicalf import GeometricRelax, MultiCALFModule
+from torchrl_multicalf.agents import load_agent, load_td3, load_value
+from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
+from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_stats
+from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
+from torchrl_multicalf.experiments.pair_map import verdict
+from torchrl_multicalf.experiments.stats import bootstrap_ci, clopper_pearson, paired_sign_flip_test
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+LADDER = REPO_ROOT / "checkpoints" / "hopper-v5" / "ladder"
+#: The pre-registered setting (docs/results/k_policies.md).
+RELAX = GeometricRelax(p_relax=0.8, decay=0.99)
+NU, COIN_SEED = 0.01, 0
+HOPPER_EPISODES, HOPPER_SEED = 30, 2
+COMPARATORS = ("relative", "paper", "same_critic")
+KS = (1, 2, 3)
+
+
+def _verify_guarantees():
+    """The linear-system and Pendulum builders of ``scripts/verify_guarantees.py`` (one source for both reports)."""
+    spec = importlib.util.spec_from_file_location("verify_guarantees", REPO_ROOT / "scripts" / "verify_guarantees.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+#: Fixed at registration (2026-12-15) from the manifest then: the best PPO file, and the TD3 files ranked by mean.
+ALT_FILE = "ppo_s1_01001472.pt"
+BASE_FILES = ("td3_s1_00475000.pt", "td3_s1_00450000.pt", "td3_s1_00425000.pt")
+
+
+def hopper_rollout(policy, primer=None) -> dict[str, list]:
+    env = make_gym_env(
+        "Hopper-v5",
+        num_envs=HOPPER_EPISODES,
+        max_episode_steps=1000,
+        seed=HOPPER_SEED,
+        extra_transforms=[primer] if primer is not None else [],
+    )
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        ro = env.rollout(1000, policy, break_when_any_done=False)
+    env.close()
+    returns, _, _ = first_episode_stats(ro)
+    out = {"returns": returns.tolist(), "falls": first_episode_falls(ro).tolist()}
+    if primer is not None:
+        from torchrl_multicalf.experiments.evaluation import first_episode_mask
+
+        alive = first_episode_mask(ro["next", "done"]).squeeze(-1)
+        choice = ro["multicalf", "choice"].squeeze(-1)
+        out["base_count"] = ((choice < policy.num_bases) & alive).sum(-1).tolist()
+        out["choice_share"] = [float(((choice == k) & alive).sum() / alive.sum()) for k in range(policy.num_bases + 1)]
+    return out
+
+
+def paired(a: list[float], b: list[float]) -> dict:
+    x, y = torch.tensor(a, dtype=torch.float64), torch.tensor(b, dtype=torch.float64)
+    lo, hi = bootstrap_ci(x - y, level=0.95, resamples=10_000, seed=0)
+    return {"mean": float((x - y).mean()), "ci_low": lo, "ci_high": hi, "p": paired_sign_flip_test(x, y)}
+
+
+def hopper(out: Path) -> str:
+    alt_row = {"file": ALT_FILE}
+    base_rows = [{"file": f} for f in BASE_FILES]
+    alt = load_agent(LADDER / alt_row["file"], env_id="Hopper-v5")
+    bases = [load_td3(LADDER / r["file"], env_id="Hopper-v5") for r in base_rows]
+    singles = {Path(alt_row["file"]).stem: hopper_rollout(alt[0])}
+    for row, base in zip(base_rows, bases, strict=True):
+        singles[Path(row["file"]).stem] = hopper_rollout(base[0])
+        print(f"{row['file']}: {torch.tensor(singles[Path(row['file']).stem]['returns']).mean():.1f}", flush=True)
+    best = max(singles, key=lambda k: sum(singles[k]["returns"]))
+    runs = {}
+    for comparator in COMPARATORS:
+        for k in KS:
+            policy = MultiCALFModule.from_policies(
+                bases[:k], alt, relax=RELAX, nu=NU, comparator=comparator, seed=COIN_SEED
+            )
+            runs[(comparator, k)] = hopper_rollout(policy, policy.make_tensordict_primer())
+            print(f"{comparator} K={k}: {torch.tensor(runs[(comparator, k)]['returns']).mean():.1f}", flush=True)
+    lines = [
+        f"Alternative: `{Path(alt_row['file']).stem}`; candidates in order: "
+        + ", ".join(f"`{Path(r['file']).stem}`" for r in base_rows)
+        + f". {HOPPER_EPISODES} episodes, env seed {HOPPER_SEED}, lambda 0.99, p_relax 0.8, nu 0.01, coin seed 0.",
+        "",
+        "| single policy | mean return | 95% CI | falls |",
+        "|---|---|---|---|",
+    ]
+    for name, r in singles.items():
+        ret = torch.tensor(r["returns"], dtype=torch.float64)
+        lo, hi = bootstrap_ci(ret, level=0.95, resamples=10_000, seed=0)
+        lines.append(
+            f"| {name}{' (best)' if name == best else ''} | {ret.mean():.1f} | [{lo:.1f}, {hi:.1f}] | "
+            f"{sum(r['falls']) / len(r['falls']):.0%} |"
+        )
+    lines += [
+        "",
+        "| comparator | K | mean return | falls | vs best single [95% CI], p | verdict | vs K = 1 [95% CI], p "
+        "| base actions / budget | share of steps per candidate |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    table = []
+    for (comparator, k), r in runs.items():
+        vs_best = paired(r["returns"], singles[best]["returns"])
+        vs_one = paired(r["returns"], runs[(comparator, 1)]["returns"]) if k > 1 else None
+        ret = torch.tensor(r["returns"], dtype=torch.float64)
+        one = (
+            "-"
+            if vs_one is None
+            else (f"{vs_one['mean']:+.1f} [{vs_one['ci_low']:+.1f}, {vs_one['ci_high']:+.1f}], {vs_one['p']:.3f}")
+        )
+        shares = " / ".join(f"{s:.1%}" for s in r["choice_share"])
+        lines.append(
+            f"| {comparator} | {k} | {ret.mean():.1f} | {sum(r['falls']) / len(r['falls']):.0%} | "
+            f"{vs_best['mean']:+.1f} [{vs_best['ci_low']:+.1f}, {vs_best['ci_high']:+.1f}], {vs_best['p']:.3f} | "
+            f"{verdict(vs_best['ci_low'], vs_best['ci_high'])} | {one} | "
+            f"{sum(r['base_count']) / len(r['base_count']):.1f} / {RELAX.total():.0f} | {shares} |"
+        )
+        table.append(
+            {"comparator": comparator, "K": k, "mean": float(ret.mean()), "vs_best": vs_best, "vs_k1": vs_one, **r}
+        )
+    lines += ["", "Share of steps: candidates 0..K-1, then the alternative (alive steps of the first episode)."]
+    md = "\n".join(lines) + "\n"
+    (out / "hopper.md").write_text(md)
+    (out / "hopper.json").write_text(json.dumps({"singles": singles, "runs": table, "best": best}, indent=2))
+    return md
+
+
+def goal_rates(out: Path, task: str) -> str:
+    vg = _verify_guarantees()
+    cfg = OmegaConf.load(REPO_ROOT / "conf" / "verify_guarantees.yaml")
+    cfg.env.num_envs, cfg.pendulum.num_envs = 400, 256
+    rows = []
+    if task == "linear":
+        A, B, K, _, alt, _ = vg.build(cfg)
+        from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
+
+        targets = ([1.0, 0.0], [0.0, 1.0], [-1.0, 0.0])
+        _, P = vg.lqr_gain(A, B, R=torch.eye(1, dtype=torch.float64) * cfg.env.r)
+        candidates = [(vg._Shifted(K, c), QuadraticValue(P, center=torch.tensor(c))) for c in targets]
+        comparators, ks = ("relative", "paper"), KS
+
+        def rollout(policy, primer=None):
+            return vg.run(cfg, policy, primer)
+
+        def summary(name, ro, relax=None):
+            return vg.summarize(name, ro, cfg, relax)[0]
+    else:
+        alt = (EnergySwingUpController(), load_value(REPO_ROOT / cfg.pendulum.value))
+        candidates = list(vg.pendulum_bases(cfg, REPO_ROOT).values())  # [TD3, the stress-case controller]
+        comparators, ks = ("relative", "paper"), (1, 2)
+        goal = BoxGoalDistance(list(cfg.pendulum.goal_center), list(cfg.pendulum.goal_half_widths))
+
+        def rollout(policy, primer=None):
+            extra = [goal.clone()] + ([primer] if primer is not None else [])
+            env = make_gym_env(
+                "Pendulum-v1",
+                num_envs=cfg.pendulum.num_envs,
+                max_episode_steps=cfg.pendulum.horizon,
+                seed=cfg.pendulum.seed,
+                extra_transforms=extra,
+                gym_kwargs={"max_episode_steps": cfg.pendulum.horizon},
+            )
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                ro = env.rollout(cfg.pendulum.horizon, policy, break_when_any_done=False)
+            env.close()
+            return ro
+
+        def summary(name, ro, relax=None):
+            return vg.summarize(name, ro, cfg, relax)[0]
+
+    rows.append(summary("alternative alone", rollout(alt[0])))
+    for comparator in comparators:
+        for k in ks:
+            policy = MultiCALFModule.from_policies(
+                candidates[:k],
+                alt,
+                relax=RELAX,
+                nu=NU,
+                comparator=comparator,
+                generator=torch.Generator().manual_seed(COIN_SEED),
+            )
+            s = summary(f"Multi-CALF, {comparator}, K={k}", rollout(policy, policy.make_tensordict_primer()), RELAX)
+            rows.append(s)
+            print(f"{task} {comparator} K={k}: {s['reached_G']}/{s['episodes']}", flush=True)
+    lines = [
+        "| policy | reached G | rate | 95% Clopper-Pearson | base actions mean / max | budget |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lo, hi = clopper_pearson(r["reached_G"], r["episodes"], level=0.95)
+        counts = f"{r['base_count_mean']:.1f} / {r['base_count_max']}" if "base_count_mean" in r else "-"
+        budget = f"{r['relax_total']:.0f}" if "relax_total" in r else "-"
+        lines.append(
+            f"| {r['policy']} | {r['reached_G']}/{r['episodes']} | {r['rate']:.3f} | [{lo:.3f}, {hi:.3f}] "
+            f"| {counts} | {budget} |"
+        )
+    md = "\n".join(lines) + "\n"
+    (out / f"{task}.md").write_text(md)
+    keep = [{k: v for k, v in r.items() if not isinstance(v, list)} for r in rows]
+    (out / f"{task}.json").write_text(json.dumps(keep, indent=2))
+    return md
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=REPO_ROOT / "outputs" / "k_policies")
+    parser.add_argument("--only", choices=["hopper", "linear", "pendulum"], default=None)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for part in ("hopper", "linear", "pendulum"):
+        if args.only in (None, part):
+            print(hopper(args.out) if part == "hopper" else goal_rates(args.out, part), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
