@@ -1,4 +1,0 @@
-- env.seed=1
-- logger.progress_bar=false
-- collector.total_frames=1_000_000
-- checkpoint.snapshot_interval=100_000
