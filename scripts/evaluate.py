@@ -46,7 +46,7 @@ from torchrl_multicalf.agents.loaders import agent_algo, load_agent
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_mask, first_episode_stats
 from torchrl_multicalf.experiments.pair_map import verdict
-from torchrl_multicalf.experiments.stats import bootstrap_ci, paired_sign_flip_test
+from torchrl_multicalf.experiments.stats import bootstrap_ci, format_p, paired_sign_flip_test
 from torchrl_multicalf.experiments.training import resolve_path
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 
@@ -212,7 +212,7 @@ def write_tables(out: Path, rows: list[dict], comparisons: list[dict], extra: di
         lines.append(
             f"Paired comparison (same initial states): Multi-CALF - {c['against']} = {c['mean_difference']:.1f} "
             f"per episode, {level}% bootstrap CI [{c['ci_low']:.1f}, {c['ci_high']:.1f}] "
-            f"(half-width {(c['ci_high'] - c['ci_low']) / 2:.1f}), sign-flip permutation p = {c['p_value']:.4f} "
+            f"(half-width {(c['ci_high'] - c['ci_low']) / 2:.1f}), sign-flip permutation p = {format_p(c['p_value'])} "
             f"({c['pairs']} pairs)."
         )
     lines += [

@@ -33,7 +33,7 @@ from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_stats
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.pair_map import verdict
-from torchrl_multicalf.experiments.stats import bootstrap_ci, clopper_pearson, paired_sign_flip_test
+from torchrl_multicalf.experiments.stats import bootstrap_ci, clopper_pearson, format_p, paired_sign_flip_test
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 LADDER = REPO_ROOT / "checkpoints" / "hopper-v5" / "ladder"
@@ -134,12 +134,12 @@ def hopper(out: Path) -> str:
         one = (
             "-"
             if vs_one is None
-            else (f"{vs_one['mean']:+.1f} [{vs_one['ci_low']:+.1f}, {vs_one['ci_high']:+.1f}], {vs_one['p']:.3f}")
+            else (f"{vs_one['mean']:+.1f} [{vs_one['ci_low']:+.1f}, {vs_one['ci_high']:+.1f}], {format_p(vs_one['p'])}")
         )
         shares = " / ".join(f"{s:.1%}" for s in r["choice_share"])
         lines.append(
             f"| {comparator} | {k} | {ret.mean():.1f} | {sum(r['falls']) / len(r['falls']):.0%} | "
-            f"{vs_best['mean']:+.1f} [{vs_best['ci_low']:+.1f}, {vs_best['ci_high']:+.1f}], {vs_best['p']:.3f} | "
+            f"{vs_best['mean']:+.1f} [{vs_best['ci_low']:+.1f}, {vs_best['ci_high']:+.1f}], {format_p(vs_best['p'])} | "
             f"{verdict(vs_best['ci_low'], vs_best['ci_high'])} | {one} | "
             f"{sum(r['base_count']) / len(r['base_count']):.1f} / {RELAX.total():.0f} | {shares} |"
         )

@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 from torchrl_multicalf.experiments.pair_map import verdict_counts
+from torchrl_multicalf.experiments.stats import format_p
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 LADDER = REPO_ROOT / "checkpoints" / "hopper-v5" / "ladder"
@@ -138,7 +139,7 @@ def summarize(pairs: list[tuple[dict, dict]], out: Path) -> str:
         lines.append(
             f"| {Path(r['td3']).stem}, {Path(r['ppo']).stem} | {r['selection_td3']:.0f}, {r['selection_ppo']:.0f} | "
             f"{cell(r, 'TD3')} | {cell(r, 'PPO')} | {cell(r, 'Multi-CALF')} | {r['better']} | "
-            f"{r['gain']:+.1f} [{r['gain_ci_low']:+.1f}, {r['gain_ci_high']:+.1f}] | {r['gain_p']:.4f} | "
+            f"{r['gain']:+.1f} [{r['gain_ci_low']:+.1f}, {r['gain_ci_high']:+.1f}] | {format_p(r['gain_p'])} | "
             f"{r['verdict']} | {r['base_count_mean']:.1f} / {r['relax_total']:.0f} |"
         )
     counts = verdict_counts(rows)

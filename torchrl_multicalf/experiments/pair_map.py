@@ -14,6 +14,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from torchrl_multicalf.experiments.stats import format_p
+
 __all__ = ["PAIR_KEYS", "VERDICTS", "cell_label", "pair_table", "verdict", "verdict_counts", "write_pair_map"]
 
 #: The swept keys that make a sweep a sweep over pairs (the third is optional).
@@ -148,10 +150,11 @@ def write_pair_map(jobs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         "|" + "---|" * 14,
     ]
     for r in rows:
+        p = "" if r["gain_p"] is None else format_p(r["gain_p"])
         lines.append(
             f"| {r['base_policy']} | {r['alt_policy']} | {_fmt(r['base_mean_return'])} | {_fmt(r['alt_mean_return'])} "
             f"| {_fmt(r['gap'])} | {_fmt(r['mean_return'])} | {r['better'] or ''} | {_fmt(r['gain'], '+.1f')} "
-            f"| [{_fmt(r['gain_ci_low'], '+.1f')}, {_fmt(r['gain_ci_high'], '+.1f')}] | {_fmt(r['gain_p'], '.4f')} "
+            f"| [{_fmt(r['gain_ci_low'], '+.1f')}, {_fmt(r['gain_ci_high'], '+.1f')}] | {p} "
             f"| {r['verdict'] or ''} | {_fmt(r['base_fall_rate'], '.0%')} | {_fmt(r['alt_fall_rate'], '.0%')} "
             f"| {_fmt(r['base_count_mean'], '.1f')} |"
         )

@@ -12,7 +12,7 @@ import numpy as np
 import scipy.stats
 import torch
 
-__all__ = ["bootstrap_ci", "clopper_pearson", "mean_ci", "paired_sign_flip_test"]
+__all__ = ["bootstrap_ci", "clopper_pearson", "format_p", "mean_ci", "paired_sign_flip_test"]
 
 
 def _check_level(level: float) -> None:
@@ -174,3 +174,14 @@ def clopper_pearson(successes: int, trials: int, *, level: float = 0.95) -> tupl
     ci = scipy.stats.binomtest(successes, trials).proportion_ci(confidence_level=level, method="exact")
     lo, hi = float(ci.low), float(ci.high)
     return (0.0 if successes == 0 else lo), (1.0 if successes == trials else hi)
+
+
+def format_p(p: float, digits: int = 4) -> str:
+    """A p-value for a table: ``digits`` decimals, or ``< 0.0001`` below what they can show (never ``0.0000``).
+
+    Examples:
+        >>> format_p(0.04213), format_p(2e-05), format_p(1.0)
+        ('0.0421', '< 0.0001', '1.0000')
+    """
+    floor = 10.0**-digits
+    return f"< {floor:.{digits}f}" if p < floor else f"{p:.{digits}f}"
