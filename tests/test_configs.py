@@ -89,3 +89,19 @@ def test_multicalf_keys_match_constructor(name):
     allowed |= set(inspect.signature(GeometricRelax.for_budget).parameters) - {"base_actions"}
     allowed |= {"budget"}  # GeometricRelax.for_budget(budget, p_relax=...)
     assert set(cfg.multicalf) <= allowed, set(cfg.multicalf) - allowed
+
+
+def test_pairs_sweep_names_shipped_ladder_files():
+    """conf/sweep/pairs.yaml (the pre-registered map) lists 7 TD3 and 5 PPO files, all in the ladder manifest."""
+    import csv
+
+    sweep = OmegaConf.load(CONF / "sweep" / "pairs.yaml")
+    params = sweep.hydra.sweeper.params
+    base, alt = (str(params[k]).split(",") for k in ("agents.base", "agents.alt"))
+    ladder = CONF.parent / "checkpoints" / "hopper-v5" / "ladder"
+    with open(ladder / "manifest.csv", newline="") as f:
+        manifest = {row["file"]: row for row in csv.DictReader(f)}
+    assert [manifest[Path(p).name]["frames"] for p in base] == [str(f) for f in range(300_000, 600_001, 50_000)]
+    assert [manifest[Path(p).name]["algo"] for p in alt] == ["ppo"] * 5
+    assert [int(manifest[Path(p).name]["frames"]) // 100_000 for p in alt] == [2, 4, 6, 8, 10]
+    assert str(params["agents.swap"]) == "false,true"
