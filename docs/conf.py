@@ -21,7 +21,15 @@ extensions = [
     "myst_parser",
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
-exclude_patterns = ["_build", "auto_tutorials/*.ipynb", "auto_tutorials/*.py", "**/*.zip", "tutorials/README.rst"]
+exclude_patterns = [
+    "_build",
+    "auto_tutorials/*.ipynb",
+    "auto_tutorials/*.py",
+    "**/*.zip",
+    "tutorials/README.rst",
+    "results/pairs/sweep.md",  # raw outputs kept beside the pages that include them
+    "results/paper_like/*/results.md",
+]
 html_theme = "furo"
 html_title = "torchrl-multicalf"
 autodoc_member_order = "bysource"
