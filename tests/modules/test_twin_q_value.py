@@ -90,3 +90,32 @@ class TestTwinQValue:
     def test_empty(self):
         with pytest.raises(ValueError, match="at least one critic"):
             TwinQValue([])
+
+
+class TestLiveFromTD3Loss:
+    """A live value follows the loss's optimiser steps; the default copy does not."""
+
+    def test_follows_optimiser_steps(self):
+        torch.manual_seed(0)
+        spec = Bounded(-1.0, 1.0, shape=(1,))
+        loss, _ = make_td3_loss(
+            make_td3_actor(3, spec, hidden_sizes=(8,)), make_td3_qvalue(3, 1, hidden_sizes=(8,)), spec
+        )
+        live, frozen = TwinQValue.from_td3_loss(loss, live=True), TwinQValue.from_td3_loss(loss)
+        td = TensorDict(observation=torch.randn(4, 3), action=torch.rand(4, 1), batch_size=[4])
+        before = frozen(td.clone())["state_action_value"]
+        torch.testing.assert_close(live(td.clone())["state_action_value"], before, rtol=0, atol=0)
+        opt = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=0.1)
+        nxt = TensorDict(
+            observation=torch.randn(16, 3),
+            reward=torch.randn(16, 1),
+            done=torch.zeros(16, 1, dtype=torch.bool),
+            terminated=torch.zeros(16, 1, dtype=torch.bool),
+        )
+        batch = TensorDict(observation=torch.randn(16, 3), action=torch.rand(16, 1) * 2 - 1, next=nxt, batch_size=[16])
+        loss.value_loss(batch)[0].backward()
+        opt.step()
+        after = TwinQValue.from_td3_loss(loss)(td.clone())["state_action_value"]
+        assert not torch.equal(after, before)
+        torch.testing.assert_close(live(td.clone())["state_action_value"], after, rtol=0, atol=0)
+        torch.testing.assert_close(frozen(td.clone())["state_action_value"], before, rtol=0, atol=0)

@@ -8,6 +8,7 @@ from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import unravel_key
 from torch import nn
 
@@ -235,7 +236,9 @@ class MultiCALFRule(nn.Module):
         """Whether :meth:`forward` needs ``value_base_at_alt`` (the ``"same_critic"`` comparator)."""
         return self.comparator == "same_critic"
 
-    def critic_branches(self, critics: Sequence[nn.Module], action_key, names: Sequence[str]) -> list[TensorDictBranch]:
+    def critic_branches(
+        self, critics: Sequence[TensorDictModuleBase], action_key, names: Sequence[str]
+    ) -> list[TensorDictBranch]:
         """The base critics as branches that score another action (for ``"same_critic"``; else ``[]``).
 
         Raises ``ValueError`` naming the critic (``names[k]``) when one does not read ``action_key``.

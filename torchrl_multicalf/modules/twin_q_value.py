@@ -83,12 +83,16 @@ class TwinQValue(TensorDictModuleBase):
         *,
         reduce: Reduce = "min",
         out_key: NestedKey = "state_action_value",
+        live: bool = False,
     ) -> TwinQValue:
         """Builds the value from a trained :class:`~torchrl.objectives.TD3Loss`.
 
         ``TD3Loss`` trains stacked *copies* of the critic's parameters
-        (``loss.qvalue_network_params``), not the module it was given; this reads those copies
-        (detached clones, so later training does not change this module silently).
+        (``loss.qvalue_network_params``), not the module it was given; this reads those copies:
+        detached clones by default, so later training does not change this module silently, or, with
+        ``live=True``, views of the loss's own parameters, so the value follows every optimiser step
+        (for a critic that guards the policy while it trains). A live value is for acting, not for
+        gradients (the views are detached).
 
         Examples:
             >>> from torchrl.data import Bounded
@@ -105,7 +109,10 @@ class TwinQValue(TensorDictModuleBase):
         nets = []
         for i in range(n):
             net = copy.deepcopy(loss.qvalue_network)
-            TensorDict.from_module(net).data.copy_(params[i].data)
+            if live:  # the module's parameters become views of the loss's stacked ones (shared storage)
+                params[i].to_module(net)
+            else:
+                TensorDict.from_module(net).data.copy_(params[i].data)
             nets.append(net)
         return cls(nets, reduce=reduce, out_key=out_key)
 
