@@ -6,6 +6,18 @@ Resume a run with ``checkpoint.resume=PATH``: frame counter, networks, optimiser
 networks, RNG, logs (in the checkpoint's own run folder) and, with ``checkpoint.save_buffer=true``,
 the replay buffer (stored inside the checkpoint, never loaded from a path) continue. SIGINT and
 SIGTERM write a final checkpoint after the current batch and exit cleanly.
+
+``python scripts/train_td3.py --config-name td3_guarded`` trains with a *guarded* collector (Pendulum-v1): Multi-CALF
+combines the TD3 actor being trained (with its exploration noise; the base) and the energy swing-up controller with
+its fitted value (the alternative), so the alternative's goal-reaching guarantee holds while TD3 explores. The base
+critic is TD3's own twin critic, live (``TwinQValue.from_td3_loss(loss, live=True)``), and the actor is the module
+being trained, so the guard always acts with the current weights. ``multicalf.mode=module`` makes
+``MultiCALFModule`` the collector's policy (the warm-up frames then come from the guarded untrained actor instead of
+uniform random actions, so they are guarded too); ``multicalf.mode=transform`` keeps the plain actor as the policy
+and applies ``MultiCALFTransform`` on the env side. Either way the replay buffer holds the *executed* action under
+``"action"`` (what ``TD3Loss`` learns from) and the base's proposal under ``("multicalf", "action_base")``
+(``("next", "multicalf", "action_base")`` in transform mode). The logs add, per finished episode, the base actions
+(``train/base_actions``, against ``relax.total()``) and whether it ended in the goal box (``train/goal_at_end``).
 """
 
 from __future__ import annotations
@@ -24,7 +36,9 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+from torchrl_multicalf import GeometricRelax, MultiCALFModule, MultiCALFTransform, TwinQValue
 from torchrl_multicalf.agents import (
+    load_value,
     make_td3_actor,
     make_td3_exploration,
     make_td3_loss,
@@ -40,7 +54,9 @@ from torchrl_multicalf.agents.checkpoint import (
     snapshot_due,
     write_snapshot,
 )
+from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs.gym_factory import make_gym_env
+from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.training import (
     StopRequest,
     check_env_id,
@@ -53,6 +69,8 @@ from torchrl_multicalf.experiments.training import (
     plot_learning_curve,
     resolve_path,
 )
+
+REPO_ROOT = Path(__file__).resolve().parents[1]  # multicalf.value is relative to it
 
 
 def make_env(cfg: DictConfig, *, num_envs: int, seed: int):
@@ -84,6 +102,56 @@ def make_agent(cfg: DictConfig, env):
         deactivate_vmap=cfg.loss.deactivate_vmap,
     )
     return actor, explore, loss, updater, obs_dim, action_spec
+
+
+def make_guard(cfg: DictConfig, explore, loss, train_env) -> tuple:
+    """The collector's policy, with the Multi-CALF guard when ``multicalf.enabled``; appends its transforms.
+
+    Returns ``(policy, relax)``: ``MultiCALFModule`` in ``module`` mode, the exploring actor in ``transform`` mode
+    (``MultiCALFTransform`` on ``train_env``), or the exploring actor and ``None`` when the guard is off. A config
+    with a ``multicalf`` block gets the goal box on ``train_env`` either way, so a plain run logs the same goal rate.
+    """
+    m = cfg.get("multicalf")
+    if m is None:
+        return explore, None
+    train_env.append_transform(BoxGoalDistance(list(m.goal_center), list(m.goal_half_widths)))
+    if not m.enabled:
+        return explore, None
+    if m.alternative != "energy_swing_up" or cfg.env.name != "Pendulum-v1":
+        raise ValueError(
+            "multicalf.alternative: the guarded training supports 'energy_swing_up' on env.name=Pendulum-v1; got "
+            f"alternative={m.alternative!r} on env.name={cfg.env.name!r}."
+        )
+    if m.mode not in ("module", "transform"):
+        raise ValueError(f"multicalf.mode must be 'module' or 'transform'; got {m.mode!r}.")
+    alt = (EnergySwingUpController(), load_value(resolve_path(m.value, REPO_ROOT)))
+    value = TwinQValue.from_td3_loss(loss, reduce=m.base_reduce, live=True)
+    relax = GeometricRelax(p_relax=m.p_relax, decay=m.decay)
+    rule = {"relax": relax, "nu": m.nu, "seed": m.seed}
+    if m.mode == "module":
+        policy = MultiCALFModule(explore, value, *alt, **rule)
+        train_env.append_transform(policy.make_tensordict_primer())
+        return policy, relax
+    train_env.append_transform(MultiCALFTransform(alt[0], value, alt[1], **rule))
+    return explore, relax
+
+
+def guard_metrics(batch, relax) -> dict[str, float]:
+    """Per finished episode: whether it ended in the goal box and, when guarded, its base actions."""
+    done = batch["next", "done"].squeeze(-1)
+    if not done.any() or ("next", "goal_distance") not in batch.keys(True):
+        return {}
+    metrics = {"train/goal_at_end": (batch["next", "goal_distance"].squeeze(-1)[done] == 0).double().mean().item()}
+    if relax is not None:
+        counts = batch["next", "multicalf", "base_count"].squeeze(-1)[done].double()
+        metrics.update(
+            {
+                "train/base_actions": counts.mean().item(),
+                "train/base_actions_max": counts.max().item(),
+                "train/relax_total": relax.total(),
+            }
+        )
+    return metrics
 
 
 def make_optimizers(cfg: DictConfig, loss):
@@ -173,6 +241,8 @@ def main(cfg: DictConfig) -> None:
     eval_env = make_env(cfg, num_envs=cfg.logger.eval_episodes, seed=cfg.env.seed + 10_000)
     actor, explore, loss, updater, obs_dim, action_spec = make_agent(cfg, train_env)
     opts = make_optimizers(cfg, loss)
+    policy, relax = make_guard(cfg, explore, loss, train_env)
+    guarded_module = isinstance(policy, MultiCALFModule)
 
     ckpt_path = resolve_path(cfg.checkpoint.path, run_dir)
     replay_buffer = TensorDictReplayBuffer(
@@ -194,10 +264,11 @@ def main(cfg: DictConfig) -> None:
         )
     collector = Collector(
         train_env,
-        explore,
+        policy,
         frames_per_batch=cfg.collector.frames_per_batch,
         total_frames=remaining,
-        init_random_frames=max(0, cfg.collector.init_random_frames - frames),
+        # a guarding module collects the warm-up frames itself (random actions would bypass the guard)
+        init_random_frames=0 if guarded_module else max(0, cfg.collector.init_random_frames - frames),
         device=cfg.collector.device,
         auto_register_policy_transforms=False,
     )
@@ -260,6 +331,7 @@ def main(cfg: DictConfig) -> None:
                 metrics["train/q_loss"] = torch.stack(q_losses).mean().item()
                 if a_losses:
                     metrics["train/a_loss"] = torch.stack(a_losses).mean().item()
+            metrics.update(guard_metrics(batch, relax))
             done = batch["next", "done"]
             if done.any():
                 metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()

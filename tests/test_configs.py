@@ -26,6 +26,7 @@ GROUPS = {
     "fit_value": ["env", "loss", "optim", "network", "checkpoint"],
     "ppo": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
     "td3": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
+    "td3_guarded": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint", "multicalf"],
     "verify_guarantees": ["task", "pendulum", "env", "base", "multicalf", "check", "output"],
 }
 
