@@ -346,3 +346,30 @@ class TestGuarantee:
         reached_alt = (ro_alt["next", "goal_distance"][:, -1] == 0).double().mean()
         assert reached_alt == 1.0 and reached == reached_alt
         assert ro["next", "multicalf", "base_count"][:, -1].double().mean() > 0  # the bases pushed it away
+
+
+class TestCandidatesInCollectors:
+    def test_batched_env_collector_with_resets(self):
+        from torchrl.collectors import Collector
+        from torchrl.envs import SerialEnv
+
+        bases, alt = candidates()
+        policy = MultiCALFModule.from_policies(bases, alt, relax=RELAX, seed=8)
+        env = SerialEnv(3, [lambda: MockEnv([3]), lambda: MockEnv([5]), lambda: MockEnv([4])])
+        env = TransformedEnv(env, Compose(InitTracker(), policy.make_tensordict_primer()))
+        collector = Collector(env, policy, frames_per_batch=24, total_frames=72, auto_register_policy_transforms=False)
+        choices = set()
+        for data in collector:
+            choice = data["multicalf", "choice"].squeeze(-1)
+            is_init = data["is_init"].squeeze(-1)
+            assert (data["multicalf", "step"].squeeze(-1)[is_init] == 0).all()
+            assert data["multicalf", "v_dagger_base"].shape == (*data.batch_size, 3)
+            # base_count counts the steps any candidate acted, since the episode's start
+            count = data["next", "multicalf", "base_count"].squeeze(-1)
+            prev = torch.where(is_init, 0, data["multicalf", "base_count"].squeeze(-1))
+            assert (count == prev + (choice < 3)).all()
+            expected = torch.tensor([1.0, 2.0, 3.0, -1.0])[choice]
+            assert torch.equal(data["action"].squeeze(-1), expected)
+            choices |= set(choice.flatten().tolist())
+        collector.shutdown()
+        assert 3 in choices and len(choices) >= 2
