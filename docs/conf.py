@@ -51,7 +51,8 @@ nitpick_ignore_regex = [
     (r"py:.*", r"(Sequence|Mapping|Any|Literal|Callable|Iterable|NamedTuple|ABC|Module|nn\.Module)"),
     (r"py:.*", r"(int|float|str|bool|dict|list|tuple|None|sequence|sequence of .*|callable)"),
     (r"py:.*", r"(collections|pathlib|abc|typing)\..*"),
-    (r"py:.*", r"(TensorSpec|TensorDictModule|ProbabilisticActor|Reduce|Improvement|BatchMode)"),
+    (r"py:.*", r"(TensorSpec|TensorDictModule|ProbabilisticActor|Reduce|Improvement|BatchMode|Comparator|Algo)"),
+    (r"py:.*", r"(BaseAlgorithm|VecNormalize|stable_baselines3)(\..*)?"),  # optional dependency, not documented here
 ]
 
 sphinx_gallery_conf = {

@@ -81,7 +81,7 @@ class MultiCALFTransform(TensorDictPrimer):
         comparator (str or callable, optional): when a base candidate beats the alternative (see
             :class:`~torchrl_multicalf.MultiCALFModule`); ``"same_critic"`` evaluates ``base_value`` on the
             alternative's action too. Defaults to ``None``: ``improvement``.
-        more_bases (sequence of (actor, value) pairs): base candidates 1..K-1 besides the proposal
+        more_bases (sequence): ``(actor, value)`` pairs, the base candidates 1..K-1 besides the proposal
             (candidate 0), each an actor and its critic, as in
             :meth:`~torchrl_multicalf.MultiCALFModule.from_policies`. Defaults to ``()``.
         seed (int, optional): counter-based coins (see :class:`~torchrl_multicalf.MultiCALFModule`).

@@ -53,9 +53,9 @@ class MultiCALFModule(TensorDictModuleBase):
     alternative; ``use_base = choice < K``. With K = 1 it is the two-policy rule.
 
     Args:
-        base_actor (TensorDictModuleBase or sequence of them): the base policy :math:`\pi_b`, writing
+        base_actor (TensorDictModuleBase or sequence): the base policy :math:`\pi_b`, writing
             ``action_key`` (or K candidates).
-        base_value (TensorDictModuleBase or sequence of them): its critic (one out_key), e.g. a
+        base_value (TensorDictModuleBase or sequence): its critic (one out_key), e.g. a
             :class:`~torchrl_multicalf.TwinQValue` for TD3 (or one per candidate).
         alt_actor (TensorDictModuleBase): the alternative policy :math:`\pi_a`.
         alt_value (TensorDictModuleBase): its critic (one out_key), e.g. PPO's ``ValueOperator``.
