@@ -132,13 +132,18 @@ def _select(
     r_base = _ratio(delta_base, v_dagger_base, improvement, eps)
     r_alt = _ratio(delta_alt, v_dagger_alt, improvement, eps)
     use_base = (uniform < rho) & (r_base > r_alt) & (finite_base & finite_alt)
-    new_v_dagger_base = torch.where((delta_base >= nu) & finite_base, value_base, v_dagger_base)
-    new_v_dagger_alt = torch.where((delta_alt >= nu) & finite_alt, value_alt, v_dagger_alt)
+    new_v_dagger_base = _updated_reference(value_base, v_dagger_base, delta_base, finite_base, nu)
+    new_v_dagger_alt = _updated_reference(value_alt, v_dagger_alt, delta_alt, finite_alt, nu)
     shapes = {use_base.shape, new_v_dagger_base.shape, new_v_dagger_alt.shape}
     if len(shapes) == 1:
         return use_base, new_v_dagger_base, new_v_dagger_alt
     shape = torch.broadcast_shapes(*shapes)
     return use_base.expand(shape), new_v_dagger_base.expand(shape), new_v_dagger_alt.expand(shape)
+
+
+def _updated_reference(value, v_dagger, delta, finite, nu):
+    """The nu rule: ``v†`` becomes the (finite) value where it improved on ``v†`` by ``delta >= nu``."""
+    return torch.where((delta >= nu) & finite, value, v_dagger)
 
 
 def safe_reference(value: torch.Tensor) -> torch.Tensor:
@@ -311,7 +316,7 @@ def multicalf_step(
             comparator,
             eps,
         )
-        best = torch.zeros_like(use_base, dtype=torch.int64)
+        choice = torch.where(use_base, 0, 1)
     else:
         margin = _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps)
         eligible = finite_base
@@ -320,9 +325,9 @@ def multicalf_step(
         best, use_base, eligible_best = _choose(margin, eligible, rho, uniform, finite_alt)
         if monotone_guard:
             rho = torch.where(eligible_best, rho, 0.0)
-        new_vdb = torch.where((value_base - v_dagger_base >= nu) & finite_base, value_base, v_dagger_base)
-        new_vda = torch.where((value_alt - v_dagger_alt >= nu) & finite_alt, value_alt, v_dagger_alt)
-        use_base = use_base.expand(rho.shape) if use_base.shape != rho.shape else use_base
+        new_vdb = _updated_reference(value_base, v_dagger_base, value_base - v_dagger_base, finite_base, nu)
+        new_vda = _updated_reference(value_alt, v_dagger_alt, value_alt - v_dagger_alt, finite_alt, nu)
+        choice = torch.where(use_base, best, num_bases)
     nonfinite = ~(finite_base.all(-1, keepdim=True) & finite_alt) if num_bases > 1 else ~(finite_base & finite_alt)
     if num_bases > 1:  # the chosen candidate's action: gather along the candidate dimension
         dim = value_base.dim() - 1
@@ -335,7 +340,6 @@ def multicalf_step(
     extra = max(action_base_chosen.dim() - use_base.dim(), -1)
     mask = use_base if extra == 0 else use_base.reshape(use_base.shape[:-1] + (1,) * (extra + 1))
     action = torch.where(mask, action_base_chosen, action_alt)
-    choice = torch.where(use_base, best, num_bases)
     return MultiCALFStep(
         action=action,
         use_base=use_base,

@@ -178,14 +178,7 @@ class MultiCALFTransform(TensorDictPrimer):
         ]
         self._alt = TensorDictBranch("alt", alt_actor, alt_value, action_key=action_key)
         self._names = {**self._base.describe(), **self._alt.describe(), "base_actor": "the policy (base proposal)"}
-        self._more_names = [
-            {
-                **self._alt.describe(),
-                "base_actor": b.describe()[f"{b.name}_actor"],
-                "base_value": b.describe()[f"{b.name}_value"],
-            }
-            for b in self._more
-        ]
+        self._more_names = [{**b.describe("base"), **self._alt.describe()} for b in self._more]
         critics = [base_value, *(value for _, value in more_bases)]
         names = ["base_value", *(f"more_bases[{k}] value" for k in range(len(more_bases)))]
         self._at_alt = rule.critic_branches(critics, self.action_key, names)
@@ -253,17 +246,14 @@ class MultiCALFTransform(TensorDictPrimer):
             _, value_base = self._base(tensordict)
             more = [branch(tensordict) for branch in self._more]
             action_alt, value_alt = self._alt(tensordict)
-            action_base = proposal.clone()
-            batch = is_init.shape[:-1]
-            self.rule.check_inputs(batch, action_base, action_alt, value_base, value_alt, names=self._names)
-            for (a, v), names in zip(more, self._more_names, strict=True):
-                self.rule.check_inputs(batch, a, action_alt, v, value_alt, names=names)
-            if more:
-                action_base = torch.stack([action_base, *(a for a, _ in more)], len(batch))
-                value_base = torch.cat([value_base, *(v for _, v in more)], -1)
-            value_at_alt = None
-            if self._at_alt:
-                value_at_alt = torch.cat([b.value_at(tensordict, action_alt) for b in self._at_alt], -1)
+            action_base, value_base = self.rule.stack_candidates(
+                is_init.shape[:-1],
+                [(proposal.clone(), value_base), *more],
+                action_alt,
+                value_alt,
+                names=[self._names, *self._more_names],
+            )
+            value_at_alt = self.rule.values_at(self._at_alt, tensordict, action_alt) if self._at_alt else None
             action, diagnostics, next_state = self.rule(
                 action_base, action_alt, value_base, value_alt, is_init, state, value_base_at_alt=value_at_alt
             )

@@ -95,9 +95,11 @@ class TensorDictBranch:
             raise KeyError(f"{self._value_desc} did not write its value key {self.value_key!r}.")
         return value
 
-    def describe(self) -> dict[str, str]:
-        """The names used in error messages for this branch's actor and critic."""
-        return {f"{self.name}_actor": self._actor_desc, f"{self.name}_value": self._value_desc}
+    def describe(self, role: str | None = None) -> dict[str, str]:
+        """The names used in error messages for this branch's actor and critic, keyed ``"{role}_actor"`` and
+        ``"{role}_value"`` (``role`` defaults to the branch's name; several base candidates share ``"base"``)."""
+        role = self.name if role is None else role
+        return {f"{role}_actor": self._actor_desc, f"{role}_value": self._value_desc}
 
     def __call__(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         branch = tensordict.select(*self.in_keys, strict=False)

@@ -173,15 +173,10 @@ class MultiCALFModule(TensorDictModuleBase):
             TensorDictBranch(f"base{k}" if many else "base", a, v, action_key=action_key)
             for k, (a, v) in enumerate(zip(base_actors, base_values, strict=True))
         ]
-        self._base = self._bases[0]
         self._alt = TensorDictBranch("alt", alt_actor, alt_value, action_key=action_key)
         value_names = [f"base_value[{k}]" if many else "base_value" for k in range(len(base_values))]
         self._at_alt = self.rule.critic_branches(base_values, self.action_key, value_names)
-        self._names = [{**b.describe(), **self._alt.describe()} for b in self._bases]
-        if many:
-            for k, names in enumerate(self._names):
-                names["base_actor"] = names.pop(f"base{k}_actor")
-                names["base_value"] = names.pop(f"base{k}_value")
+        self._names = [{**b.describe("base"), **self._alt.describe()} for b in self._bases]
         state_in = [self._key(name) for name in STATE_KEYS]
         branch_keys = [k for b in self._bases for k in b.in_keys]
         self.in_keys = list(dict.fromkeys([*branch_keys, *self._alt.in_keys, self.is_init_key, *state_in]))
@@ -236,22 +231,6 @@ class MultiCALFModule(TensorDictModuleBase):
         """The number of base candidates K."""
         return self.rule.num_bases
 
-    @property
-    def base_actors(self) -> list[TensorDictModuleBase]:
-        """The K base actors, in candidate order."""
-        return [self.base_actor, *self.more_base_actors]
-
-    @property
-    def base_values(self) -> list[TensorDictModuleBase]:
-        """The K base critics, in candidate order."""
-        return [self.base_value, *self.more_base_values]
-
-    # the rule's options, readable on the module as before
-    relax = property(lambda self: self.rule.relax)
-    nu = property(lambda self: self.rule.nu)
-    improvement = property(lambda self: self.rule.improvement)
-    monotone_guard = property(lambda self: self.rule.monotone_guard)
-
     def _key(self, name: str) -> tuple[str, ...]:
         prefix = self.state_key if isinstance(self.state_key, tuple) else (self.state_key,)
         return (*prefix, name)
@@ -295,17 +274,14 @@ class MultiCALFModule(TensorDictModuleBase):
         """
         proposals = [branch(tensordict) for branch in self._bases]
         action_alt, value_alt = self._alt(tensordict)
-        for (action, value), names in zip(proposals, self._names, strict=True):
-            self.rule.check_inputs(batch_shape, action, action_alt, value, value_alt, names=names)
-        if len(proposals) == 1:
-            return (*proposals[0], action_alt, value_alt)
-        action_base = torch.stack([a for a, _ in proposals], len(batch_shape))
-        return action_base, torch.cat([v for _, v in proposals], -1), action_alt, value_alt
+        action_base, value_base = self.rule.stack_candidates(
+            batch_shape, proposals, action_alt, value_alt, names=self._names
+        )
+        return action_base, value_base, action_alt, value_alt
 
     def values_at(self, tensordict: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
         """Each base critic at ``action`` (``[*batch, K]``): what the ``"same_critic"`` comparator compares."""
-        values = [branch.value_at(tensordict, action) for branch in self._at_alt]
-        return values[0] if len(values) == 1 else torch.cat(values, -1)
+        return self.rule.values_at(self._at_alt, tensordict, action)
 
     def extra_repr(self) -> str:
         return f"state_key={self.state_key!r}"

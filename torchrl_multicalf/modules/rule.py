@@ -256,6 +256,32 @@ class MultiCALFRule(nn.Module):
             for critic, name in zip(critics, names, strict=True)
         ]
 
+    def stack_candidates(
+        self,
+        batch_shape: torch.Size,
+        proposals: Sequence[tuple[torch.Tensor, torch.Tensor]],
+        action_alt: torch.Tensor,
+        value_alt: torch.Tensor,
+        *,
+        names: Sequence[dict[str, str]],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Checks each candidate's ``(action, value)`` (:meth:`check_inputs`) and stacks them.
+
+        Returns ``(action_base, value_base)``: the candidate's own tensors for one candidate, else
+        ``[*batch, K, *action]`` and ``[*batch, K]``.
+        """
+        for (action, value), name in zip(proposals, names, strict=True):
+            self.check_inputs(batch_shape, action, action_alt, value, value_alt, names=name)
+        if len(proposals) == 1:
+            return proposals[0]
+        return torch.stack([a for a, _ in proposals], len(batch_shape)), torch.cat([v for _, v in proposals], -1)
+
+    @staticmethod
+    def values_at(branches: Sequence[TensorDictBranch], tensordict: TensorDictBase, action: torch.Tensor):
+        """Each critic branch of :meth:`critic_branches` at ``action``: ``[*batch, 1]`` for one, ``[*batch, K]``."""
+        values = [branch.value_at(tensordict, action) for branch in branches]
+        return values[0] if len(values) == 1 else torch.cat(values, -1)
+
     def zero_state(self, batch_shape: torch.Size, device=None, dtype=torch.float32) -> TensorDict:
         """The per-env state at zero (what the primer writes at reset): ``[*batch, K]`` or ``[*batch, 1]`` each."""
         return TensorDict(
