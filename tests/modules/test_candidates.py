@@ -373,3 +373,10 @@ class TestCandidatesInCollectors:
             choices |= set(choice.flatten().tolist())
         collector.shutdown()
         assert 3 in choices and len(choices) >= 2
+
+
+def test_rule_options_readable_on_the_module():
+    bases, alt = candidates()
+    policy = MultiCALFModule.from_policies(bases, alt, relax=RELAX, nu=0.2, improvement="paper", monotone_guard=True)
+    assert (policy.relax, policy.nu, policy.improvement, policy.monotone_guard) == (RELAX, 0.2, "paper", True)
+    assert policy.num_bases == 3

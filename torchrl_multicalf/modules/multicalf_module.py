@@ -231,6 +231,12 @@ class MultiCALFModule(TensorDictModuleBase):
         """The number of base candidates K."""
         return self.rule.num_bases
 
+    # the rule's options, readable on the module as before
+    relax = property(lambda self: self.rule.relax)
+    nu = property(lambda self: self.rule.nu)
+    improvement = property(lambda self: self.rule.improvement)
+    monotone_guard = property(lambda self: self.rule.monotone_guard)
+
     def _key(self, name: str) -> tuple[str, ...]:
         prefix = self.state_key if isinstance(self.state_key, tuple) else (self.state_key,)
         return (*prefix, name)
