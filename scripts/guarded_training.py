@@ -1,12 +1,14 @@
-"""Guarded against plain TD3 training on Pendulum-v1 (pre-registered in docs/results/guarded_training.md).
+"""Guarded against plain TD3 training (pre-registered in docs/results/guarded_training.md).
 
-Trains TD3 seeds 0, 1, 2 twice each with ``conf/td3_guarded.yaml`` (``multicalf.enabled=false`` and ``true``), one
-run at a time, then summarises every run's logs: the TD3 actor's evaluation return over frames, the fraction of
-training episodes that ended in the goal box and the base actions per episode against the budget; the energy
-controller alone is evaluated with the same protocol. Runs whose folder already holds a finished checkpoint are not
-trained again.
+Trains TD3 seeds 0, 1, 2 with three arms each, one run at a time: plain (``multicalf.enabled=false``), guarded by
+``MultiCALFModule`` as the collector's policy (``module``) and guarded by ``MultiCALFTransform`` on the env
+(``transform``), on one task: ``pendulum`` (Pendulum-v1 and the energy swing-up controller, ``conf/td3_guarded.yaml``)
+or ``linear`` (the double integrator and the LQR controller, ``conf/td3_guarded_linear.yaml``). Then it summarises
+every run's logs: the TD3 actor's evaluation return over frames, the fraction of training episodes that ended in the
+goal set, their worst distance from it, and the base actions per episode against the budget; the alternative alone is
+evaluated with the same protocol. Runs whose folder already holds a finished run are not trained again.
 
-    python scripts/guarded_training.py --runs outputs/guarded --out docs/results/guarded_training
+    python scripts/guarded_training.py --task linear --runs outputs/guarded --out docs/results/guarded_training
 """
 
 from __future__ import annotations
@@ -20,40 +22,59 @@ import sys
 from pathlib import Path
 
 import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
+from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
+from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
 from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.experiments.episode_max import EpisodeMax
+from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
+from torchrl_multicalf.experiments.linear_system import double_integrator, make_linear_system_env
 from torchrl_multicalf.experiments.training import evaluate_episodes
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SEEDS = (0, 1, 2)
-ARMS = {"plain": "multicalf.enabled=false", "guarded": "multicalf.enabled=true"}
+ARMS = {
+    "plain": ["multicalf.enabled=false"],
+    "guarded": ["multicalf.enabled=true", "multicalf.mode=module"],
+    "transform": ["multicalf.enabled=true", "multicalf.mode=transform"],
+}
+# per task: config, env folder name, frame budget, steps per episode, the budget relax.total() (0.8 / (1 - 0.99))
+TASKS = {
+    "pendulum": {"config": "td3_guarded", "env": "Pendulum-v1", "frames": 20_000, "steps": 200},
+    "linear": {"config": "td3_guarded_linear", "env": "LinearSystem", "frames": 10_000, "steps": 100},
+}
+# the order the runs were registered in: per task, arms in this order, seeds inside
+RUN_ORDER = {"linear": ("plain", "guarded", "transform"), "pendulum": ("transform", "plain", "guarded")}
+LINEAR = {"dt": 0.1, "w_max": 0.002, "x0_max": 1.0, "goal_radius": 0.1, "u_max": 10.0, "r": 0.1}  # as the config
+PENDULUM_GOAL = ([1.0, 0.0, 0.0], [0.05, 0.05, 0.3])
+ALONE_EPISODES = 100
 
 
-def scalars(run: Path, name: str) -> list[tuple[int, float]]:
-    path = run / "td3_Pendulum-v1" / "scalars" / name
+def scalars(run: Path, env: str, name: str) -> list[tuple[int, float]]:
+    path = run / f"td3_{env}" / "scalars" / name
     if not path.is_file():
         return []
     with open(path) as f:
         return [(int(float(r[0])), float(r[1])) for r in csv.reader(f) if r]
 
 
-def train(run: Path, seed: int, arm: str) -> None:
-    if (
-        (run / "td3.pt").is_file()
-        and scalars(run, "eval/reward.csv")[-1:]
-        and scalars(run, "eval/reward.csv")[-1][0] >= 20_000
-    ):
+def train(run: Path, task: str, seed: int, arm: str) -> None:
+    t = TASKS[task]
+    ev = scalars(run, t["env"], "eval/reward.csv")
+    if (run / "td3.pt").is_file() and ev and ev[-1][0] >= t["frames"]:
         return
     cmd = [
         sys.executable,
         str(REPO_ROOT / "scripts" / "train_td3.py"),
         "--config-name",
-        "td3_guarded",
-        ARMS[arm],
+        t["config"],
+        *ARMS[arm],
         f"env.seed={seed}",
         f"hydra.run.dir={run}",
     ]
+    print(f"[guarded_training] {task} {arm} seed {seed}", flush=True)
     subprocess.run(cmd, check=True, cwd=REPO_ROOT, env={**os.environ, "RL_WARNINGS": "0"})
 
 
@@ -159,16 +180,21 @@ def summarize(runs: Path, out: Path) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", choices=sorted(TASKS), default="pendulum")
     parser.add_argument("--runs", type=Path, default=REPO_ROOT / "outputs" / "guarded")
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "outputs" / "guarded" / "summary")
-    parser.add_argument("--summary-only", action="store_true")
+    parser.add_argument("--summary-only", action="store_true", help="only summarise the runs already there")
+    parser.add_argument("--train-only", action="store_true", help="only train")
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    runs = args.runs / args.task
     if not args.summary_only:
-        for seed in SEEDS:
-            for arm in ARMS:
-                train(args.runs / f"{arm}_s{seed}", seed, arm)
-    print(summarize(args.runs, args.out))
+        for arm in RUN_ORDER[args.task]:
+            for seed in SEEDS:
+                train(runs / f"{arm}_s{seed}", args.task, seed, arm)
+    if not args.train_only:
+        out = args.out / args.task
+        out.mkdir(parents=True, exist_ok=True)
+        print(summarize(args.task, runs, out))
     return 0
 
 

@@ -17,7 +17,10 @@ uniform random actions, so they are guarded too); ``multicalf.mode=transform`` k
 and applies ``MultiCALFTransform`` on the env side. Either way the replay buffer holds the *executed* action under
 ``"action"`` (what ``TD3Loss`` learns from) and the base's proposal under ``("multicalf", "action_base")``
 (``("next", "multicalf", "action_base")`` in transform mode). The logs add, per finished episode, the base actions
-(``train/base_actions``, against ``relax.total()``) and whether it ended in the goal box (``train/goal_at_end``).
+(``train/base_actions``, against ``relax.total()``), whether it ended in the goal set (``train/goal_at_end``) and its
+worst distance from it (``train/worst_distance``, from :class:`~torchrl_multicalf.experiments.episode_max.EpisodeMax`).
+``--config-name td3_guarded_linear`` does the same on the linear system (``env.name=LinearSystem``, the double
+integrator of the guarantee checks) with the LQR controller and its exact cost-to-go as the alternative.
 """
 
 from __future__ import annotations
@@ -55,8 +58,12 @@ from torchrl_multicalf.agents.checkpoint import (
     write_snapshot,
 )
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
+from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
+from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
 from torchrl_multicalf.envs.gym_factory import make_gym_env
+from torchrl_multicalf.experiments.episode_max import EpisodeMax
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
+from torchrl_multicalf.experiments.linear_system import double_integrator, make_linear_system_env
 from torchrl_multicalf.experiments.training import (
     StopRequest,
     check_env_id,
@@ -71,9 +78,15 @@ from torchrl_multicalf.experiments.training import (
 )
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # multicalf.value is relative to it
+LINEAR_SYSTEM = "LinearSystem"  # env.name of the native linear system (not a Gymnasium id)
+ALTERNATIVES = {"energy_swing_up": "Pendulum-v1", "lqr": LINEAR_SYSTEM}  # multicalf.alternative -> its env.name
 
 
 def make_env(cfg: DictConfig, *, num_envs: int, seed: int):
+    if cfg.env.name == LINEAR_SYSTEM:  # the double integrator of the guarantee checks (conf/td3_guarded_linear.yaml)
+        return make_linear_system_env(
+            num_envs=num_envs, max_episode_steps=cfg.env.max_episode_steps, seed=seed, **cfg.env.linear
+        )
     return make_gym_env(
         cfg.env.name,
         num_envs=num_envs,
@@ -104,6 +117,19 @@ def make_agent(cfg: DictConfig, env):
     return actor, explore, loss, updater, obs_dim, action_spec
 
 
+def energy_alternative(m: DictConfig) -> tuple:
+    """Pendulum-v1: the energy swing-up controller and its fitted value (``multicalf.value``)."""
+    return EnergySwingUpController(), load_value(resolve_path(m.value, REPO_ROOT))
+
+
+def lqr_alternative(cfg: DictConfig) -> tuple:
+    """The linear system: the LQR controller of ``env.linear`` and its exact cost-to-go ``-x'Px``."""
+    lin = cfg.env.linear
+    A, B = double_integrator(lin.dt)
+    K, P = lqr_gain(A, B, R=torch.eye(B.shape[1], dtype=torch.float64) * lin.r)
+    return LQRController(K), QuadraticValue(P)
+
+
 def make_guard(cfg: DictConfig, explore, loss, train_env) -> tuple:
     """The collector's policy, with the Multi-CALF guard when ``multicalf.enabled``; appends its transforms.
 
@@ -114,17 +140,19 @@ def make_guard(cfg: DictConfig, explore, loss, train_env) -> tuple:
     m = cfg.get("multicalf")
     if m is None:
         return explore, None
-    train_env.append_transform(BoxGoalDistance(list(m.goal_center), list(m.goal_half_widths)))
+    if cfg.env.name != LINEAR_SYSTEM:  # the linear system writes its own goal distance (to the ball)
+        train_env.append_transform(BoxGoalDistance(list(m.goal_center), list(m.goal_half_widths)))
+    train_env.append_transform(EpisodeMax("goal_distance"))  # the episode's worst distance from the goal set
     if not m.enabled:
         return explore, None
-    if m.alternative != "energy_swing_up" or cfg.env.name != "Pendulum-v1":
+    if ALTERNATIVES.get(m.alternative) != cfg.env.name:
         raise ValueError(
-            "multicalf.alternative: the guarded training supports 'energy_swing_up' on env.name=Pendulum-v1; got "
+            f"multicalf.alternative: the guarded training supports {ALTERNATIVES} (alternative: env.name); got "
             f"alternative={m.alternative!r} on env.name={cfg.env.name!r}."
         )
     if m.mode not in ("module", "transform"):
         raise ValueError(f"multicalf.mode must be 'module' or 'transform'; got {m.mode!r}.")
-    alt = (EnergySwingUpController(), load_value(resolve_path(m.value, REPO_ROOT)))
+    alt = lqr_alternative(cfg) if m.alternative == "lqr" else energy_alternative(m)
     value = TwinQValue.from_td3_loss(loss, reduce=m.base_reduce, live=True)
     relax = GeometricRelax(p_relax=m.p_relax, decay=m.decay)
     rule = {"relax": relax, "nu": m.nu, "seed": m.seed}
@@ -137,11 +165,17 @@ def make_guard(cfg: DictConfig, explore, loss, train_env) -> tuple:
 
 
 def guard_metrics(batch, relax) -> dict[str, float]:
-    """Per finished episode: whether it ended in the goal box and, when guarded, its base actions."""
+    """Per finished episode: whether it ended in the goal set, its worst distance from it and, when guarded, its
+    base actions (means over the batch's finished episodes; ``_max``: the largest)."""
     done = batch["next", "done"].squeeze(-1)
     if not done.any() or ("next", "goal_distance") not in batch.keys(True):
         return {}
-    metrics = {"train/goal_at_end": (batch["next", "goal_distance"].squeeze(-1)[done] == 0).double().mean().item()}
+    worst = batch["next", "episode_max_goal_distance"].squeeze(-1)[done].double()
+    metrics = {
+        "train/goal_at_end": (batch["next", "goal_distance"].squeeze(-1)[done] == 0).double().mean().item(),
+        "train/worst_distance": worst.mean().item(),
+        "train/worst_distance_max": worst.max().item(),
+    }
     if relax is not None:
         counts = batch["next", "multicalf", "base_count"].squeeze(-1)[done].double()
         metrics.update(

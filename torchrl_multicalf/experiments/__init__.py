@@ -4,5 +4,7 @@ Training helpers (:mod:`~torchrl_multicalf.experiments.training`), evaluation st
 (:mod:`~torchrl_multicalf.experiments.evaluation`, :mod:`~torchrl_multicalf.experiments.stats`), the
 observed guarantee quantities (:mod:`~torchrl_multicalf.experiments.guarantees`), and the test envs of the
 guarantee checks (:class:`~torchrl_multicalf.experiments.linear_system.LinearSystemEnv`,
-:class:`~torchrl_multicalf.experiments.goal_distance.BoxGoalDistance`).
+:func:`~torchrl_multicalf.experiments.linear_system.make_linear_system_env`,
+:class:`~torchrl_multicalf.experiments.goal_distance.BoxGoalDistance`,
+:class:`~torchrl_multicalf.experiments.episode_max.EpisodeMax`).
 """

@@ -5,9 +5,9 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, InitTracker, RewardSum, StepCounter, TransformedEnv
 
-__all__ = ["LinearSystemEnv", "double_integrator"]
+__all__ = ["LinearSystemEnv", "double_integrator", "make_linear_system_env"]
 
 
 def double_integrator(dt: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
@@ -127,3 +127,42 @@ class LinearSystemEnv(EnvBase):
             terminated=done.clone(),
             batch_size=self.batch_size,
         )
+
+
+def make_linear_system_env(
+    *,
+    num_envs: int = 1,
+    max_episode_steps: int = 100,
+    seed: int | None = None,
+    dt: float = 0.1,
+    **env_kwargs,
+) -> TransformedEnv:
+    """The double integrator with the transforms of :func:`~torchrl_multicalf.envs.make_gym_env`, for training.
+
+    ``StepCounter(max_episode_steps)`` (the system itself never terminates), ``InitTracker`` and ``RewardSum``,
+    over a :class:`LinearSystemEnv` of ``num_envs`` sub-envs (``1``: unbatched) built from
+    :func:`double_integrator` ``(dt)``.
+
+    Keyword Args:
+        num_envs (int): sub-envs; ``1`` gives an unbatched env. Defaults to ``1``.
+        max_episode_steps (int): truncation horizon. Defaults to ``100``.
+        seed (int or None): passed to ``env.set_seed``. Defaults to ``None``.
+        dt (float): time step. Defaults to ``0.1``.
+        **env_kwargs: :class:`LinearSystemEnv` keywords (``w_max``, ``x0_max``, ``goal_radius``, ``u_max``, ``r``).
+
+    Examples:
+        >>> env = make_linear_system_env(num_envs=2, max_episode_steps=4, seed=0, u_max=5.0)
+        >>> ro = env.rollout(6, break_when_any_done=False)
+        >>> ro["next", "step_count"][0].flatten().tolist(), env.action_spec.high.flatten().tolist()
+        ([1, 2, 3, 4, 1, 2], [5.0, 5.0])
+    """
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs must be a positive int; got {num_envs!r}.")
+    base = LinearSystemEnv(*double_integrator(dt), batch_size=[] if num_envs == 1 else [num_envs], **env_kwargs)
+    env = TransformedEnv(base)
+    env.append_transform(StepCounter(max_steps=max_episode_steps))
+    env.append_transform(InitTracker())
+    env.append_transform(RewardSum())
+    if seed is not None:
+        env.set_seed(seed)
+    return env
