@@ -78,102 +78,186 @@ def train(run: Path, task: str, seed: int, arm: str) -> None:
     subprocess.run(cmd, check=True, cwd=REPO_ROOT, env={**os.environ, "RL_WARNINGS": "0"})
 
 
-def controller_alone() -> tuple[float, float]:
-    """The energy controller under the training script's evaluation protocol: 5 episodes on each run's eval env
-    (seed ``env.seed + 10,000`` for the three seeds), 15 in all."""
-    returns = []
+def alternative(task: str):
+    """The task's alternative alone (the guard's certified controller)."""
+    if task == "pendulum":
+        return EnergySwingUpController()
+    A, B = double_integrator(LINEAR["dt"])
+    K, _ = lqr_gain(A, B, R=torch.eye(1, dtype=torch.float64) * LINEAR["r"])
+    return LQRController(K)
+
+
+def task_env(task: str, *, num_envs: int, seed: int):
+    steps = TASKS[task]["steps"]
+    if task == "linear":
+        return make_linear_system_env(num_envs=num_envs, max_episode_steps=steps, seed=seed, **LINEAR)
+    env = make_gym_env("Pendulum-v1", num_envs=num_envs, max_episode_steps=steps, seed=seed)
+    env.append_transform(BoxGoalDistance(*PENDULUM_GOAL))
+    return env
+
+
+@torch.no_grad()
+def alternative_alone(task: str) -> dict:
+    """The alternative under the training script's protocols: its evaluation return on each run's eval env (5
+    episodes, seed ``env.seed + 10,000``, 15 in all) and, on ``ALONE_EPISODES`` episodes per seed from the training
+    envs' initial-state distribution, how often it ends in the goal set and its worst distance from it (for the
+    LQR, also its certificate's bound ``max_t beta(d_0, t)`` on the same episodes)."""
+    policy, steps = alternative(task), TASKS[task]["steps"]
+    returns, worst, ends, bound = [], [], [], []
     for seed in SEEDS:
-        env = make_gym_env("Pendulum-v1", num_envs=5, max_episode_steps=200, seed=seed + 10_000)
-        returns.append(evaluate_episodes(env, EnergySwingUpController(), max_steps=200)[0])
+        env = task_env(task, num_envs=5, seed=seed + 10_000)
+        returns.append(evaluate_episodes(env, policy, max_steps=steps)[0])
         env.close()
-    all_returns = torch.cat(returns)
-    return float(all_returns.mean()), float(all_returns.std())
+        env = task_env(task, num_envs=ALONE_EPISODES, seed=seed)
+        env.append_transform(EpisodeMax("goal_distance"))
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            ro = env.rollout(steps, policy)
+        env.close()
+        worst.append(ro["next", "episode_max_goal_distance"][:, -1, 0])
+        ends.append((ro["next", "goal_distance"][:, -1, 0] == 0).double())
+        if task == "linear":
+            A, B = double_integrator(LINEAR["dt"])
+            cert = LQRCertificate(A, B, policy.K, w_max=LINEAR["w_max"], goal_radius=LINEAR["goal_radius"])
+            bound.append(torch.tensor([float(cert.betas(float(d)).max()) for d in ro["goal_distance"][:, 0, 0]]))
+    r, w = torch.cat(returns), torch.cat(worst)
+    out = {
+        "eval_mean": float(r.mean()),
+        "eval_std": float(r.std()),
+        "goal_rate": float(torch.cat(ends).mean()),
+        "worst_distance_mean": float(w.mean()),
+        "worst_distance_max": float(w.max()),
+        "episodes": int(w.numel()),
+    }
+    if bound:
+        b = torch.cat(bound)
+        out.update(certified_worst_mean=float(b.mean()), certified_worst_max=float(b.max()))
+    return out
 
 
-def summarize(runs: Path, out: Path) -> str:
+def mean(values) -> float:
+    values = list(values)
+    return sum(values) / len(values) if values else float("nan")
+
+
+def summarize(task: str, runs: Path, out: Path) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ctrl_mean, ctrl_std = controller_alone()
-    rows, curves = [], {}
+    t = TASKS[task]
+    early = t["frames"] // 5  # the first fifth of training
+    alone = alternative_alone(task)
+    rows, curves, worst_curves = [], {}, {}
     for arm in ARMS:
         for seed in SEEDS:
             run = runs / f"{arm}_s{seed}"
-            ev = scalars(run, "eval/reward.csv")
-            goal = scalars(run, "train/goal_at_end.csv")
-            base = scalars(run, "train/base_actions.csv")
-            curves[(arm, seed)] = ev
+
+            def sc(name, run=run):
+                return scalars(run, t["env"], name)
+
+            ev, goal, base, worst = (
+                sc("eval/reward.csv"),
+                sc("train/goal_at_end.csv"),
+                sc("train/base_actions.csv"),
+                sc("train/worst_distance.csv"),
+            )
+            if not ev:
+                continue
+            curves[(arm, seed)], worst_curves[(arm, seed)] = ev, worst
             rows.append(
                 {
                     "arm": arm,
                     "seed": seed,
-                    "eval_final": ev[-1][1] if ev else float("nan"),
-                    "eval_best": max(v for _, v in ev) if ev else float("nan"),
-                    "goal_rate": sum(v for _, v in goal) / len(goal) if goal else float("nan"),
-                    "goal_rate_first_4k": (lambda g: sum(g) / len(g) if g else float("nan"))(
-                        [v for f, v in goal if f <= 4_000]
-                    ),
-                    "base_actions_mean": sum(v for _, v in base) / len(base) if base else None,
-                    "base_actions_max": max(v for _, v in scalars(run, "train/base_actions_max.csv")) if base else None,
+                    "eval_final": ev[-1][1],
+                    "eval_best": max(v for _, v in ev),
+                    "goal_rate": mean(v for _, v in goal),
+                    "goal_rate_early": mean(v for f, v in goal if f <= early),
+                    "worst_distance_mean": mean(v for _, v in worst),
+                    "worst_distance_max": max((v for _, v in sc("train/worst_distance_max.csv")), default=float("nan")),
+                    "base_actions_mean": mean(v for _, v in base) if base else None,
+                    "base_actions_max": max(v for _, v in sc("train/base_actions_max.csv")) if base else None,
                     "episodes": len(goal),
                 }
             )
     (out / "summary.json").write_text(
         json.dumps(
             {
+                "task": task,
                 "rows": rows,
-                "controller": [ctrl_mean, ctrl_std],
+                "alternative_alone": alone,
                 "curves": {f"{a}_s{s}": c for (a, s), c in curves.items()},
+                "worst_distance": {f"{a}_s{s}": c for (a, s), c in worst_curves.items()},
             },
             indent=2,
         )
     )
+    budget = 0.8 / (1 - 0.99)
     lines = [
-        "| run | final eval return (TD3 alone) | best eval | training episodes ending in the goal box "
-        "| ... in the first 4k frames | base actions / episode (max) | episodes |",
-        "|---|---|---|---|---|---|---|",
+        "| run | final eval return (TD3 alone) | best eval | training episodes ending in the goal set "
+        f"| ... in the first {early:,} frames | worst distance from the goal set, mean (max) "
+        "| base actions / episode (max) / budget | episodes |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        base = (
+        b = (
             "-"
             if r["base_actions_mean"] is None
-            else f"{r['base_actions_mean']:.1f} ({r['base_actions_max']:.0f}) / 80"
+            else f"{r['base_actions_mean']:.1f} ({r['base_actions_max']:.0f}) / {budget:.0f}"
         )
         lines.append(
-            f"| {r['arm']}, seed {r['seed']} | {r['eval_final']:.1f} | {r['eval_best']:.1f} | "
-            f"{r['goal_rate']:.1%} | {r['goal_rate_first_4k']:.1%} | {base} | {r['episodes']} |"
+            f"| {r['arm']}, seed {r['seed']} | {r['eval_final']:.1f} | {r['eval_best']:.1f} | {r['goal_rate']:.1%} | "
+            f"{r['goal_rate_early']:.1%} | {r['worst_distance_mean']:.3g} ({r['worst_distance_max']:.3g}) | {b} | "
+            f"{r['episodes']} |"
         )
     for arm in ARMS:
         sub = [r for r in rows if r["arm"] == arm]
-        lines.append(
-            f"| **{arm}, mean of 3** | {sum(r['eval_final'] for r in sub) / 3:.1f} | "
-            f"{sum(r['eval_best'] for r in sub) / 3:.1f} | {sum(r['goal_rate'] for r in sub) / 3:.1%} | "
-            f"{sum(r['goal_rate_first_4k'] for r in sub) / 3:.1%} | | |"
-        )
-    lines += ["", f"Energy controller alone, same evaluation: {ctrl_mean:.1f} +/- {ctrl_std:.1f}."]
+        if sub:
+            lines.append(
+                f"| **{arm}, mean of {len(sub)}** | {mean(r['eval_final'] for r in sub):.1f} | "
+                f"{mean(r['eval_best'] for r in sub):.1f} | {mean(r['goal_rate'] for r in sub):.1%} | "
+                f"{mean(r['goal_rate_early'] for r in sub):.1%} | {mean(r['worst_distance_mean'] for r in sub):.3g} "
+                f"({max(r['worst_distance_max'] for r in sub):.3g}) | | |"
+            )
+    name = "LQR controller" if task == "linear" else "energy controller"
+    lines += [
+        "",
+        f"{name[0].upper() + name[1:]} alone: evaluation return {alone['eval_mean']:.1f} +/- {alone['eval_std']:.1f} "
+        f"(the same 15 evaluation episodes); on {alone['episodes']} episodes from the training distribution it ends "
+        f"{alone['goal_rate']:.1%} of them in the goal set, worst distance "
+        f"{alone['worst_distance_mean']:.3g} on average ({alone['worst_distance_max']:.3g} at most)"
+        + (
+            f"; its certificate bounds the worst distance by {alone['certified_worst_mean']:.3g} on average "
+            f"({alone['certified_worst_max']:.3g} at most) on the same episodes."
+            if "certified_worst_mean" in alone
+            else "."
+        ),
+    ]
     md = "\n".join(lines) + "\n"
     (out / "summary.md").write_text(md)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    colors = {"plain": "C0", "guarded": "C1", "transform": "C2"}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for (arm, seed), ev in curves.items():
-        if ev:
-            ax.plot(
-                *zip(*ev, strict=True),
-                color="C0" if arm == "plain" else "C1",
-                marker="o",
-                ms=3,
-                label=arm if seed == 0 else None,
-                alpha=0.8,
-            )
-    ax.axhline(ctrl_mean, color="k", ls="--", lw=1, label="energy controller alone")
-    ax.set_xlabel("frames")
-    ax.set_ylabel("evaluation return (TD3 actor alone)")
-    ax.legend()
-    ax.grid(alpha=0.3)
+        axes[0].plot(
+            *zip(*ev, strict=True), color=colors[arm], marker="o", ms=3, alpha=0.8, label=arm if seed == 0 else None
+        )
+        w = worst_curves[(arm, seed)]
+        if w:
+            axes[1].plot(*zip(*w, strict=True), color=colors[arm], lw=1, alpha=0.7, label=arm if seed == 0 else None)
+    axes[0].axhline(alone["eval_mean"], color="k", ls="--", lw=1, label=f"{name} alone")
+    axes[0].set_ylabel("evaluation return (TD3 actor alone)")
+    if task == "linear":
+        axes[0].set_yscale("symlog")
+    axes[1].axhline(alone["worst_distance_max"], color="k", ls="--", lw=1, label=f"{name} alone (max)")
+    axes[1].set_yscale("symlog", linthresh=0.01)
+    axes[1].set_ylabel("worst distance from the goal set per training episode")
+    for ax in axes:
+        ax.set_xlabel("frames")
+        ax.legend()
+        ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "learning_curves.png", dpi=120)
+    fig.savefig(out / "learning_curves.png", dpi=110)
     plt.close(fig)
     return md
 

@@ -27,6 +27,7 @@ GROUPS = {
     "ppo": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
     "td3": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
     "td3_guarded": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint", "multicalf"],
+    "td3_guarded_linear": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint", "multicalf"],
     "verify_guarantees": ["task", "pendulum", "env", "base", "multicalf", "check", "output"],
 }
 

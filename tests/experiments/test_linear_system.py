@@ -117,3 +117,23 @@ class TestLinearSystemEnv:
             LinearSystemEnv(torch.eye(2), torch.ones(3, 1))
         with pytest.raises(ValueError, match=r"got \(2, 3\) and \(2, 1\)"):
             LinearSystemEnv(torch.ones(2, 3), torch.ones(2, 1))
+
+
+class TestMakeLinearSystemEnv:
+    @pytest.mark.parametrize("num_envs", [1, 3])
+    def test_specs_and_transforms(self, num_envs):
+        from torchrl_multicalf.experiments.linear_system import make_linear_system_env
+
+        env = make_linear_system_env(num_envs=num_envs, max_episode_steps=7, seed=0, u_max=4.0)
+        check_env_specs(env)
+        assert env.batch_size == (() if num_envs == 1 else (num_envs,))
+        ro = env.rollout(7)
+        assert ro["next", "truncated"][..., -1, 0].all() and ro["is_init"][..., 0, 0].all()
+        torch.testing.assert_close(ro["next", "episode_reward"][..., -1, :], ro["next", "reward"].sum(-2))
+        assert env.action_spec.high.flatten().tolist() == [4.0] * max(num_envs, 1)
+
+    def test_bad_num_envs(self):
+        from torchrl_multicalf.experiments.linear_system import make_linear_system_env
+
+        with pytest.raises(ValueError, match="num_envs must be a positive int; got 0"):
+            make_linear_system_env(num_envs=0)

@@ -138,6 +138,74 @@ def test_unsupported_alternative(tmp_path):
     )
     assert proc.returncode != 0
     assert (
-        "supports 'energy_swing_up' on env.name=Pendulum-v1; got alternative='energy_swing_up' on env.name='Hopper-v5'"
+        "multicalf.alternative: the guarded training supports {'energy_swing_up': 'Pendulum-v1', 'lqr': "
+        "'LinearSystem'} (alternative: env.name); got alternative='energy_swing_up' on env.name='Hopper-v5'."
         in proc.stderr
     )
+
+
+@pytest.mark.parametrize("mode", ["module", "transform", "plain"])
+def test_linear_system_logs_the_worst_distance(tmp_path, script_runner, mode):
+    # conf/td3_guarded_linear.yaml: the double integrator with the LQR alternative, 3 episodes of 100 steps
+    guard = ["multicalf.enabled=false"] if mode == "plain" else [f"multicalf.mode={mode}"]
+    script_runner(
+        "train_td3.py",
+        "--config-name",
+        "td3_guarded_linear",
+        "collector.total_frames=300",
+        "collector.init_random_frames=200",
+        "logger.eval_interval=300",
+        "checkpoint.save_buffer=true",
+        *guard,
+        f"hydra.run.dir={tmp_path}",
+    )
+    logs = tmp_path / "td3_LinearSystem" / "scalars" / "train"
+
+    def column(name):
+        return [float(r.split(",")[1]) for r in (logs / name).read_text().split()]
+
+    ckpt = torch.load(tmp_path / "td3.pt", weights_only=True)
+    replay = ckpt["train_state"]["replay"]
+    data = TensorDict(replay["data"], batch_size=[replay["len"]])
+    # one episode per batch: the logged worst distance is the episode's largest d_G, initial state included
+    d = torch.cat([data["goal_distance"].view(3, 100), data["next", "goal_distance"].view(3, 100)], 1)
+    torch.testing.assert_close(torch.tensor(column("worst_distance.csv")), d.amax(1), rtol=1e-6, atol=0)
+    assert column("worst_distance_max.csv") == column("worst_distance.csv")
+    assert data["next", "step_count"].view(3, 100)[:, -1].tolist() == [100, 100, 100]
+    if mode == "plain":
+        assert not (logs / "base_actions.csv").exists()
+        return
+    diag = data["multicalf"] if mode == "module" else data["next", "multicalf"]
+    executed = torch.where(diag["use_base"], diag["action_base"], diag["action_alt"])
+    torch.testing.assert_close(data["action"], executed, rtol=0, atol=0)
+    # the LQR alternative acts where the base does not: u = -K x at the executed state
+    alt = ~diag["use_base"].squeeze(-1)
+    assert alt.any()
+    K = torch.tensor([[2.5857, 3.4434]])
+    torch.testing.assert_close(diag["action_alt"][alt], -data["observation"][alt] @ K.T, rtol=1e-4, atol=1e-4)
+    assert column("base_actions.csv") == diag["use_base"].view(3, 100).sum(1).double().tolist()
+
+
+def test_lqr_needs_the_linear_system(tmp_path):
+    import subprocess
+    import sys
+
+    from .conftest import ROOT
+
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "train_td3.py"),
+            "--config-name",
+            "td3_guarded",
+            "multicalf.alternative=lqr",
+            "collector.total_frames=10",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert proc.returncode != 0
+    assert "got alternative='lqr' on env.name='Pendulum-v1'." in proc.stderr
