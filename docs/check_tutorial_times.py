@@ -21,6 +21,7 @@ BUDGETS = {
     "tutorial_05_guarantees": 120,
     "tutorial_06_bring_your_own": 60,
     "tutorial_07_sb3": 120,
+    "tutorial_08_guarded_training": 120,
 }
 
 
