@@ -131,8 +131,8 @@ print("base actions per guarded episode:", [e["base"] for e in guarded], f"(budg
 # ------------------------
 # The guard protects the episodes, not the actor's own learning: TD3 learns from the executed actions,
 # most of which are the LQR's. Run each trained actor alone (deterministic) on the same 20 episodes.  Whether the
-# guarded actor alone keeps up with the plain one is what the registered experiments measure (on both
-# tasks it did not: see the results page); here, compare the first two lines.
+# guarded actor alone keeps up with the plain one is what the registered experiments measure (see the
+# results page); here, compare the first two lines.
 
 eval_env = make_linear_system_env(num_envs=20, max_episode_steps=100, seed=123, u_max=10.0)
 for name, actor in (("plain", plain_actor), ("guarded", guarded_actor), ("LQR", lqr)):
