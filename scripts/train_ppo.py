@@ -1,14 +1,18 @@
 """Train PPO with TorchRL (``ClipPPOLoss``, ``GAE``, ``Collector``, ``TensorDictReplayBuffer``).
 
 Run ``python scripts/train_ppo.py`` (Hopper-v5, 1M frames) or override any key of
-``conf/ppo.yaml``. Observations are normalised by ``VecNorm`` during training; the checkpoint
-freezes its statistics so :func:`torchrl_multicalf.agents.load_ppo` returns modules that read
-raw observations. Resume with ``checkpoint.resume=PATH`` (logs continue in the checkpoint's run
+``conf/ppo.yaml``. Observations are normalised during training, by ``VecNorm`` on the env
+(``env.normalizer=env``) or by a :class:`~torchrl_multicalf.agents.running_normalizer.RunningObservationNormalizer`
+inside the collection policy (``env.normalizer=policy``: the trainer folds each batch into its statistics and
+``collector.update_policy_weights_()`` sends them to the collector with the weights, so ``collector.workers=2``
+can collect with a ``MultiSyncCollector`` of single-env processes). Either way the checkpoint freezes the
+statistics so :func:`torchrl_multicalf.agents.load_ppo` returns modules that read raw observations. Resume with ``checkpoint.resume=PATH`` (logs continue in the checkpoint's run
 folder). SIGINT and SIGTERM write a final checkpoint after the current batch and exit cleanly.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from pathlib import Path
@@ -21,7 +25,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector
+from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.envs import ClipTransform, VecNorm
@@ -38,6 +42,7 @@ from torchrl_multicalf.agents.checkpoint import (
     write_snapshot,
 )
 from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
+from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.experiments.training import (
     StopRequest,
@@ -52,10 +57,13 @@ from torchrl_multicalf.experiments.training import (
     resolve_path,
 )
 
+NORMALIZED = "observation_normalized"  # what the actor and value read when the policy normalises
 
-def make_train_env(cfg: DictConfig, *, seed: int):
+
+def make_train_env(cfg: DictConfig, *, seed: int | None, num_envs: int | None = None):
+    """The training env; ``VecNorm`` + clip on it only with ``env.normalizer=env``."""
     extra = []
-    if cfg.env.normalize_observation:
+    if cfg.env.normalize_observation and cfg.env.normalizer == "env":
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
             extra = [
@@ -64,12 +72,48 @@ def make_train_env(cfg: DictConfig, *, seed: int):
             ]
     return make_gym_env(
         cfg.env.name,
-        num_envs=cfg.env.num_envs,
+        num_envs=cfg.env.num_envs if num_envs is None else num_envs,
         batch_mode=cfg.env.batch_mode,
         max_episode_steps=cfg.env.max_episode_steps,
         seed=seed,
         extra_transforms=extra,
     )
+
+
+def check_collection(cfg: DictConfig) -> None:
+    if cfg.env.normalizer not in ("policy", "env"):
+        raise ValueError(f"env.normalizer must be 'policy' or 'env'; got {cfg.env.normalizer!r}.")
+    workers = cfg.collector.workers
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"collector.workers must be a positive int; got {workers!r}.")
+    if workers > 1 and cfg.env.normalize_observation and cfg.env.normalizer == "env":
+        raise ValueError(
+            f"collector.workers={workers} needs env.normalizer=policy: with env.normalizer=env each worker's VecNorm "
+            "would keep its own statistics."
+        )
+    if workers > 1 and cfg.env.num_envs != 1:
+        raise ValueError(f"collector.workers={workers} runs one env per worker; got env.num_envs={cfg.env.num_envs}.")
+    if cfg.collector.frames_per_batch % workers:
+        raise ValueError(
+            f"collector.frames_per_batch={cfg.collector.frames_per_batch} must be a multiple of "
+            f"collector.workers={workers} (each worker collects an equal share)."
+        )
+
+
+def make_collector(cfg: DictConfig, train_env, policy, *, total_frames: int, seed: int):
+    """One ``Collector`` over ``train_env``, or a ``MultiSyncCollector`` of ``collector.workers`` single-env workers."""
+    common = {
+        "frames_per_batch": cfg.collector.frames_per_batch,
+        "total_frames": total_frames,
+        "device": cfg.collector.device,
+    }
+    if cfg.collector.workers == 1:
+        collector = Collector(train_env, policy, auto_register_policy_transforms=False, **common)
+    else:
+        make_one = functools.partial(make_train_env, cfg, seed=None, num_envs=1)
+        collector = MultiSyncCollector([make_one] * cfg.collector.workers, policy, cat_results="stack", **common)
+    collector.set_seed(seed)
+    return collector
 
 
 def vecnorm_of(env) -> VecNorm | None:
@@ -79,21 +123,26 @@ def vecnorm_of(env) -> VecNorm | None:
     return None
 
 
-def frozen_norm(cfg: DictConfig, vecnorm: VecNorm | None) -> dict | None:
-    if vecnorm is None:
+def frozen_norm(cfg: DictConfig, norm: VecNorm | RunningObservationNormalizer | None) -> dict | None:
+    """The statistics the checkpoint ships (``load_ppo`` puts them in front of the actor and the value)."""
+    if norm is None:
         return None
+    if isinstance(norm, RunningObservationNormalizer):
+        loc, scale = norm.loc, norm.scale
+    else:
+        loc, scale = norm.loc["observation"], norm.scale["observation"]
     return {
-        "loc": vecnorm.loc["observation"].detach().clone().float(),
-        "scale": vecnorm.scale["observation"].detach().clone().float(),
+        "loc": loc.detach().clone().float(),
+        "scale": scale.detach().clone().float(),
         "clip": float(cfg.env.obs_clip),
     }
 
 
-def eval_policy(actor, norm: dict | None):
+def eval_policy(actor, norm: dict | None, obs_key: str = "observation"):
     """The actor as Multi-CALF will run it: raw observations, frozen normalisation in front."""
     if norm is None:
         return actor
-    normalizer = ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"], out_key="observation")
+    normalizer = ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"], out_key=obs_key)
     return TensorDictSequential(normalizer, actor)
 
 
@@ -117,6 +166,9 @@ def main(cfg: DictConfig) -> None:
         frames, updates = resume["frames"], ts["updates"]
         eval_history = list(ts.get("eval_history", []))
 
+    check_collection(cfg)
+    in_policy = bool(cfg.env.normalize_observation) and cfg.env.normalizer == "policy"
+    obs_key = NORMALIZED if in_policy else "observation"
     train_env = make_train_env(cfg, seed=cfg.env.seed + frames)
     eval_env = make_gym_env(
         cfg.env.name,
@@ -127,8 +179,14 @@ def main(cfg: DictConfig) -> None:
     action_spec = train_env.action_spec_unbatched
     obs_dim = train_env.observation_spec["observation"].shape[-1]
     net = {"hidden_sizes": list(cfg.network.hidden_sizes), "activation": cfg.network.activation}
-    actor = make_ppo_actor(obs_dim, action_spec, **net)
-    value = make_ppo_value(obs_dim, **net)
+    actor = make_ppo_actor(obs_dim, action_spec, observation_key=obs_key, **net)
+    value = make_ppo_value(obs_dim, observation_key=obs_key, **net)
+    normalizer = None
+    if in_policy:  # the statistics live in the collection policy; the trainer updates them per batch
+        normalizer = RunningObservationNormalizer(
+            obs_dim, decay=cfg.env.vecnorm_decay, eps=cfg.env.vecnorm_eps, clip=cfg.env.obs_clip, out_key=NORMALIZED
+        )
+    collect_policy = actor if normalizer is None else TensorDictSequential(normalizer, actor)
     loss, gae = make_ppo_loss(
         actor,
         value,
@@ -141,6 +199,7 @@ def main(cfg: DictConfig) -> None:
     )
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
     vecnorm = vecnorm_of(train_env)
+    norm = normalizer if normalizer is not None else vecnorm
     if resume is not None:
         actor.load_state_dict(resume["weights"]["actor"])
         value.load_state_dict(resume["weights"]["value"])
@@ -148,6 +207,13 @@ def main(cfg: DictConfig) -> None:
         if vecnorm is not None and ts.get("vecnorm") is not None:
             train_env.reset()
             vecnorm.load_state_dict(ts["vecnorm"])
+        if normalizer is not None:
+            if ts.get("normalizer") is None:
+                raise CheckpointError(
+                    f"checkpoint {str(path)!r} was trained with env.normalizer=env (VecNorm statistics); resume it "
+                    "with env.normalizer=env."
+                )
+            normalizer.load_state_dict(ts["normalizer"])
         set_rng_state(ts["rng"])
 
     remaining = cfg.collector.total_frames - frames
@@ -156,15 +222,7 @@ def main(cfg: DictConfig) -> None:
             f"checkpoint.resume already holds {frames} frames >= collector.total_frames="
             f"{cfg.collector.total_frames}; raise collector.total_frames to train further."
         )
-    collector = Collector(
-        train_env,
-        actor,
-        frames_per_batch=cfg.collector.frames_per_batch,
-        total_frames=remaining,
-        device=cfg.collector.device,
-        auto_register_policy_transforms=False,
-    )
-    collector.set_seed(cfg.env.seed + frames)
+    collector = make_collector(cfg, train_env, collect_policy, total_frames=remaining, seed=cfg.env.seed + frames)
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.collector.frames_per_batch),
         sampler=SamplerWithoutReplacement(),
@@ -198,12 +256,13 @@ def main(cfg: DictConfig) -> None:
             "action_high": action_spec.space.high.clone(),
             "network": net,
             "weights": {"actor": actor.state_dict(), "value": value.state_dict()},
-            "obs_norm": frozen_norm(cfg, vecnorm),
+            "obs_norm": frozen_norm(cfg, norm),
             "config": config_to_dict(cfg),
             "versions": library_versions(),
             "train_state": {
                 "optim": optim.state_dict(),
                 "vecnorm": vecnorm.state_dict() if vecnorm is not None else None,
+                "normalizer": normalizer.state_dict() if normalizer is not None else None,
                 "updates": int(updates),
                 "rng": rng_state(),
                 "eval_history": eval_history,
@@ -225,6 +284,8 @@ def main(cfg: DictConfig) -> None:
             if done.any():
                 metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
                 metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+            if normalizer is not None:  # with the statistics the batch was collected with
+                batch.set(("next", NORMALIZED), normalizer.normalize(batch.get(("next", "observation"))))
             losses = []
             for _ in range(cfg.loss.ppo_epochs):
                 with torch.no_grad():
@@ -248,9 +309,12 @@ def main(cfg: DictConfig) -> None:
             for key in ("loss_objective", "loss_critic", "loss_entropy"):
                 metrics[f"train/{key}"] = stacked[key].mean().item()
             metrics["train/lr"] = optim.param_groups[0]["lr"]
+            if normalizer is not None:  # then fold the batch in, and send weights and statistics to the workers
+                normalizer.update(batch.get("observation"))
+            collector.update_policy_weights_()
             finished = frames >= cfg.collector.total_frames
             if frames >= next_eval or finished:
-                policy = eval_policy(actor, frozen_norm(cfg, vecnorm))
+                policy = eval_policy(actor, frozen_norm(cfg, norm), obs_key)
                 returns, lengths = evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps)
                 last_eval = returns.mean().item()
                 eval_history.append([frames, last_eval, episode_std(returns)])
