@@ -63,7 +63,13 @@ def test_training_configs_share_vocabulary():
     )
     assert set(td3.network) == set(ppo.network) == {"activation", "hidden_sizes"}
     assert set(td3.env) <= set(ppo.env)
-    assert set(ppo.env) - set(td3.env) == {"normalize_observation", "obs_clip", "vecnorm_decay", "vecnorm_eps"}
+    assert set(ppo.env) - set(td3.env) == {
+        "normalize_observation",
+        "normalizer",
+        "obs_clip",
+        "vecnorm_decay",
+        "vecnorm_eps",
+    }
     shared = {"interval", "path", "resume", "snapshot_dir", "snapshot_interval", "snapshot_start"}
     assert set(td3.checkpoint) & set(ppo.checkpoint) == shared
     assert {"device", "frames_per_batch", "total_frames"} <= set(td3.collector) & set(ppo.collector)
