@@ -1,10 +1,11 @@
 """End-to-end training throughput: our TD3/PPO scripts vs TorchRL's sota scripts vs Stable-Baselines3.
 
-Run ``python benchmarks/bench_training.py [--algo td3 ppo] [--threads 1]`` on an otherwise idle
-machine (needs ``pip install -e ".[bench]"`` for SB3). Each implementation trains Hopper-v5 in a
+Run ``python benchmarks/bench_training.py [--algo td3 ppo] [--threads 1] [--impl ours ours-workers sota sb3]`` on
+an otherwise idle machine (needs ``pip install -e ".[bench]"`` for SB3). Each implementation trains Hopper-v5 in a
 subprocess for two frame budgets, back to back, with the same ``torch`` thread count; the steady
 rate is ``(N2 - N1) / (t2 - t1)``, which cancels start-up and the fixed end-of-run work. The
-script prints frames/s per implementation and the ratio of ours to each peer.
+script prints frames/s per implementation and the ratio of ours to each peer. ``ours-workers`` is our PPO with
+``env.normalizer=policy collector.workers=2``: two collector processes (two cores while collecting), one trainer.
 
 TorchRL's sota scripts ship in the torchrl wheel (``site-packages/sota-implementations``) without
 their YAML configs; the configs below restate the published defaults (``pytorch/rl`` at
@@ -70,8 +71,14 @@ def sota_dir() -> Path:
     raise FileNotFoundError("sota-implementations not found in site-packages (it ships with the torchrl wheel).")
 
 
+#: our PPO with the normalisation in the policy and a MultiSyncCollector of 2 single-env processes (2 cores)
+WORKERS = ["env.normalizer=policy", "collector.workers=2"]
+
+
 def command(impl: str, algo: str, frames: int, threads: int, tmp: Path) -> list[str]:
-    if impl == "ours":
+    if impl in ("ours", "ours-workers"):
+        if impl == "ours-workers" and algo != "ppo":
+            raise ValueError("--impl ours-workers is a PPO variant (collector.workers=2).")
         common = [
             f"collector.total_frames={frames}",
             "logger.backend=",
@@ -79,7 +86,8 @@ def command(impl: str, algo: str, frames: int, threads: int, tmp: Path) -> list[
             "logger.eval_interval=100000000",
             "checkpoint.interval=0",
             f"optim.num_threads={threads}",
-            f"hydra.run.dir={tmp}/ours_{algo}_{frames}",
+            f"hydra.run.dir={tmp}/{impl}_{algo}_{frames}",
+            *(WORKERS if impl == "ours-workers" else []),
         ]
         if algo == "td3":
             common += ["collector.init_random_frames=1000", "checkpoint.save_buffer=false", "optim.buffer_size=100000"]
@@ -115,7 +123,9 @@ def timed(cmd: list[str], threads: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--algo", nargs="+", default=["td3", "ppo"], choices=["td3", "ppo"])
-    parser.add_argument("--impl", nargs="+", default=["ours", "sota", "sb3"], choices=["ours", "sota", "sb3"])
+    parser.add_argument(
+        "--impl", nargs="+", default=["ours", "sota", "sb3"], choices=["ours", "ours-workers", "sota", "sb3"]
+    )
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--td3-frames", type=int, nargs=2, default=[2000, 5000])
     parser.add_argument("--ppo-frames", type=int, nargs=2, default=[4096, 16384])
@@ -133,16 +143,20 @@ def main() -> None:
             n1, n2 = args.td3_frames if algo == "td3" else args.ppo_frames
             rates = {}
             for impl in args.impl:
+                if impl == "ours-workers" and algo != "ppo":
+                    continue
                 t1 = timed(command(impl, algo, n1, args.threads, tmp), args.threads)
                 t2 = timed(command(impl, algo, n2, args.threads, tmp), args.threads)
                 rates[impl] = (n2 - n1) / (t2 - t1)
                 print(
-                    f"{algo} {impl:>5}: {rates[impl]:8.1f} frames/s  (N={n1}: {t1:.1f}s, N={n2}: {t2:.1f}s)", flush=True
+                    f"{algo} {impl:>12}: {rates[impl]:8.1f} frames/s  (N={n1}: {t1:.1f}s, N={n2}: {t2:.1f}s)",
+                    flush=True,
                 )
             if "ours" in rates:
-                for impl, rate in rates.items():
-                    if impl != "ours":
-                        print(f"{algo} ours / {impl}: {rates['ours'] / rate:.2f}x")
+                for mine in ("ours", "ours-workers"):
+                    for impl, rate in rates.items():
+                        if mine in rates and not impl.startswith("ours"):
+                            print(f"{algo} {mine} / {impl}: {rates[mine] / rate:.2f}x")
 
 
 if __name__ == "__main__":
