@@ -6,8 +6,9 @@ Run ``python scripts/train_ppo.py`` (Hopper-v5, 1M frames) or override any key o
 inside the collection policy (``env.normalizer=policy``: the trainer folds each batch into its statistics and
 ``collector.update_policy_weights_()`` sends them to the collector with the weights, so ``collector.workers=2``
 can collect with a ``MultiSyncCollector`` of single-env processes). Either way the checkpoint freezes the
-statistics so :func:`torchrl_multicalf.agents.load_ppo` returns modules that read raw observations. Resume with ``checkpoint.resume=PATH`` (logs continue in the checkpoint's run
-folder). SIGINT and SIGTERM write a final checkpoint after the current batch and exit cleanly.
+statistics so :func:`torchrl_multicalf.agents.load_ppo` returns modules that read raw observations. Resume with
+``checkpoint.resume=PATH`` (logs continue in the checkpoint's run folder). SIGINT and SIGTERM write a final
+checkpoint after the current batch and exit cleanly.
 """
 
 from __future__ import annotations
@@ -38,7 +39,6 @@ from torchrl_multicalf.agents.checkpoint import (
     rng_state,
     save_checkpoint,
     set_rng_state,
-    snapshot_due,
     write_snapshot,
 )
 from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
@@ -56,6 +56,7 @@ from torchrl_multicalf.experiments.training import (
     plot_learning_curve,
     resolve_path,
 )
+from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
 
 NORMALIZED = "observation_normalized"  # what the actor and value read when the policy normalises
 
@@ -240,9 +241,7 @@ def main(cfg: DictConfig) -> None:
     )
     pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar)
     ckpt_path = resolve_path(cfg.checkpoint.path, run_dir)
-    next_eval = (frames // cfg.logger.eval_interval + 1) * cfg.logger.eval_interval
-    interval = cfg.checkpoint.interval or cfg.collector.total_frames
-    next_ckpt = (frames // interval + 1) * interval
+    schedule = TrainingSchedule.from_config(cfg, frames=frames)
 
     snapshot_dir = resolve_path(cfg.checkpoint.snapshot_dir, run_dir)
 
@@ -312,29 +311,23 @@ def main(cfg: DictConfig) -> None:
             if normalizer is not None:  # then fold the batch in, and send weights and statistics to the workers
                 normalizer.update(batch.get("observation"))
             collector.update_policy_weights_()
-            finished = frames >= cfg.collector.total_frames
-            if frames >= next_eval or finished:
+            due = schedule.advance(frames, stop)
+            if due.evaluate:
                 policy = eval_policy(actor, frozen_norm(cfg, norm), obs_key)
                 returns, lengths = evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps)
                 last_eval = returns.mean().item()
                 eval_history.append([frames, last_eval, episode_std(returns)])
                 metrics.update(eval_metrics(returns, lengths))
-                next_eval += cfg.logger.eval_interval
             metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
             log_metrics(logger, metrics, frames)
             pbar.update(batch_frames)
             pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
-            kw = {"interval": cfg.checkpoint.snapshot_interval, "start": cfg.checkpoint.snapshot_start}
-            if snapshot_due(frames - batch_frames, frames, **kw):
+            if due.snapshot:
                 write_checkpoint(snapshot=True)
-            if frames >= next_ckpt or finished or stop:
+            if due.checkpoint:
                 write_checkpoint()
-                next_ckpt += interval
-            if stop:
-                print(
-                    f"{stop.signal_name}: stopped at {frames} frames; checkpoint written to {ckpt_path}. "
-                    f"Resume with checkpoint.resume={ckpt_path}"
-                )
+            if due.stop:
+                print(stop.message(frames, ckpt_path))
                 break
     collector.shutdown()
     pbar.close()

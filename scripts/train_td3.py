@@ -54,7 +54,6 @@ from torchrl_multicalf.agents.checkpoint import (
     rng_state,
     save_checkpoint,
     set_rng_state,
-    snapshot_due,
     write_snapshot,
 )
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
@@ -76,6 +75,7 @@ from torchrl_multicalf.experiments.training import (
     plot_learning_curve,
     resolve_path,
 )
+from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # multicalf.value is relative to it
 LINEAR_SYSTEM = "LinearSystem"  # env.name of the native linear system (not a Gymnasium id)
@@ -317,9 +317,7 @@ def main(cfg: DictConfig) -> None:
     )
     pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar)
     updates_per_batch = int(cfg.collector.frames_per_batch * cfg.optim.utd_ratio)
-    next_eval = (frames // cfg.logger.eval_interval + 1) * cfg.logger.eval_interval
-    interval = cfg.checkpoint.interval or cfg.collector.total_frames
-    next_ckpt = (frames // interval + 1) * interval
+    schedule = TrainingSchedule.from_config(cfg, frames=frames)
     snapshot_dir = resolve_path(cfg.checkpoint.snapshot_dir, run_dir)
 
     def write_checkpoint() -> None:
@@ -332,11 +330,9 @@ def main(cfg: DictConfig) -> None:
         payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, extra)
         save_checkpoint(ckpt_path, payload)
 
-    def maybe_snapshot(frames_before: int) -> None:
-        kw = {"interval": cfg.checkpoint.snapshot_interval, "start": cfg.checkpoint.snapshot_start}
-        if snapshot_due(frames_before, frames, **kw):
-            payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, {})
-            write_snapshot(snapshot_dir, payload)
+    def write_weights_snapshot() -> None:
+        payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, {})
+        write_snapshot(snapshot_dir, payload)
 
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
     with StopRequest() as stop:
@@ -370,26 +366,22 @@ def main(cfg: DictConfig) -> None:
             if done.any():
                 metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
                 metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
-            finished = frames >= cfg.collector.total_frames
-            if frames >= next_eval or finished:
+            due = schedule.advance(frames, stop)
+            if due.evaluate:
                 returns, lengths = evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps)
                 last_eval = returns.mean().item()
                 eval_history.append([frames, last_eval, episode_std(returns)])
                 metrics.update(eval_metrics(returns, lengths))
-                next_eval += cfg.logger.eval_interval
             metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
             log_metrics(logger, metrics, frames)
             pbar.update(batch_frames)
             pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
-            maybe_snapshot(frames - batch_frames)
-            if frames >= next_ckpt or finished or stop:
+            if due.snapshot:
+                write_weights_snapshot()
+            if due.checkpoint:
                 write_checkpoint()
-                next_ckpt += interval
-            if stop:
-                print(
-                    f"{stop.signal_name}: stopped at {frames} frames; checkpoint written to {ckpt_path}. "
-                    f"Resume with checkpoint.resume={ckpt_path}"
-                )
+            if due.stop:
+                print(stop.message(frames, ckpt_path))
                 break
     collector.shutdown()
     pbar.close()

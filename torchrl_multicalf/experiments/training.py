@@ -117,6 +117,20 @@ class StopRequest:
     def __bool__(self) -> bool:
         return self.signal_name is not None
 
+    def message(self, frames: int, checkpoint: str | os.PathLike) -> str:
+        """The line a training script prints when it stops on the signal.
+
+        Examples:
+            >>> stop = StopRequest()
+            >>> stop.signal_name = "SIGTERM"
+            >>> print(stop.message(4000, "td3.pt"))
+            SIGTERM: stopped at 4000 frames; checkpoint written to td3.pt. Resume with checkpoint.resume=td3.pt
+        """
+        return (
+            f"{self.signal_name}: stopped at {frames} frames; checkpoint written to {checkpoint}. "
+            f"Resume with checkpoint.resume={checkpoint}"
+        )
+
 
 def check_env_id(payload: Mapping[str, Any], env_id: str, path: str | os.PathLike) -> None:
     """``CheckpointError`` unless the checkpoint was trained on ``env_id``.
