@@ -141,7 +141,7 @@ def make_linear_system_env(
 
     ``StepCounter(max_episode_steps)`` (the system itself never terminates), ``InitTracker`` and ``RewardSum``,
     over a :class:`LinearSystemEnv` of ``num_envs`` sub-envs (``1``: unbatched) built from
-    :func:`double_integrator` ``(dt)``.
+    :func:`~torchrl_multicalf.experiments.linear_system.double_integrator` ``(dt)``.
 
     Keyword Args:
         num_envs (int): sub-envs; ``1`` gives an unbatched env. Defaults to ``1``.

@@ -18,7 +18,7 @@ class Due:
     snapshot: bool  #: a weights-only snapshot point was crossed
     checkpoint: bool  #: a checkpoint point was reached, training finished, or a stop was requested
     finished: bool  #: the frame budget is spent
-    stop: bool  #: a stop was requested (SIGINT / SIGTERM): write the checkpoint, then leave the loop
+    stop: bool  #: a stop was requested (SIGINT or SIGTERM); write the checkpoint, then leave the loop
 
 
 class TrainingSchedule:
