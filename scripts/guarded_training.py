@@ -237,21 +237,23 @@ def summarize(task: str, runs: Path, out: Path) -> str:
     (out / "summary.md").write_text(md)
 
     colors = {"plain": "C0", "guarded": "C1", "transform": "C2"}
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    styles = {"plain": "-", "guarded": "-", "transform": "--"}
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for (arm, seed), ev in curves.items():
-        axes[0].plot(
-            *zip(*ev, strict=True), color=colors[arm], marker="o", ms=3, alpha=0.8, label=arm if seed == 0 else None
-        )
+        kw = {"color": colors[arm], "ls": styles[arm], "label": arm if seed == 0 else None}
+        axes[0].plot(*zip(*ev, strict=True), marker="o", ms=3, alpha=0.8, **kw)
         w = worst_curves[(arm, seed)]
         if w:
-            axes[1].plot(*zip(*w, strict=True), color=colors[arm], lw=1, alpha=0.7, label=arm if seed == 0 else None)
-    axes[0].axhline(alone["eval_mean"], color="k", ls="--", lw=1, label=f"{name} alone")
+            axes[1].plot(*zip(*w, strict=True), lw=1, alpha=0.7, **kw)
+    axes[0].axhline(alone["eval_mean"], color="k", ls=":", lw=1, label=f"{name} alone")
     axes[0].set_ylabel("evaluation return (TD3 actor alone)")
-    if task == "linear":
-        axes[0].set_yscale("symlog")
-    axes[1].axhline(alone["worst_distance_max"], color="k", ls="--", lw=1, label=f"{name} alone (max)")
-    axes[1].set_yscale("symlog", linthresh=0.01)
-    axes[1].set_ylabel("worst distance from the goal set per training episode")
+    if task == "linear":  # returns from -1e6 to -5: a log scale of the cost
+        axes[0].set_yscale("symlog", linthresh=10)
+        axes[0].set_ylim(top=0)
+    axes[1].axhline(alone["worst_distance_max"], color="k", ls=":", lw=1, label=f"{name} alone (largest)")
+    axes[1].set_yscale("symlog", linthresh=0.1)
+    axes[1].set_ylim(bottom=0)
+    axes[1].set_ylabel("worst distance from the goal set\nper training episode")
     for ax in axes:
         ax.set_xlabel("frames")
         ax.legend()
