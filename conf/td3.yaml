@@ -18,7 +18,7 @@ loss:
   policy_update_delay: 2       # actor and target update every N critic updates
   target_update_polyak: 0.995  # SoftUpdate eps (tau = 1 - eps)
   exploration_noise: 0.1       # std of Gaussian exploration noise
-  deactivate_vmap: true        # TD3Loss evaluates the twin critics in a loop, not vmap (same values, faster on CPU)
+  deactivate_vmap: true        # TD3Loss evaluates the twin critics in a loop, not vmap (same values; speed within 3%)
 optim:
   lr: 3.0e-4                   # Adam learning rate (actor and critic)
   adam_eps: 1.0e-4             # Adam epsilon

@@ -163,8 +163,8 @@ def make_td3_loss(
         noise_clip (float): its clip. Defaults to ``0.5``.
         polyak (float): target averaging factor (``eps`` of ``SoftUpdate``). Defaults to ``0.995``.
         deactivate_vmap (bool): evaluate the twin critics one after the other instead of through
-            ``torch.vmap`` (TorchRL's ``TD3Loss`` option; the same values, about 12% faster updates
-            on a 2-core CPU). Defaults to ``True``.
+            ``torch.vmap`` (TorchRL's ``TD3Loss`` option; the same values; one measurement here found 12%
+            faster updates, ``benchmarks/bench_td3_update.py`` found the two within 3%). Defaults to ``True``.
 
     Examples:
         >>> from torchrl.data import Bounded
