@@ -1,0 +1,13 @@
+- agents.base=/work/main/checkpoints/hopper-v5/ladder/td3_s2_00575000.pt
+- agents.alt=/work/main/checkpoints/hopper-v5/ladder/ppo_s2_00301056.pt
+- env.num_envs=100
+- env.seed=1
+- multicalf.p_relax=0.8
+- multicalf.decay=0.99
+- multicalf.nu=0.01
+- multicalf.improvement=relative
+- multicalf.monotone_guard=false
+- multicalf.seed=0
+- agents.base_reduce=min
+- output.figures=false
+- cache.dir=/work/main/outputs/paper_like/cache
