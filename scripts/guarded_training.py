@@ -22,8 +22,11 @@ import sys
 from pathlib import Path
 
 import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_multicalf import GeometricRelax
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
 from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
@@ -40,16 +43,17 @@ ARMS = {
     "guarded": ["multicalf.enabled=true", "multicalf.mode=module"],
     "transform": ["multicalf.enabled=true", "multicalf.mode=transform"],
 }
-# per task: config, env folder name, frame budget, steps per episode, the budget relax.total() (0.8 / (1 - 0.99))
-TASKS = {
-    "pendulum": {"config": "td3_guarded", "env": "Pendulum-v1", "frames": 20_000, "steps": 200},
-    "linear": {"config": "td3_guarded_linear", "env": "LinearSystem", "frames": 10_000, "steps": 100},
-}
+#: per task, its config (``conf/``): env, frame budget, horizon, goal set and guard settings are read from it
+TASKS = {"pendulum": "td3_guarded", "linear": "td3_guarded_linear"}
 # the order the runs were registered in: per task, arms in this order, seeds inside
 RUN_ORDER = {"linear": ("plain", "guarded", "transform"), "pendulum": ("transform", "plain", "guarded")}
-LINEAR = {"dt": 0.1, "w_max": 0.002, "x0_max": 1.0, "goal_radius": 0.1, "u_max": 10.0, "r": 0.1}  # as the config
-PENDULUM_GOAL = ([1.0, 0.0, 0.0], [0.05, 0.05, 0.3])
 ALONE_EPISODES = 100
+
+
+def task_config(task: str) -> DictConfig:
+    """The task's composed training config."""
+    with initialize_config_dir(config_dir=str(REPO_ROOT / "conf"), version_base="1.3"):
+        return compose(config_name=TASKS[task])
 
 
 def scalars(run: Path, env: str, name: str) -> list[tuple[int, float]]:
@@ -61,15 +65,15 @@ def scalars(run: Path, env: str, name: str) -> list[tuple[int, float]]:
 
 
 def train(run: Path, task: str, seed: int, arm: str) -> None:
-    t = TASKS[task]
-    ev = scalars(run, t["env"], "eval/reward.csv")
-    if (run / "td3.pt").is_file() and ev and ev[-1][0] >= t["frames"]:
+    cfg = task_config(task)
+    ev = scalars(run, cfg.env.name, "eval/reward.csv")
+    if (run / "td3.pt").is_file() and ev and ev[-1][0] >= cfg.collector.total_frames:
         return
     cmd = [
         sys.executable,
         str(REPO_ROOT / "scripts" / "train_td3.py"),
         "--config-name",
-        t["config"],
+        TASKS[task],
         *ARMS[arm],
         f"env.seed={seed}",
         f"hydra.run.dir={run}",
@@ -78,46 +82,48 @@ def train(run: Path, task: str, seed: int, arm: str) -> None:
     subprocess.run(cmd, check=True, cwd=REPO_ROOT, env={**os.environ, "RL_WARNINGS": "0"})
 
 
-def alternative(task: str):
+def alternative(cfg: DictConfig):
     """The task's alternative alone (the guard's certified controller)."""
-    if task == "pendulum":
+    if cfg.env.name != "LinearSystem":
         return EnergySwingUpController()
-    A, B = double_integrator(LINEAR["dt"])
-    K, _ = lqr_gain(A, B, R=torch.eye(1, dtype=torch.float64) * LINEAR["r"])
+    A, B = double_integrator(cfg.env.linear.dt)
+    K, _ = lqr_gain(A, B, R=torch.eye(1, dtype=torch.float64) * cfg.env.linear.r)
     return LQRController(K)
 
 
-def task_env(task: str, *, num_envs: int, seed: int):
-    steps = TASKS[task]["steps"]
-    if task == "linear":
-        return make_linear_system_env(num_envs=num_envs, max_episode_steps=steps, seed=seed, **LINEAR)
-    env = make_gym_env("Pendulum-v1", num_envs=num_envs, max_episode_steps=steps, seed=seed)
-    env.append_transform(BoxGoalDistance(*PENDULUM_GOAL))
+def task_env(cfg: DictConfig, *, num_envs: int, seed: int):
+    steps = cfg.env.max_episode_steps
+    if cfg.env.name == "LinearSystem":
+        return make_linear_system_env(num_envs=num_envs, max_episode_steps=steps, seed=seed, **cfg.env.linear)
+    env = make_gym_env(cfg.env.name, num_envs=num_envs, max_episode_steps=steps, seed=seed)
+    env.append_transform(BoxGoalDistance(list(cfg.multicalf.goal_center), list(cfg.multicalf.goal_half_widths)))
     return env
 
 
 @torch.no_grad()
-def alternative_alone(task: str) -> dict:
+def alternative_alone(cfg: DictConfig) -> dict:
     """The alternative under the training script's protocols: its evaluation return on each run's eval env (5
     episodes, seed ``env.seed + 10,000``, 15 in all) and, on ``ALONE_EPISODES`` episodes per seed from the training
     envs' initial-state distribution, how often it ends in the goal set and its worst distance from it (for the
     LQR, also its certificate's bound ``max_t beta(d_0, t)`` on the same episodes)."""
-    policy, steps = alternative(task), TASKS[task]["steps"]
+    policy, steps = alternative(cfg), cfg.env.max_episode_steps
+    cert = None
+    if cfg.env.name == "LinearSystem":
+        lin = cfg.env.linear
+        cert = LQRCertificate(*double_integrator(lin.dt), policy.K, w_max=lin.w_max, goal_radius=lin.goal_radius)
     returns, worst, ends, bound = [], [], [], []
     for seed in SEEDS:
-        env = task_env(task, num_envs=5, seed=seed + 10_000)
+        env = task_env(cfg, num_envs=5, seed=seed + 10_000)
         returns.append(evaluate_episodes(env, policy, max_steps=steps)[0])
         env.close()
-        env = task_env(task, num_envs=ALONE_EPISODES, seed=seed)
+        env = task_env(cfg, num_envs=ALONE_EPISODES, seed=seed)
         env.append_transform(EpisodeMax("goal_distance"))
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             ro = env.rollout(steps, policy)
         env.close()
         worst.append(ro["next", "episode_max_goal_distance"][:, -1, 0])
         ends.append((ro["next", "goal_distance"][:, -1, 0] == 0).double())
-        if task == "linear":
-            A, B = double_integrator(LINEAR["dt"])
-            cert = LQRCertificate(A, B, policy.K, w_max=LINEAR["w_max"], goal_radius=LINEAR["goal_radius"])
+        if cert is not None:
             bound.append(torch.tensor([float(cert.betas(float(d)).max()) for d in ro["goal_distance"][:, 0, 0]]))
     r, w = torch.cat(returns), torch.cat(worst)
     out = {
@@ -145,16 +151,16 @@ def summarize(task: str, runs: Path, out: Path) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = TASKS[task]
-    early = t["frames"] // 5  # the first fifth of training
-    alone = alternative_alone(task)
+    cfg = task_config(task)
+    early = cfg.collector.total_frames // 5  # the first fifth of training
+    alone = alternative_alone(cfg)
     rows, curves, worst_curves = [], {}, {}
     for arm in ARMS:
         for seed in SEEDS:
             run = runs / f"{arm}_s{seed}"
 
             def sc(name, run=run):
-                return scalars(run, t["env"], name)
+                return scalars(run, cfg.env.name, name)
 
             ev, goal, base, worst = (
                 sc("eval/reward.csv"),
@@ -192,7 +198,7 @@ def summarize(task: str, runs: Path, out: Path) -> str:
             indent=2,
         )
     )
-    budget = 0.8 / (1 - 0.99)
+    budget = GeometricRelax(p_relax=cfg.multicalf.p_relax, decay=cfg.multicalf.decay).total()
     lines = [
         "| run | final eval return (TD3 alone) | best eval | training episodes ending in the goal set "
         f"| ... in the first {early:,} frames | worst distance from the goal set, mean (max) "
@@ -219,7 +225,7 @@ def summarize(task: str, runs: Path, out: Path) -> str:
                 f"{mean(r['goal_rate_early'] for r in sub):.1%} | {mean(r['worst_distance_mean'] for r in sub):.3g} "
                 f"({max(r['worst_distance_max'] for r in sub):.3g}) | | |"
             )
-    name = "LQR controller" if task == "linear" else "energy controller"
+    name = "LQR controller" if cfg.env.name == "LinearSystem" else "energy controller"
     lines += [
         "",
         f"{name[0].upper() + name[1:]} alone: evaluation return {alone['eval_mean']:.1f} +/- {alone['eval_std']:.1f} "
@@ -247,7 +253,7 @@ def summarize(task: str, runs: Path, out: Path) -> str:
             axes[1].plot(*zip(*w, strict=True), lw=1, alpha=0.7, **kw)
     axes[0].axhline(alone["eval_mean"], color="k", ls=":", lw=1, label=f"{name} alone")
     axes[0].set_ylabel("evaluation return (TD3 actor alone)")
-    if task == "linear":  # returns from -1e6 to -5: a log scale of the cost
+    if cfg.env.name == "LinearSystem":  # returns from -1e6 to -5: a log scale of the cost
         axes[0].set_yscale("symlog", linthresh=10)
         axes[0].set_ylim(top=0)
     axes[1].axhline(alone["worst_distance_max"], color="k", ls=":", lw=1, label=f"{name} alone (largest)")

@@ -139,11 +139,11 @@ def frozen_norm(cfg: DictConfig, norm: VecNorm | RunningObservationNormalizer | 
     }
 
 
-def eval_policy(actor, norm: dict | None, obs_key: str = "observation"):
+def eval_policy(actor, norm: dict | None):
     """The actor as Multi-CALF will run it: raw observations, frozen normalisation in front."""
     if norm is None:
         return actor
-    normalizer = ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"], out_key=obs_key)
+    normalizer = ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"], out_key="observation")
     return TensorDictSequential(normalizer, actor)
 
 
@@ -313,7 +313,8 @@ def main(cfg: DictConfig) -> None:
             collector.update_policy_weights_()
             due = schedule.advance(frames, stop)
             if due.evaluate:
-                policy = eval_policy(actor, frozen_norm(cfg, norm), obs_key)
+                # the collection policy already carries its normaliser (evaluation does not update it)
+                policy = collect_policy if normalizer is not None else eval_policy(actor, frozen_norm(cfg, vecnorm))
                 returns, lengths = evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps)
                 last_eval = returns.mean().item()
                 eval_history.append([frames, last_eval, episode_std(returns)])

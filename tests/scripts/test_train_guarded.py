@@ -115,7 +115,18 @@ def test_replay_holds_the_executed_action(tmp_path, script_runner, mode):
         assert actor(TensorDict(observation=torch.zeros(1, 3), batch_size=[1]))["action"].shape == (1, 1)
 
 
-def test_unsupported_alternative(tmp_path):
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (
+            ["env.name=Hopper-v5"],
+            "multicalf.alternative: the guarded training supports {'energy_swing_up': 'Pendulum-v1', 'lqr': "
+            "'LinearSystem'} (alternative: env.name); got alternative='energy_swing_up' on env.name='Hopper-v5'.",
+        ),
+        (["multicalf.alternative=lqr"], "got alternative='lqr' on env.name='Pendulum-v1'."),
+    ],
+)
+def test_unsupported_alternative(tmp_path, overrides, message):
     import subprocess
     import sys
 
@@ -127,7 +138,7 @@ def test_unsupported_alternative(tmp_path):
             str(ROOT / "scripts" / "train_td3.py"),
             "--config-name",
             "td3_guarded",
-            "env.name=Hopper-v5",
+            *overrides,
             "collector.total_frames=10",
             f"hydra.run.dir={tmp_path}",
         ],
@@ -137,11 +148,7 @@ def test_unsupported_alternative(tmp_path):
         cwd=ROOT,
     )
     assert proc.returncode != 0
-    assert (
-        "multicalf.alternative: the guarded training supports {'energy_swing_up': 'Pendulum-v1', 'lqr': "
-        "'LinearSystem'} (alternative: env.name); got alternative='energy_swing_up' on env.name='Hopper-v5'."
-        in proc.stderr
-    )
+    assert message in proc.stderr
 
 
 @pytest.mark.parametrize("mode", ["module", "transform", "plain"])
@@ -184,28 +191,3 @@ def test_linear_system_logs_the_worst_distance(tmp_path, script_runner, mode):
     K = torch.tensor([[2.5857, 3.4434]])
     torch.testing.assert_close(diag["action_alt"][alt], -data["observation"][alt] @ K.T, rtol=1e-4, atol=1e-4)
     assert column("base_actions.csv") == diag["use_base"].view(3, 100).sum(1).double().tolist()
-
-
-def test_lqr_needs_the_linear_system(tmp_path):
-    import subprocess
-    import sys
-
-    from .conftest import ROOT
-
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "scripts" / "train_td3.py"),
-            "--config-name",
-            "td3_guarded",
-            "multicalf.alternative=lqr",
-            "collector.total_frames=10",
-            f"hydra.run.dir={tmp_path}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=ROOT,
-    )
-    assert proc.returncode != 0
-    assert "got alternative='lqr' on env.name='Pendulum-v1'." in proc.stderr

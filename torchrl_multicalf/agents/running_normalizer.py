@@ -88,9 +88,3 @@ class RunningObservationNormalizer(ObservationNormalizer):
         var = (self.sum_sq / self.count - loc * loc).clamp_min(self.eps)
         self.loc.copy_(loc.float())
         self.scale.copy_(var.sqrt().float())
-
-    def frozen(self) -> ObservationNormalizer:
-        """A plain :class:`ObservationNormalizer` with the current ``loc`` and ``scale`` (what a checkpoint ships)."""
-        return ObservationNormalizer(
-            self.loc.clone(), self.scale.clone(), clip=self.clip, in_key=self.in_keys[0], out_key=self.out_keys[0]
-        )
