@@ -7,11 +7,14 @@ side by side in this process, interleaved in rounds, and the script prints the m
 and the ratios against two baselines: the four networks of the shipped Hopper pair called as plain
 ``nn.Module``\\ s (TD3 actor, twin critics, PPO actor and value with the observation normalisation;
 under ``RANDOM`` the PPO action is sampled) and the same four TensorDict modules called one after
-the other. Variants: ``MultiCALFModule`` eager, ``torch.compile(policy, fullgraph=True)``,
+the other. Variants: ``MultiCALFModule`` eager, ``torch.compile(policy, fullgraph=True)`` (all of
+Dynamo's guards), ``compile_policy(policy)`` (the lean guards of ``policy_guard_filter``),
 ``export_policy``'s program run through ``ExportedProgram.module()``, and its AOTInductor package.
+Each (mode, batch) cell starts from ``torch._dynamo.reset()``, so each compiled variant holds one
+entry, as in a collector (one batch shape, one exploration type).
 
-Part 2 (rollout). ``env.rollout`` frames/s on Hopper-v5 of Multi-CALF (eager and compiled) against
-the TD3 actor alone, batch 1 and 8, deterministic.
+Part 2 (rollout). ``env.rollout`` frames/s on Hopper-v5 of Multi-CALF (eager, compiled and
+``compile_policy``) against the TD3 actor alone, batch 1 and 8, deterministic.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from torchrl_multicalf import MultiCALFModule, export_policy
+from torchrl_multicalf import MultiCALFModule, compile_policy, export_policy
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.keys import STATE_KEYS, state_specs
@@ -85,14 +88,17 @@ def policy_steps(args, policy, bare, wrapped) -> None:
     from torch._inductor import aoti_load_package
 
     print("\n## Policy step (median us per step; ratios against the bare networks and the TD modules)")
-    header = ["mode", "batch", "bare", "TD mods", "eager", "compiled", "exported", "AOTI"]
-    header += ["eager/bare", "compiled/bare", "exported/bare", "AOTI/bare", "eager/TD mods"]
+    header = ["mode", "batch", "bare", "TD mods", "eager", "compiled", "compile_policy", "exported", "AOTI"]
+    header += ["eager/bare", "compiled/bare", "compile_policy/bare", "exported/bare", "AOTI/bare", "eager/TD mods"]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     tmp = Path(tempfile.mkdtemp())
     for mode_name, mode in MODES.items():
-        compiled = torch.compile(policy, fullgraph=True)
         for batch in (1, 64):
+            # one compiled entry per variant, as in a collector (one batch shape, one exploration type)
+            torch._dynamo.reset()
+            compiled = torch.compile(policy, fullgraph=True)
+            lean = compile_policy(policy)
             td = make_td(batch)
             obs = td["observation"]
             prog_path = export_policy(
@@ -112,6 +118,7 @@ def policy_steps(args, policy, bare, wrapped) -> None:
                 "wrapped": lambda td=td: wrapped(td),
                 "eager": lambda td=td: policy(td.clone(False)),
                 "compiled": lambda td=td, c=compiled: c(td.clone(False)),
+                "lean": lambda td=td, c=lean: c(td.clone(False)),
                 "exported": lambda inputs=inputs, p=program: p(*inputs),
                 "aoti": lambda inputs=inputs, p=package: p(*inputs),
             }
@@ -125,19 +132,24 @@ def policy_steps(args, policy, bare, wrapped) -> None:
                         times[name].append(time_it(fn, args.iters))
             m = {k: statistics.median(v) * 1e6 for k, v in times.items()}
             row = [mode_name, str(batch)] + [f"{m[k]:.0f}" for k in fns]
-            row += [f"{m[k] / m['bare']:.2f}x" for k in ("eager", "compiled", "exported", "aoti")]
+            row += [f"{m[k] / m['bare']:.2f}x" for k in ("eager", "compiled", "lean", "exported", "aoti")]
             row += [f"{m['eager'] / m['wrapped']:.2f}x"]
             print("| " + " | ".join(row) + " |", flush=True)
 
 
 def rollouts(args, policy, td3_actor) -> None:
     print("\n## Rollout (env.rollout frames/s on Hopper-v5, deterministic; ratio against the TD3 actor alone)")
-    print("| batch | TD3 actor | Multi-CALF eager | Multi-CALF compiled | eager/TD3 | compiled/TD3 |")
-    print("|---|---|---|---|---|---|")
-    compiled = torch.compile(policy, fullgraph=True)
+    print(
+        "| batch | TD3 actor | Multi-CALF eager | compiled | compile_policy | eager/TD3 | compiled/TD3 "
+        "| compile_policy/TD3 |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for batch in (1, 8):
+        torch._dynamo.reset()
+        compiled = torch.compile(policy, fullgraph=True)
+        lean = compile_policy(policy)
         env = make_gym_env("Hopper-v5", num_envs=batch, extra_transforms=[policy.make_tensordict_primer()], seed=0)
-        fns = {"td3": td3_actor, "eager": policy, "compiled": compiled}
+        fns = {"td3": td3_actor, "eager": policy, "compiled": compiled, "lean": lean}
         rates: dict[str, list[float]] = {k: [] for k in fns}
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             for fn in fns.values():
@@ -150,8 +162,8 @@ def rollouts(args, policy, td3_actor) -> None:
         env.close()
         r = {k: statistics.median(v) for k, v in rates.items()}
         print(
-            f"| {batch} | {r['td3']:.0f} | {r['eager']:.0f} | {r['compiled']:.0f} | "
-            f"{r['eager'] / r['td3']:.2f}x | {r['compiled'] / r['td3']:.2f}x |",
+            f"| {batch} | {r['td3']:.0f} | {r['eager']:.0f} | {r['compiled']:.0f} | {r['lean']:.0f} | "
+            f"{r['eager'] / r['td3']:.2f}x | {r['compiled'] / r['td3']:.2f}x | {r['lean'] / r['td3']:.2f}x |",
             flush=True,
         )
 

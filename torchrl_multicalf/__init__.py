@@ -3,6 +3,7 @@
 __version__ = "0.1.0"
 
 from torchrl_multicalf import functional, schedules
+from torchrl_multicalf.compile import compile_policy, policy_guard_filter
 from torchrl_multicalf.envs.multicalf_transform import MultiCALFTransform
 from torchrl_multicalf.export import export_policy
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
@@ -19,7 +20,9 @@ __all__ = [
     "RelaxSchedule",
     "TwinQValue",
     "__version__",
+    "compile_policy",
     "export_policy",
     "functional",
+    "policy_guard_filter",
     "schedules",
 ]

@@ -91,8 +91,24 @@ print(braking(env.reset())["action"].squeeze(-1).tolist())
 # %%
 # Speed: compile it
 # -----------------
-# For speed, compile the whole policy: ``torch.compile(policy, fullgraph=True)`` (or
-# ``Collector(..., compile_policy={"fullgraph": True})``). The first call compiles (seconds on a
-# CPU, with gcc), each new batch shape compiles again, and the outputs match eager
-# (``tests/modules/test_compile.py``). For a robot or C++, :func:`~torchrl_multicalf.export_policy`
-# writes one step as a ``torch.export`` program with explicit state.
+# For speed, compile the whole policy with :func:`~torchrl_multicalf.compile_policy`: it is
+# ``torch.compile(policy, fullgraph=True, dynamic=False)`` that checks, on each call, only the
+# guards a policy step depends on (input shapes and dtypes, grad mode, the exploration type;
+# :func:`~torchrl_multicalf.policy_guard_filter`). Configure the policy first: Python attributes
+# (``nu``, the schedule, the keys) are frozen at compile time; weights are read at every call. The
+# first call compiles (seconds on a CPU, with gcc), and each new batch shape or exploration type
+# compiles again. Inside a collector, pass the same settings as ``Collector(...,
+# compile_policy={"fullgraph": True, "dynamic": False, "options": {"guard_filter_fn":
+# policy_guard_filter}})``.
+
+from torchrl_multicalf import compile_policy  # noqa: E402
+
+seeded = MultiCALFModule(base_actor, base_value, alt_actor, alt_value, seed=0)  # counter-based coins
+compiled = compile_policy(seeded)
+with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+    fast, slow = env.rollout(6, compiled), env.rollout(6, seeded)
+print(all(torch.equal(fast[key], slow[key]) for key in ("action", ("multicalf", "use_base"))))
+
+# %%
+# For a robot or C++, :func:`~torchrl_multicalf.export_policy` writes one step as a
+# ``torch.export`` program with explicit state.

@@ -84,11 +84,14 @@ class MultiCALFModule(TensorDictModuleBase):
         diagnostics (sequence of str, optional): which of
             :data:`~torchrl_multicalf.keys.DIAGNOSTIC_KEYS` to write. Defaults to all of them.
 
-    **Compiling.** The module is ``fullgraph``-compilable: ``torch.compile(policy, fullgraph=True)``
-    or ``Collector(..., compile_policy={"fullgraph": True})``. On a CPU this needs a C++ compiler
-    (gcc), costs about 5-25 s on the first call, and compiles again for each new batch shape (and
-    exploration type); see ``docs/benchmarks.md`` for what it saves. For deployment without
-    TorchRL see :func:`~torchrl_multicalf.export_policy`.
+    **Compiling.** The module is ``fullgraph``-compilable. The one-liner is
+    :func:`~torchrl_multicalf.compile_policy` (``torch.compile(policy, fullgraph=True,
+    dynamic=False)`` that checks only the guards a policy step depends on, see
+    :func:`~torchrl_multicalf.policy_guard_filter`: configure the policy before compiling it);
+    plain ``torch.compile(policy, fullgraph=True)`` and ``Collector(..., compile_policy=...)``
+    work too. On a CPU compiling needs a C++ compiler (gcc), costs about 5-25 s on the first call,
+    and compiles again for each new batch shape and exploration type; see ``docs/benchmarks.md``
+    for what it saves. For deployment without TorchRL see :func:`~torchrl_multicalf.export_policy`.
 
     **Input checks.** Each value must have shape ``[*batch, 1]`` and both actions one shape
     ``[*batch, *action]``; anything else raises a ``ValueError`` naming the module and the shapes.

@@ -1,0 +1,134 @@
+"""Compiling a Multi-CALF policy: ``torch.compile`` with the guards a policy step needs, and no more."""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Sequence
+from typing import Any, cast
+
+import torch
+from torch import nn
+
+__all__ = ["compile_policy", "policy_guard_filter"]
+
+# Guard kinds kept whatever they guard: the global autograd / device / determinism state, the
+# dynamic-shape relations of a dynamic graph, and aliasing between inputs.
+_GLOBAL_KINDS = frozenset(
+    {
+        "GLOBAL_STATE",
+        "GRAD_MODE",
+        "DEFAULT_DEVICE",
+        "DETERMINISTIC_ALGORITHMS",
+        "TORCH_FUNCTION_STATE",
+        "TORCH_FUNCTION_MODE_STACK",
+        "AUTOGRAD_SAVED_TENSORS_HOOKS",
+        "SHAPE_ENV",
+        "DUPLICATE_INPUT",
+        "NO_TENSOR_ALIASING",
+    }
+)
+
+
+def policy_guard_filter(guard_entries: Sequence[Any]) -> list[bool]:
+    r"""A ``guard_filter_fn`` for ``torch.compile`` that keeps the guards a policy step depends on.
+
+    A compiled :class:`~torchrl_multicalf.MultiCALFModule` carries about 2,000 Dynamo guards, most
+    of them on the attributes of its TensorDict modules (``in_keys`` lists, hooks, method
+    lookups), and checking them every call costs more than the compiled graph itself on a CPU at
+    batch 1 (``docs/benchmarks.md``). This filter keeps:
+
+    - every ``TENSOR_MATCH`` (dtype, device, shape and strides of each input entry, parameter and
+      buffer), so a new batch shape, dtype or device compiles again;
+    - the global state (grad mode, default device, deterministic algorithms, torch-function
+      modes, saved-tensor hooks), dynamic-shape relations and input aliasing;
+    - the exploration type (tensordict's interaction type, read by the actors' distributions):
+      switching between ``DETERMINISTIC`` and ``RANDOM`` compiles again, as without the filter.
+
+    It drops the guards on Python attributes of the modules and of the ``TensorDict`` classes.
+    What that means for a user: **configure the policy before compiling it**. Changing a Python
+    attribute of a compiled policy (``nu``, the relax schedule, keys, the diagnostics, swapping a
+    sub-module) is not seen by the compiled graph, which keeps the values it was traced with;
+    compile again after such a change. Parameter *values* are read at every call (weight updates
+    such as ``load_state_dict`` or a collector's weight sync are seen).
+
+    Args:
+        guard_entries (sequence of torch._dynamo.types.GuardFilterEntry): what ``torch.compile``
+            passes to a ``guard_filter_fn``.
+
+    Returns:
+        one ``bool`` per entry: ``True`` to keep the guard.
+
+    Examples:
+        >>> from types import SimpleNamespace as Entry
+        >>> policy_guard_filter([
+        ...     Entry(guard_type="TENSOR_MATCH", name="tensordict._tensordict['observation']", value=None),
+        ...     Entry(guard_type="GRAD_MODE", name="", value=None),
+        ...     Entry(guard_type="EQUALS_MATCH", name="self._bases[0].in_keys", value=None),
+        ...     Entry(guard_type="ID_MATCH", name="G['probabilistic']._interaction_type._mode", value=None),
+        ... ])
+        [True, True, False, True]
+    """
+    return [
+        entry.guard_type == "TENSOR_MATCH"
+        or entry.guard_type in _GLOBAL_KINDS
+        or "interaction_type" in entry.name
+        or isinstance(entry.value, enum.Enum)
+        for entry in guard_entries
+    ]
+
+
+def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwargs: Any) -> nn.Module:
+    r"""``torch.compile(policy, fullgraph=True, dynamic=False)``, with :func:`policy_guard_filter` by default.
+
+    The one-line way to compile a Multi-CALF policy (or any TorchRL policy built from TensorDict
+    modules) for collection. ``fullgraph=True`` makes a graph break an error instead of a silent
+    slowdown; ``dynamic=False`` compiles one static graph per batch shape (a collector's batch
+    shape is fixed). On a CPU it needs a C++ compiler (gcc), costs 5-25 s on the first call, and
+    compiles again for each new batch shape and exploration type.
+
+    With ``lean_guards=True`` (the default) the compiled policy checks only the guards of
+    :func:`policy_guard_filter` on each call: at batch 1 on this project's CPU that takes the
+    compiled Hopper pair from about 2x the time of its four bare networks to about 1x
+    (``docs/benchmarks.md``). The price: Python attributes of the policy are frozen at compile time
+    (see :func:`policy_guard_filter`). ``lean_guards=False`` is plain ``torch.compile`` with all of
+    Dynamo's guards.
+
+    The same settings inside a TorchRL collector::
+
+        Collector(env, policy, compile_policy={
+            "fullgraph": True, "dynamic": False, "options": {"guard_filter_fn": policy_guard_filter}})
+
+    Args:
+        policy (nn.Module): the policy, e.g. a :class:`~torchrl_multicalf.MultiCALFModule`.
+
+    Keyword Args:
+        lean_guards (bool): use :func:`policy_guard_filter`. Defaults to ``True``.
+        **compile_kwargs: passed to ``torch.compile`` (they override ``fullgraph`` and
+            ``dynamic``; an ``options`` dict is merged with the guard filter).
+
+    Examples:
+        >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
+        >>> from torchrl_multicalf import MultiCALFModule
+        >>> from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
+        >>> policy = MultiCALFModule(ConstantActor([1.0]), LinearValue([1.0, 0.0]),
+        ...                          ConstantActor([-1.0]), LinearValue([0.0, 0.0]), seed=0)
+        >>> env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), policy.make_tensordict_primer()))
+        >>> compiled = compile_policy(policy)  # compiles on its first call
+        >>> ro = env.rollout(4, compiled, break_when_any_done=False)
+        >>> torch.equal(ro["action"], env.rollout(4, policy, break_when_any_done=False)["action"])
+        True
+    """
+    if not isinstance(policy, nn.Module):
+        raise TypeError(f"compile_policy: policy must be an nn.Module; got {type(policy).__name__}.")
+    options = dict(compile_kwargs.pop("options", None) or {})
+    if lean_guards:
+        if "guard_filter_fn" in options:
+            raise ValueError(
+                "compile_policy: options['guard_filter_fn'] was given with lean_guards=True; "
+                "pass lean_guards=False to use your own filter."
+            )
+        options["guard_filter_fn"] = policy_guard_filter
+    kwargs: dict[str, Any] = {"fullgraph": True, "dynamic": False, **compile_kwargs}
+    if options:
+        kwargs["options"] = options
+    return cast(nn.Module, torch.compile(policy, **kwargs))  # an OptimizedModule
