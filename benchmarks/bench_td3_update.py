@@ -8,15 +8,17 @@ actions, 256x256 networks). All variants run side by side in this process, inter
 initial weights; the script prints the median time per cycle and the ratio to our training script's update:
 
 * ``ours``: the update of ``scripts/train_td3.py`` (``TD3Loss.value_loss`` / ``actor_loss``, ``deactivate_vmap=True``,
-  two Adam optimisers, ``SoftUpdate``), replay sampling included;
+  two fused Adam optimisers (``optim.fused=true``), ``SoftUpdate``), replay sampling included;
+* ``ours, torch's default Adam``: the same with ``optim.fused=false`` (the per-parameter loop torch uses on a CPU);
 * ``ours, vmap``: the same with ``TD3Loss``'s default ``deactivate_vmap=False``;
 * ``sota compile``: TorchRL's sota ``td3.py`` route, ``compile_with_warmup(update, mode=None)`` over the same update
   (``torch.compile`` of loss, backward and optimiser steps). It runs in a child process of its own, next to a child
-  that runs ``ours`` alone, back to back: an eager ``TD3Loss`` call in the same process changes a tensordict
-  global that the compiled graph guards on (``SUPPORTED_NODES``), so interleaving would recompile it every call;
+  that runs ``ours`` alone (both with torch's default Adam, as the sota script), back to back: an eager ``TD3Loss``
+  call in the same process changes a tensordict global that the compiled graph guards on (``SUPPORTED_NODES``), so
+  interleaving would recompile it every call;
 * ``sampling only``: ``replay_buffer.sample()`` alone (what the update cannot go below);
 * ``plain PyTorch``: the same networks and maths written against ``nn.Module``\\ s directly (the reference
-  a TensorDict-free update reaches; not a route we take).
+  a TensorDict-free update reaches; not a route we take), with torch's default Adam (as SB3) and fused.
 """
 
 from __future__ import annotations
@@ -59,12 +61,14 @@ def make_buffer(size: int = 20_000) -> TensorDictReplayBuffer:
 class TorchRLUpdate:
     """Our training script's update, optionally compiled the way TorchRL's sota script does it."""
 
-    def __init__(self, buffer, *, deactivate_vmap: bool = True, compile_update: bool = False) -> None:
+    def __init__(
+        self, buffer, *, deactivate_vmap: bool = True, compile_update: bool = False, fused: bool = True
+    ) -> None:
         torch.manual_seed(0)
         spec = Bounded(-1.0, 1.0, shape=(ACT,))
         actor = make_td3_actor(OBS, spec)
         self.loss, self.updater = make_td3_loss(actor, make_td3_qvalue(OBS, ACT), spec, deactivate_vmap=deactivate_vmap)
-        kw = {"lr": 3e-4, "eps": 1e-4}
+        kw = {"lr": 3e-4, "eps": 1e-4, "fused": fused}
         self.opt_actor = torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), **kw)
         self.opt_critic = torch.optim.Adam(self.loss.qvalue_network_params.flatten_keys().values(), **kw)
         self.buffer = buffer
@@ -95,7 +99,7 @@ class TorchRLUpdate:
 class PlainUpdate:
     """The same TD3 maths on plain modules (twin critics, target smoothing, delayed actor, polyak 0.995)."""
 
-    def __init__(self, buffer) -> None:
+    def __init__(self, buffer, *, fused: bool = False) -> None:
         torch.manual_seed(0)
 
         def mlp(i, o):
@@ -103,7 +107,7 @@ class PlainUpdate:
 
         self.actor, self.q1, self.q2 = mlp(OBS, ACT), mlp(OBS + ACT, 1), mlp(OBS + ACT, 1)
         self.targets = [copy.deepcopy(m).requires_grad_(False) for m in (self.actor, self.q1, self.q2)]
-        kw = {"lr": 3e-4, "eps": 1e-4}
+        kw = {"lr": 3e-4, "eps": 1e-4, "fused": fused}
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), **kw)
         self.opt_critic = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], **kw)
         self.buffer = buffer
@@ -140,7 +144,8 @@ class PlainUpdate:
 def run_alone(name: str, cycles: int, rounds: int) -> tuple[float, float]:
     """``(median ms per cycle, compile seconds)`` of one variant in this process, nothing else run."""
     buffer = make_buffer()
-    runner = TorchRLUpdate(buffer, compile_update=name == "sota compile")
+    # both with torch's default Adam, as TorchRL's sota script builds it
+    runner = TorchRLUpdate(buffer, compile_update=name == "sota compile", fused=False)
     t0 = time.perf_counter()
     for _ in range(3):  # the warm-up call, then the compiling calls (both update_actor values)
         runner.cycle()
@@ -170,9 +175,11 @@ def main() -> None:
     buffer = make_buffer()
     variants = {
         "ours": TorchRLUpdate(buffer).cycle,
+        "ours, torch's default Adam (not fused)": TorchRLUpdate(buffer, fused=False).cycle,
         "ours, vmap": TorchRLUpdate(buffer, deactivate_vmap=False).cycle,
         "sampling only": lambda: (buffer.sample(), buffer.sample()),
-        "plain PyTorch": PlainUpdate(buffer).cycle,
+        "plain PyTorch (default Adam, as SB3)": PlainUpdate(buffer).cycle,
+        "plain PyTorch, fused Adam": PlainUpdate(buffer, fused=True).cycle,
     }
     for fn in variants.values():
         fn()

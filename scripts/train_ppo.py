@@ -52,6 +52,7 @@ from torchrl_multicalf.experiments.training import (
     eval_metrics,
     evaluate_episodes,
     log_metrics,
+    make_adam,
     open_logger,
     plot_learning_curve,
     resolve_path,
@@ -198,13 +199,18 @@ def main(cfg: DictConfig) -> None:
         entropy_coeff=cfg.loss.entropy_coeff,
         loss_critic_type=cfg.loss.loss_critic_type,
     )
-    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
+    optim = make_adam(
+        loss.parameters(),
+        lr=cfg.optim.lr,
+        eps=cfg.optim.adam_eps,
+        fused=cfg.optim.fused,
+        state=ts["optim"] if resume is not None else None,
+    )
     vecnorm = vecnorm_of(train_env)
     norm = normalizer if normalizer is not None else vecnorm
     if resume is not None:
         actor.load_state_dict(resume["weights"]["actor"])
         value.load_state_dict(resume["weights"]["value"])
-        optim.load_state_dict(ts["optim"])
         if vecnorm is not None and ts.get("vecnorm") is not None:
             train_env.reset()
             vecnorm.load_state_dict(ts["vecnorm"])

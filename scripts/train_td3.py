@@ -71,6 +71,7 @@ from torchrl_multicalf.experiments.training import (
     eval_metrics,
     evaluate_episodes,
     log_metrics,
+    make_adam,
     open_logger,
     plot_learning_curve,
     resolve_path,
@@ -188,10 +189,11 @@ def guard_metrics(batch, relax) -> dict[str, float]:
     return metrics
 
 
-def make_optimizers(cfg: DictConfig, loss):
-    kwargs = {"lr": cfg.optim.lr, "eps": cfg.optim.adam_eps}
-    opt_actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), **kwargs)
-    opt_critic = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), **kwargs)
+def make_optimizers(cfg: DictConfig, loss, ts: dict | None = None):
+    kwargs = {"lr": cfg.optim.lr, "eps": cfg.optim.adam_eps, "fused": cfg.optim.fused}
+    actor_state, critic_state = (None, None) if ts is None else (ts["opt_actor"], ts["opt_critic"])
+    opt_actor = make_adam(loss.actor_network_params.flatten_keys().values(), state=actor_state, **kwargs)
+    opt_critic = make_adam(loss.qvalue_network_params.flatten_keys().values(), state=critic_state, **kwargs)
     return opt_actor, opt_critic
 
 
@@ -274,7 +276,7 @@ def main(cfg: DictConfig) -> None:
     train_env = make_env(cfg, num_envs=cfg.env.num_envs, seed=cfg.env.seed + frames)
     eval_env = make_env(cfg, num_envs=cfg.logger.eval_episodes, seed=cfg.env.seed + 10_000)
     actor, explore, loss, updater, obs_dim, action_spec = make_agent(cfg, train_env)
-    opts = make_optimizers(cfg, loss)
+    opts = make_optimizers(cfg, loss, ts if resume is not None else None)
     policy, relax = make_guard(cfg, explore, loss, train_env)
     guarded_module = isinstance(policy, MultiCALFModule)
 
@@ -284,8 +286,6 @@ def main(cfg: DictConfig) -> None:
     )
     if resume is not None:
         loss.load_state_dict(ts["loss"])
-        opts[0].load_state_dict(ts["opt_actor"])
-        opts[1].load_state_dict(ts["opt_critic"])
         set_rng_state(ts["rng"])
         if ts.get("replay") is not None:
             restore_replay(replay_buffer, ts["replay"])

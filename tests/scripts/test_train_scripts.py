@@ -95,6 +95,9 @@ class TestTrainTD3:
         assert payload["config"]["optim"]["batch_size"] == 16
         assert set(payload["versions"]) == {"torch", "torchrl", "tensordict", "gymnasium", "torchrl_multicalf"}
         assert payload["train_state"]["updates"] == 200  # 100 updates per batch once 100 frames are in
+        # optim.fused=true (conf/td3.yaml): both optimisers run torch's fused Adam
+        for name in ("opt_actor", "opt_critic"):
+            assert [g["fused"] for g in payload["train_state"][name]["param_groups"]] == [True]
 
     def test_csv_logs(self, td3_runs):
         run, exp = td3_runs / "a", "td3_Hopper-v5"

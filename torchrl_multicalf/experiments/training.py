@@ -24,6 +24,7 @@ __all__ = [
     "eval_metrics",
     "evaluate_episodes",
     "log_metrics",
+    "make_adam",
     "open_logger",
     "plot_learning_curve",
     "resolve_path",
@@ -180,6 +181,43 @@ def log_metrics(logger: Logger | None, metrics: Mapping[str, float], step: int) 
         return
     for name, value in metrics.items():
         logger.log_scalar(name, float(value), step=step)
+
+
+def make_adam(
+    params,
+    *,
+    lr: float,
+    eps: float,
+    fused: bool = False,
+    state: Mapping[str, Any] | None = None,
+) -> torch.optim.Adam:
+    """``torch.optim.Adam`` as the training configs ask for it, optionally restored from ``state``.
+
+    ``fused=True`` uses torch's fused Adam kernel (one kernel per step instead of a dozen per
+    parameter tensor): the same update up to float rounding, and on this project's CPU about 16%
+    off a TD3 update cycle (``docs/benchmarks.md``). A restored ``state`` keeps its moments and step
+    counts but runs with the ``fused`` asked for now (``load_state_dict`` would otherwise bring back
+    the setting it was saved with).
+
+    Examples:
+        >>> w = torch.nn.Parameter(torch.ones(3))
+        >>> opt = make_adam([w], lr=0.1, eps=1e-8, fused=True)
+        >>> w.sum().backward(); opt.step()
+        >>> w.detach().tolist(), opt.param_groups[0]["fused"]
+        ([0.9000000357627869, 0.9000000357627869, 0.9000000357627869], True)
+        >>> again = make_adam([w], lr=0.1, eps=1e-8, fused=False, state=opt.state_dict())
+        >>> again.param_groups[0]["fused"], int(again.state[w]["step"])
+        (False, 1)
+    """
+    if not isinstance(fused, bool):
+        raise TypeError(f"optim.fused must be true or false; got {fused!r}.")
+    optimizer = torch.optim.Adam(params, lr=lr, eps=eps, fused=fused)
+    if state is not None:
+        optimizer.load_state_dict(state)
+        for group in optimizer.param_groups:
+            group["fused"] = fused
+            group["foreach"] = None
+    return optimizer
 
 
 @torch.no_grad()
