@@ -15,6 +15,7 @@ collector:
   frames_per_batch: 2048       # frames per collector batch (one PPO rollout; split evenly over the workers)
   workers: 1                   # 1: one Collector | N > 1: MultiSyncCollector of N single-env processes (normalizer=policy)
   device: null                 # collector device (null: CPU)
+  compile_policy: false        # compile the collection policy (compile_settings(); needs gcc, ~10 s per worker)
 loss:
   gamma: 0.99                  # discount
   gae_lambda: 0.95             # GAE lambda

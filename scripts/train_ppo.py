@@ -43,6 +43,7 @@ from torchrl_multicalf.agents.checkpoint import (
 )
 from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
 from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
+from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.experiments.training import (
     StopRequest,
@@ -85,6 +86,8 @@ def make_train_env(cfg: DictConfig, *, seed: int | None, num_envs: int | None = 
 def check_collection(cfg: DictConfig) -> None:
     if cfg.env.normalizer not in ("policy", "env"):
         raise ValueError(f"env.normalizer must be 'policy' or 'env'; got {cfg.env.normalizer!r}.")
+    if not isinstance(cfg.collector.compile_policy, bool):
+        raise ValueError(f"collector.compile_policy must be true or false; got {cfg.collector.compile_policy!r}.")
     workers = cfg.collector.workers
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"collector.workers must be a positive int; got {workers!r}.")
@@ -108,6 +111,8 @@ def make_collector(cfg: DictConfig, train_env, policy, *, total_frames: int, see
         "frames_per_batch": cfg.collector.frames_per_batch,
         "total_frames": total_frames,
         "device": cfg.collector.device,
+        # each worker compiles its own copy; the trainer keeps the eager policy for the updates
+        "compile_policy": compile_settings() if cfg.collector.compile_policy else False,
     }
     if cfg.collector.workers == 1:
         collector = Collector(train_env, policy, auto_register_policy_transforms=False, **common)

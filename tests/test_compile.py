@@ -11,7 +11,7 @@ from tensordict.nn import InteractionType
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, set_exploration_type
 
-from torchrl_multicalf import GeometricRelax, MultiCALFModule, compile_policy, policy_guard_filter
+from torchrl_multicalf import GeometricRelax, MultiCALFModule, compile_policy, compile_settings, policy_guard_filter
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 from torchrl_multicalf.keys import STATE_KEYS
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
@@ -173,15 +173,14 @@ def test_grad_mode_and_weight_updates_are_seen():
 def test_through_a_collector_with_the_filter():
     policy = mock_policy()
     env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), policy.make_tensordict_primer()))
-    settings = {"fullgraph": True, "dynamic": False, "options": {"guard_filter_fn": policy_guard_filter}}
     batches = []
-    for compile_settings in (settings, False):
+    for settings in (compile_settings(), False):
         collector = Collector(
             env,
             policy,
             frames_per_batch=20,
             total_frames=40,
-            compile_policy=compile_settings,
+            compile_policy=settings,
             auto_register_policy_transforms=False,
         )
         batches.append(torch.cat([b["action"] for b in collector]))

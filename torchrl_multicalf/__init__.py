@@ -3,7 +3,7 @@
 __version__ = "0.1.0"
 
 from torchrl_multicalf import functional, schedules
-from torchrl_multicalf.compile import compile_policy, policy_guard_filter
+from torchrl_multicalf.compile import compile_policy, compile_settings, policy_guard_filter
 from torchrl_multicalf.envs.multicalf_transform import MultiCALFTransform
 from torchrl_multicalf.export import export_policy
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
@@ -21,6 +21,7 @@ __all__ = [
     "TwinQValue",
     "__version__",
     "compile_policy",
+    "compile_settings",
     "export_policy",
     "functional",
     "policy_guard_filter",

@@ -9,7 +9,7 @@ from typing import Any, cast
 import torch
 from torch import nn
 
-__all__ = ["compile_policy", "policy_guard_filter"]
+__all__ = ["compile_policy", "compile_settings", "policy_guard_filter"]
 
 # Guard kinds kept whatever they guard: the global autograd / device / determinism state, the
 # dynamic-shape relations of a dynamic graph, and aliasing between inputs.
@@ -93,10 +93,8 @@ def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwa
     (see :func:`policy_guard_filter`). ``lean_guards=False`` is plain ``torch.compile`` with all of
     Dynamo's guards.
 
-    The same settings inside a TorchRL collector::
-
-        Collector(env, policy, compile_policy={
-            "fullgraph": True, "dynamic": False, "options": {"guard_filter_fn": policy_guard_filter}})
+    The same settings inside a TorchRL collector (each worker of a multi-process collector
+    compiles its own copy): ``Collector(env, policy, compile_policy=compile_settings())``.
 
     Args:
         policy (nn.Module): the policy, e.g. a :class:`~torchrl_multicalf.MultiCALFModule`.
@@ -120,6 +118,26 @@ def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwa
     """
     if not isinstance(policy, nn.Module):
         raise TypeError(f"compile_policy: policy must be an nn.Module; got {type(policy).__name__}.")
+    settings = compile_settings(lean_guards=lean_guards, **compile_kwargs)
+    return cast(nn.Module, torch.compile(policy, **settings))  # an OptimizedModule
+
+
+def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict[str, Any]:
+    """The ``torch.compile`` keyword arguments of :func:`compile_policy`, for ``Collector(..., compile_policy=...)``.
+
+    Keyword Args:
+        lean_guards (bool): add :func:`policy_guard_filter` as ``options["guard_filter_fn"]``.
+            Defaults to ``True``.
+        **compile_kwargs: more ``torch.compile`` arguments; they override ``fullgraph=True`` and
+            ``dynamic=False``, and an ``options`` dict is merged with the guard filter.
+
+    Examples:
+        >>> settings = compile_settings()
+        >>> settings["fullgraph"], settings["dynamic"], settings["options"]["guard_filter_fn"].__name__
+        (True, False, 'policy_guard_filter')
+        >>> compile_settings(lean_guards=False, mode="max-autotune")
+        {'fullgraph': True, 'dynamic': False, 'mode': 'max-autotune'}
+    """
     options = dict(compile_kwargs.pop("options", None) or {})
     if lean_guards:
         if "guard_filter_fn" in options:
@@ -128,7 +146,7 @@ def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwa
                 "pass lean_guards=False to use your own filter."
             )
         options["guard_filter_fn"] = policy_guard_filter
-    kwargs: dict[str, Any] = {"fullgraph": True, "dynamic": False, **compile_kwargs}
+    settings: dict[str, Any] = {"fullgraph": True, "dynamic": False, **compile_kwargs}
     if options:
-        kwargs["options"] = options
-    return cast(nn.Module, torch.compile(policy, **kwargs))  # an OptimizedModule
+        settings["options"] = options
+    return settings

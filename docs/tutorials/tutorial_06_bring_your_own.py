@@ -97,9 +97,8 @@ print(braking(env.reset())["action"].squeeze(-1).tolist())
 # :func:`~torchrl_multicalf.policy_guard_filter`). Configure the policy first: Python attributes
 # (``nu``, the schedule, the keys) are frozen at compile time; weights are read at every call. The
 # first call compiles (seconds on a CPU, with gcc), and each new batch shape or exploration type
-# compiles again. Inside a collector, pass the same settings as ``Collector(...,
-# compile_policy={"fullgraph": True, "dynamic": False, "options": {"guard_filter_fn":
-# policy_guard_filter}})``.
+# compiles again. Inside a collector, pass the same settings:
+# ``Collector(..., compile_policy=compile_settings())`` (:func:`~torchrl_multicalf.compile_settings`).
 
 from torchrl_multicalf import compile_policy  # noqa: E402
 

@@ -15,6 +15,7 @@ from torchrl_multicalf.agents import make_ppo_actor
 from torchrl_multicalf.agents.checkpoint import read_checkpoint
 from torchrl_multicalf.agents.loaders import load_ppo
 from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
+from torchrl_multicalf.compile import compile_settings
 
 from .test_train_scripts import PPO_TINY, scalars
 
@@ -25,8 +26,10 @@ def pendulum():
     return TransformedEnv(GymEnv("Pendulum-v1"), InitTracker())
 
 
-def test_workers_normalise_with_the_statistics_the_trainer_sent():
+@pytest.mark.parametrize("compiled", [False, True], ids=["eager", "compile_policy"])
+def test_workers_normalise_with_the_statistics_the_trainer_sent(compiled):
     # the trainer's loop in miniature: each batch must be normalised with the statistics folded in before it
+    # (collector.compile_policy=true: the workers' compiled copies read the statistics sent to them)
     torch.manual_seed(0)
     norm = RunningObservationNormalizer(3, decay=1.0, clip=None)
     actor = make_ppo_actor(3, pendulum().action_spec_unbatched, hidden_sizes=(8,), observation_key=norm.out_keys[0])
@@ -36,6 +39,7 @@ def test_workers_normalise_with_the_statistics_the_trainer_sent():
         frames_per_batch=40,
         total_frames=160,
         cat_results="stack",
+        compile_policy=compile_settings() if compiled else False,
     )
     collector.set_seed(0)
     locs = []
@@ -106,6 +110,7 @@ class TestPolicyNormalizerWithWorkers:
     [
         (["collector.workers=2"], "collector.workers=2 needs env.normalizer=policy"),
         (["env.normalizer=gpu"], "env.normalizer must be 'policy' or 'env'; got 'gpu'."),
+        (["collector.compile_policy=yes"], "collector.compile_policy must be true or false; got 'yes'."),
         (["env.normalizer=policy", "collector.workers=3"], "collector.frames_per_batch=2048 must be a multiple of"),
         (
             ["env.normalizer=policy", "collector.workers=2", "env.num_envs=2"],
