@@ -4,8 +4,10 @@ Run ``python benchmarks/bench_training.py [--algo td3 ppo] [--threads 1] [--impl
 an otherwise idle machine (needs ``pip install -e ".[bench]"`` for SB3). Each implementation trains Hopper-v5 in a
 subprocess for two frame budgets, back to back, with the same ``torch`` thread count; the steady
 rate is ``(N2 - N1) / (t2 - t1)``, which cancels start-up and the fixed end-of-run work. The
-script prints frames/s per implementation and the ratio of ours to each peer. ``ours-workers`` is our PPO with
-``env.normalizer=policy collector.workers=2``: two collector processes (two cores while collecting), one trainer.
+script prints frames/s per implementation and the ratio of ours to each peer. For PPO, ``ours`` is the
+single-process layout (``env.normalizer=env collector.workers=1``, as the sota script) and ``ours-workers``
+``env.normalizer=policy collector.workers=2`` (``conf/ppo.yaml``'s default): two collector processes (two cores
+while collecting), one trainer.
 
 TorchRL's sota scripts ship in the torchrl wheel (``site-packages/sota-implementations``) without
 their YAML configs; the configs below restate the published defaults (``pytorch/rl`` at
@@ -72,7 +74,8 @@ def sota_dir() -> Path:
 
 
 #: our PPO with the normalisation in the policy and a MultiSyncCollector of 2 single-env processes (2 cores)
-WORKERS = ["env.normalizer=policy", "collector.workers=2"]
+WORKERS = ["env.normalizer=policy", "collector.workers=2"]  # conf/ppo.yaml's default since the full run with it
+SINGLE = ["env.normalizer=env", "collector.workers=1"]  # one process, VecNorm on the env (the sota recipe's layout)
 
 
 def command(impl: str, algo: str, frames: int, threads: int, tmp: Path) -> list[str]:
@@ -87,8 +90,9 @@ def command(impl: str, algo: str, frames: int, threads: int, tmp: Path) -> list[
             "checkpoint.interval=0",
             f"optim.num_threads={threads}",
             f"hydra.run.dir={tmp}/{impl}_{algo}_{frames}",
-            *(WORKERS if impl == "ours-workers" else []),
         ]
+        if algo == "ppo":
+            common += WORKERS if impl == "ours-workers" else SINGLE
         if algo == "td3":
             common += ["collector.init_random_frames=1000", "checkpoint.save_buffer=false", "optim.buffer_size=100000"]
         return [sys.executable, str(ROOT / "scripts" / f"train_{algo}.py"), *common]

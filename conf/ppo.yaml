@@ -6,14 +6,14 @@ env:
   num_envs: 1                  # sub-envs collected from in parallel (one batched env)
   batch_mode: serial           # serial | parallel
   normalize_observation: true  # normalise observations during training (the statistics are frozen into the checkpoint)
-  normalizer: env              # env: VecNorm on the env (one process) | policy: RunningObservationNormalizer in the policy
+  normalizer: policy           # policy: RunningObservationNormalizer in the policy | env: VecNorm on the env (one process)
   vecnorm_decay: 0.99999       # running-statistics decay (either normalizer)
   vecnorm_eps: 1.0e-2          # variance floor (either normalizer)
   obs_clip: 10.0               # clip of the normalised observation
 collector:
   total_frames: 1_000_000      # env frames to train for
   frames_per_batch: 2048       # frames per collector batch (one PPO rollout; split evenly over the workers)
-  workers: 1                   # 1: one Collector | N > 1: MultiSyncCollector of N single-env processes (normalizer=policy)
+  workers: 2                   # 1: one Collector | N > 1: MultiSyncCollector of N single-env processes (normalizer=policy)
   device: null                 # collector device (null: CPU)
   compile_policy: false        # compile the collection policy (compile_settings(); needs gcc, ~10 s per worker)
 loss:

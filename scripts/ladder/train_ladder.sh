@@ -26,7 +26,7 @@ run() {  # algo seed extra-overrides...
   fi
 }
 td3=(collector.total_frames=600_000 checkpoint.snapshot_interval=25_000 checkpoint.snapshot_start=300_000)
-ppo=(collector.total_frames=1_000_000 checkpoint.snapshot_interval=100_000)
+ppo=(collector.total_frames=1_000_000 checkpoint.snapshot_interval=100_000 env.normalizer=env collector.workers=1)  # as trained
 for spec in "${runs[@]}"; do
   algo="${spec%%:*}" seed="${spec##*:}"
   case "$algo" in

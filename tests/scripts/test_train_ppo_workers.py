@@ -17,7 +17,7 @@ from torchrl_multicalf.agents.loaders import load_ppo
 from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
 from torchrl_multicalf.compile import compile_settings
 
-from .test_train_scripts import PPO_TINY, scalars
+from .test_train_scripts import PPO_SINGLE, PPO_TINY, scalars
 
 WORKERS = ["env.normalizer=policy", "collector.workers=2"]
 
@@ -108,7 +108,7 @@ class TestPolicyNormalizerWithWorkers:
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        (["collector.workers=2"], "collector.workers=2 needs env.normalizer=policy"),
+        (["env.normalizer=env", "collector.workers=2"], "collector.workers=2 needs env.normalizer=policy"),
         (["env.normalizer=gpu"], "env.normalizer must be 'policy' or 'env'; got 'gpu'."),
         (["collector.compile_policy=yes"], "collector.compile_policy must be true or false; got 'yes'."),
         (["env.normalizer=policy", "collector.workers=3"], "collector.frames_per_batch=2048 must be a multiple of"),
@@ -140,7 +140,7 @@ def test_resuming_a_vecnorm_run_with_the_policy_normalizer_is_refused(tmp_path, 
 
     from .conftest import ROOT
 
-    script_runner("train_ppo.py", *PPO_TINY, "collector.total_frames=128", f"hydra.run.dir={tmp_path}")
+    script_runner("train_ppo.py", *PPO_SINGLE, "collector.total_frames=128", f"hydra.run.dir={tmp_path}")
     proc = subprocess.run(
         [
             sys.executable,

@@ -16,7 +16,7 @@ from torchrl_multicalf.agents.checkpoint import read_checkpoint, save_checkpoint
 from torchrl_multicalf.experiments.training import _read_scalar_csv
 
 from .conftest import ROOT
-from .test_train_scripts import PPO_TINY, TD3_TINY
+from .test_train_scripts import PPO_SINGLE, TD3_TINY
 
 pytestmark = pytest.mark.mujoco
 
@@ -84,7 +84,11 @@ def test_td3_signal_saves_a_checkpoint_and_resume_continues_its_logs(tmp_path, s
 def test_ppo_sigterm_saves_a_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
     proc = launch(
-        "train_ppo.py", *PPO_TINY, "collector.total_frames=100000", "checkpoint.interval=0", f"hydra.run.dir={run_dir}"
+        "train_ppo.py",
+        *PPO_SINGLE,
+        "collector.total_frames=100000",
+        "checkpoint.interval=0",
+        f"hydra.run.dir={run_dir}",
     )
     _, err = interrupt_when_logging(proc, run_dir / "ppo_Hopper-v5" / "scalars" / "time" / "fps.csv", signal.SIGTERM)
     assert proc.returncode == 0, err[-3000:]

@@ -40,6 +40,9 @@ PPO_TINY = [
     "network.hidden_sizes=[16,16]",
     "logger.progress_bar=false",
 ]
+# the single-process path with VecNorm on the env (conf/ppo.yaml's default is the policy normaliser and 2 workers,
+# tests/scripts/test_train_ppo_workers.py)
+PPO_SINGLE = [*PPO_TINY, "env.normalizer=env", "collector.workers=1"]
 PPO_LR = 3.0e-4  # optim.lr in conf/ppo.yaml, annealed linearly to 0 over the run's updates
 
 
@@ -71,12 +74,12 @@ def td3_runs(tmp_path_factory, script_runner):
 def ppo_runs(tmp_path_factory, script_runner):
     root = tmp_path_factory.mktemp("ppo")
     script_runner(
-        "train_ppo.py", *PPO_TINY, "collector.total_frames=256", "checkpoint.interval=128", f"hydra.run.dir={root}/a"
+        "train_ppo.py", *PPO_SINGLE, "collector.total_frames=256", "checkpoint.interval=128", f"hydra.run.dir={root}/a"
     )
     shutil.copytree(root / "a", root / "b")
     script_runner(
         "train_ppo.py",
-        *PPO_TINY,
+        *PPO_SINGLE,
         "collector.total_frames=512",
         f"checkpoint.resume={root}/b/ppo.pt",
         f"hydra.run.dir={root}/b",
