@@ -126,8 +126,9 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
     """The ``torch.compile`` keyword arguments of :func:`compile_policy`, for ``Collector(..., compile_policy=...)``.
 
     Keyword Args:
-        lean_guards (bool): add :func:`policy_guard_filter` as ``options["guard_filter_fn"]``.
-            Defaults to ``True``.
+        lean_guards (bool): add :func:`policy_guard_filter` as ``options["guard_filter_fn"]``, and
+            inductor's ``size_asserts=False`` (the input sizes and strides are checked once, by the
+            kept tensor guards, instead of twice). Defaults to ``True``.
         **compile_kwargs: more ``torch.compile`` arguments; they override ``fullgraph=True`` and
             ``dynamic=False``, and an ``options`` dict is merged with the guard filter.
 
@@ -135,6 +136,8 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
         >>> settings = compile_settings()
         >>> settings["fullgraph"], settings["dynamic"], settings["options"]["guard_filter_fn"].__name__
         (True, False, 'policy_guard_filter')
+        >>> settings["options"]["size_asserts"]
+        False
         >>> compile_settings(lean_guards=False, mode="max-autotune")
         {'fullgraph': True, 'dynamic': False, 'mode': 'max-autotune'}
     """
@@ -146,6 +149,9 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
                 "pass lean_guards=False to use your own filter."
             )
         options["guard_filter_fn"] = policy_guard_filter
+        # inductor re-checks every input's sizes and strides inside the graph; the TENSOR_MATCH guards kept by
+        # the filter already check them before the graph runs
+        options.setdefault("size_asserts", False)
     settings: dict[str, Any] = {"fullgraph": True, "dynamic": False, **compile_kwargs}
     if options:
         settings["options"] = options
