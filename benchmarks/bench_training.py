@@ -1,13 +1,14 @@
 """End-to-end training throughput: our TD3/PPO scripts vs TorchRL's sota scripts vs Stable-Baselines3.
 
-Run ``python benchmarks/bench_training.py [--algo td3 ppo] [--threads 1] [--impl ours ours-workers sota sb3]`` on
+Run ``python benchmarks/bench_training.py [--algo td3 ppo] [--threads 1] [--impl ours ours-workers ...]`` on
 an otherwise idle machine (needs ``pip install -e ".[bench]"`` for SB3). Each implementation trains Hopper-v5 in a
 subprocess for two frame budgets, back to back, with the same ``torch`` thread count; the steady
 rate is ``(N2 - N1) / (t2 - t1)``, which cancels start-up and the fixed end-of-run work. The
 script prints frames/s per implementation and the ratio of ours to each peer. For PPO, ``ours`` is the
 single-process layout (``env.normalizer=env collector.workers=1``, as the sota script) and ``ours-workers``
 ``env.normalizer=policy collector.workers=2`` (``conf/ppo.yaml``'s default): two collector processes (two cores
-while collecting), one trainer.
+while collecting), one trainer; ``ours-workers-compiled`` adds ``collector.compile_policy=true`` (each worker
+compiles its collection policy with ``compile_settings()``).
 
 TorchRL's sota scripts ship in the torchrl wheel (``site-packages/sota-implementations``) without
 their YAML configs; the configs below restate the published defaults (``pytorch/rl`` at
@@ -79,9 +80,9 @@ SINGLE = ["env.normalizer=env", "collector.workers=1"]  # one process, VecNorm o
 
 
 def command(impl: str, algo: str, frames: int, threads: int, tmp: Path) -> list[str]:
-    if impl in ("ours", "ours-workers"):
-        if impl == "ours-workers" and algo != "ppo":
-            raise ValueError("--impl ours-workers is a PPO variant (collector.workers=2).")
+    if impl.startswith("ours"):
+        if impl != "ours" and algo != "ppo":
+            raise ValueError(f"--impl {impl} is a PPO variant (collector.workers=2).")
         common = [
             f"collector.total_frames={frames}",
             "logger.backend=",
@@ -92,7 +93,9 @@ def command(impl: str, algo: str, frames: int, threads: int, tmp: Path) -> list[
             f"hydra.run.dir={tmp}/{impl}_{algo}_{frames}",
         ]
         if algo == "ppo":
-            common += WORKERS if impl == "ours-workers" else SINGLE
+            common += SINGLE if impl == "ours" else WORKERS
+            if impl == "ours-workers-compiled":
+                common.append("collector.compile_policy=true")
         if algo == "td3":
             common += ["collector.init_random_frames=1000", "checkpoint.save_buffer=false", "optim.buffer_size=100000"]
         return [sys.executable, str(ROOT / "scripts" / f"train_{algo}.py"), *common]
@@ -127,9 +130,8 @@ def timed(cmd: list[str], threads: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--algo", nargs="+", default=["td3", "ppo"], choices=["td3", "ppo"])
-    parser.add_argument(
-        "--impl", nargs="+", default=["ours", "sota", "sb3"], choices=["ours", "ours-workers", "sota", "sb3"]
-    )
+    impls = ["ours", "ours-workers", "ours-workers-compiled", "sota", "sb3"]
+    parser.add_argument("--impl", nargs="+", default=["ours", "sota", "sb3"], choices=impls)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--td3-frames", type=int, nargs=2, default=[2000, 5000])
     parser.add_argument("--ppo-frames", type=int, nargs=2, default=[4096, 16384])
@@ -147,20 +149,19 @@ def main() -> None:
             n1, n2 = args.td3_frames if algo == "td3" else args.ppo_frames
             rates = {}
             for impl in args.impl:
-                if impl == "ours-workers" and algo != "ppo":
+                if impl.startswith("ours-") and algo != "ppo":
                     continue
                 t1 = timed(command(impl, algo, n1, args.threads, tmp), args.threads)
                 t2 = timed(command(impl, algo, n2, args.threads, tmp), args.threads)
                 rates[impl] = (n2 - n1) / (t2 - t1)
                 print(
-                    f"{algo} {impl:>12}: {rates[impl]:8.1f} frames/s  (N={n1}: {t1:.1f}s, N={n2}: {t2:.1f}s)",
+                    f"{algo} {impl:>21}: {rates[impl]:8.1f} frames/s  (N={n1}: {t1:.1f}s, N={n2}: {t2:.1f}s)",
                     flush=True,
                 )
-            if "ours" in rates:
-                for mine in ("ours", "ours-workers"):
-                    for impl, rate in rates.items():
-                        if mine in rates and not impl.startswith("ours"):
-                            print(f"{algo} {mine} / {impl}: {rates[mine] / rate:.2f}x")
+            for mine in [impl for impl in rates if impl.startswith("ours")]:
+                for impl, rate in rates.items():
+                    if impl != mine and (not impl.startswith("ours") or impl == "ours"):
+                        print(f"{algo} {mine} / {impl}: {rates[mine] / rate:.2f}x")
 
 
 if __name__ == "__main__":
