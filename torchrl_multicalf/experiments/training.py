@@ -213,7 +213,7 @@ def make_adam(
         raise TypeError(f"optim.fused must be true or false; got {fused!r}.")
     optimizer = torch.optim.Adam(params, lr=lr, eps=eps, fused=fused)
     if state is not None:
-        optimizer.load_state_dict(state)
+        optimizer.load_state_dict(dict(state))
         for group in optimizer.param_groups:
             group["fused"] = fused
             group["foreach"] = None
