@@ -69,6 +69,12 @@ def make_env(cfg: DictConfig, primer) -> EnvBase:
     )
 
 
+def repo_relative(path: Path) -> str:
+    """``path`` relative to the repository when inside it (results files must not hold this machine's paths)."""
+    resolved = path.resolve()
+    return resolved.relative_to(REPO_ROOT).as_posix() if resolved.is_relative_to(REPO_ROOT) else str(path)
+
+
 def agent_paths(cfg: DictConfig) -> tuple[Path, Path]:
     """The base's and the alternative's checkpoint paths (``agents.swap`` exchanges them)."""
     base, alt = (resolve_path(p, REPO_ROOT) for p in (cfg.agents.base, cfg.agents.alt))
@@ -368,8 +374,8 @@ def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
         "last_base_step": [int(torch.nonzero(r).max()) if r.any() else -1 for r in (use_base & alive)],
         "relax_total": multicalf.relax.total(),
         "pair": {
-            "base": str(files["base"]) if files["base"] else names["base"],
-            "alt": str(files["alt"]) if files["alt"] else names["alt"],
+            "base": repo_relative(files["base"]) if files["base"] else names["base"],
+            "alt": repo_relative(files["alt"]) if files["alt"] else names["alt"],
             "base_policy": names["base"],
             "alt_policy": names["alt"],
         },

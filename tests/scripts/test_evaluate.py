@@ -118,6 +118,8 @@ def test_swap_and_single_policy_cache(tmp_path, script_runner):
     assert [row["policy"] for row in a["rows"]] == ["TD3", "PPO", "Multi-CALF"]
     assert [row["policy"] for row in b["rows"]] == ["PPO", "TD3", "Multi-CALF"]
     assert (b["pair"]["base_policy"], Path(b["pair"]["base"]).name) == ("PPO", "ppo.pt")
+    # the shipped checkpoints are named relative to the repository, not by this machine's absolute path
+    assert (a["pair"]["base"], a["pair"]["alt"]) == ("checkpoints/hopper-v5/td3.pt", "checkpoints/hopper-v5/ppo.pt")
     # each single policy ran once and was read back from the cache in the second job
     assert len(list((tmp_path / "cache").glob("*.json"))) == 2
     assert "read from" in (tmp_path / "b" / "evaluate.log").read_text()
