@@ -31,7 +31,7 @@ optim:
   anneal_lr: true              # linear decay of the learning rate to 0 over training
   max_grad_norm: 0.5           # gradient-norm clip (null: off)
   num_threads: 1               # torch intra-op threads
-  fused: false                  # fused Adam kernel (same update up to float rounding); off until a full PPO run with it
+  fused: false                 # fused Adam kernel (same update up to float rounding); off until a full PPO run with it
 network:
   hidden_sizes: [64, 64]       # actor and critic MLP widths
   activation: tanh             # relu | tanh | elu

@@ -26,7 +26,7 @@ optim:
   utd_ratio: 1.0               # gradient updates per collected frame
   buffer_size: 1_000_000       # replay capacity
   num_threads: 1               # torch intra-op threads
-  fused: true                   # fused Adam kernel: the same update up to float rounding, ~16% off an update here
+  fused: true                  # fused Adam kernel: the same update up to float rounding, 6-16% off an update here
 network:
   hidden_sizes: [256, 256]     # actor and critic MLP widths
   activation: relu             # relu | tanh | elu

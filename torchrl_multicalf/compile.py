@@ -88,7 +88,7 @@ def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwa
 
     With ``lean_guards=True`` (the default) the compiled policy checks only the guards of
     :func:`policy_guard_filter` on each call: at batch 1 on this project's CPU that takes the
-    compiled Hopper pair from about 2x the time of its four bare networks to about 1x
+    compiled Hopper pair from 2.2-2.3x the time of its four bare networks to 1.26-1.43x
     (``docs/benchmarks.md``). The price: Python attributes of the policy are frozen at compile time
     (see :func:`policy_guard_filter`). ``lean_guards=False`` is plain ``torch.compile`` with all of
     Dynamo's guards.
@@ -145,7 +145,7 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
     if lean_guards:
         if "guard_filter_fn" in options:
             raise ValueError(
-                "compile_policy: options['guard_filter_fn'] was given with lean_guards=True; "
+                "compile_settings: options['guard_filter_fn'] was given with lean_guards=True; "
                 "pass lean_guards=False to use your own filter."
             )
         options["guard_filter_fn"] = policy_guard_filter

@@ -1,14 +1,14 @@
-"""MultiCALFModule under torch.compile(fullgraph=True): same outputs as eager, also inside a Collector."""
+"""MultiCALFModule under torch.compile(fullgraph=True): same outputs as eager, also inside a Collector (with all of
+Dynamo's guards and with ``compile_settings()``)."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-import torch._inductor.config as inductor_config
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, set_exploration_type
 
-from torchrl_multicalf import GeometricRelax, MultiCALFModule
+from torchrl_multicalf import GeometricRelax, MultiCALFModule, compile_settings
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.keys import STATE_KEYS
@@ -17,44 +17,62 @@ from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 MODES = [ExplorationType.DETERMINISTIC, ExplorationType.RANDOM]
 
 
-@pytest.fixture(autouse=True)
-def _same_random_numbers_as_eager(monkeypatch):
-    # inductor's own RNG differs from eager's; fall back to eager's so RANDOM sampling can be compared
-    monkeypatch.setattr(inductor_config, "fallback_random", True)
-    torch._dynamo.reset()
+pytestmark = pytest.mark.usefixtures("eager_random_numbers")
 
 
-def compare_along_rollout(policy, env, mode, steps):
-    """Runs eager along a rollout and the compiled module on each recorded input; outputs must agree."""
-    compiled = torch.compile(policy, fullgraph=True)
-    with set_exploration_type(mode), torch.no_grad():
-        torch.manual_seed(0)
-        ro = env.rollout(steps, policy, break_when_any_done=False)
-        assert ro["is_init"][..., 1:, :].any(), "the rollout must contain resets"
-        inputs = ro.select(*policy.in_keys, strict=False)
-        for t in range(steps):
-            step_in = inputs[..., t].clone()
-            torch.manual_seed(t)
-            ref = policy(step_in.clone())
-            torch.manual_seed(t)
-            out = compiled(step_in.clone())
-            assert torch.equal(out["multicalf", "use_base"], ref["multicalf", "use_base"]), t
-            torch.testing.assert_close(out["action"], ref["action"], rtol=1e-5, atol=1e-5)
-            for name in STATE_KEYS:
-                torch.testing.assert_close(out["next", "multicalf", name], ref["next", "multicalf", name])
-    return ro
-
-
-@pytest.mark.parametrize("mode", MODES)
-def test_mock_agents_two_batch_shapes(mode):
-    policy = MultiCALFModule(
+def mock_policy(**kwargs) -> MultiCALFModule:
+    return MultiCALFModule(
         ConstantActor([1.0]),
         LinearValue([1.0, 0.0]),
         ConstantActor([-1.0]),
         LinearValue([0.0, 0.0]),
         relax=GeometricRelax(0.9, 0.9),
         seed=1,
+        **kwargs,
     )
+
+
+def hopper_policy(**kwargs) -> MultiCALFModule:
+    kwargs.setdefault("seed", 2)
+    base, alt = load_td3("checkpoints/hopper-v5/td3.pt"), load_ppo("checkpoints/hopper-v5/ppo.pt")
+    return MultiCALFModule(*base, *alt, **kwargs)
+
+
+def rollout_inputs(policy, env, steps):
+    """The policy's inputs along an eager rollout that contains resets, ``[*batch, steps]``."""
+    torch.manual_seed(0)
+    ro = env.rollout(steps, policy, break_when_any_done=False)
+    assert ro["is_init"][..., 1:, :].any(), "the rollout must contain resets"
+    return ro.select(*policy.in_keys, strict=False), ro
+
+
+def call_seeded(fn, td, seed):
+    torch.manual_seed(seed)
+    return fn(td.clone())
+
+
+def assert_same_step(out, ref):
+    assert torch.equal(out["multicalf", "use_base"], ref["multicalf", "use_base"])
+    torch.testing.assert_close(out["action"], ref["action"], rtol=1e-5, atol=1e-5)
+    for name in STATE_KEYS:
+        torch.testing.assert_close(out["next", "multicalf", name], ref["next", "multicalf", name])
+
+
+def compare_along_rollout(policy, env, mode, steps, compiled=None):
+    """Runs eager along a rollout and ``compiled`` (default: ``torch.compile(policy, fullgraph=True)``) on each
+    recorded input; outputs must agree."""
+    compiled = torch.compile(policy, fullgraph=True) if compiled is None else compiled
+    with set_exploration_type(mode), torch.no_grad():
+        inputs, ro = rollout_inputs(policy, env, steps)
+        for t in range(steps):
+            step_in = inputs[..., t]
+            assert_same_step(call_seeded(compiled, step_in, t), call_seeded(policy, step_in, t))
+    return ro
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_mock_agents_two_batch_shapes(mode):
+    policy = mock_policy()
     for lengths in ([3, 5], [2, 4, 3]):
         env = TransformedEnv(MockEnv(lengths), Compose(InitTracker(), policy.make_tensordict_primer()))
         ro = compare_along_rollout(policy, env, mode, steps=8)
@@ -63,9 +81,7 @@ def test_mock_agents_two_batch_shapes(mode):
 
 @pytest.mark.parametrize("mode", MODES)
 def test_shipped_hopper_pair_two_batch_shapes(mode):
-    policy = MultiCALFModule(
-        *load_td3("checkpoints/hopper-v5/td3.pt"), *load_ppo("checkpoints/hopper-v5/ppo.pt"), seed=2
-    )
+    policy = hopper_policy()
     for num_envs in (1, 3):
         env = make_gym_env(
             "Hopper-v5", num_envs=num_envs, max_episode_steps=6, extra_transforms=[policy.make_tensordict_primer()]
@@ -74,7 +90,8 @@ def test_shipped_hopper_pair_two_batch_shapes(mode):
         env.close()
 
 
-def test_through_collector_compile_policy():
+@pytest.mark.parametrize("settings", [{"fullgraph": True}, compile_settings()], ids=["all guards", "compile_settings"])
+def test_through_collector_compile_policy(settings):
     policy = MultiCALFModule(
         ConstantActor([1.0]), LinearValue([1.0, 0.0]), ConstantActor([-1.0]), LinearValue([0.0, 0.0]), seed=0
     )
@@ -84,7 +101,7 @@ def test_through_collector_compile_policy():
         policy,
         frames_per_batch=20,
         total_frames=40,
-        compile_policy={"fullgraph": True},
+        compile_policy=settings,
         auto_register_policy_transforms=False,
     )
     batches = list(collector)

@@ -194,7 +194,7 @@ def make_adam(
     """``torch.optim.Adam`` as the training configs ask for it, optionally restored from ``state``.
 
     ``fused=True`` uses torch's fused Adam kernel (one kernel per step instead of a dozen per
-    parameter tensor): the same update up to float rounding, and on this project's CPU about 16%
+    parameter tensor): the same update up to float rounding, and on this project's CPU 6-16%
     off a TD3 update cycle (``docs/benchmarks.md``). A restored ``state`` keeps its moments and step
     counts but runs with the ``fused`` asked for now (``load_state_dict`` would otherwise bring back
     the setting it was saved with).
