@@ -15,7 +15,7 @@ collector:
   frames_per_batch: 2048       # frames per collector batch (one PPO rollout; split evenly over the workers)
   workers: 2                   # 1: one Collector | N > 1: MultiSyncCollector of N single-env processes (normalizer=policy)
   device: null                 # collector device (null: CPU)
-  compile_policy: false        # compile the collection policy (compile_settings(); needs gcc, ~10 s per worker)
+  compile_policy: true         # compile the collection policy (compile_settings(); needs gcc, ~10 s per worker)
 loss:
   gamma: 0.99                  # discount
   gae_lambda: 0.95             # GAE lambda
@@ -32,6 +32,7 @@ optim:
   max_grad_norm: 0.5           # gradient-norm clip (null: off)
   num_threads: 1               # torch intra-op threads
   fused: false                 # fused Adam kernel (same update up to float rounding); off until a full PPO run with it
+  compile_update: true         # torch.compile the gradient step (PPOUpdate; 2.7x faster step; ~15 s to compile)
 network:
   hidden_sizes: [64, 64]       # actor and critic MLP widths
   activation: tanh             # relu | tanh | elu

@@ -58,6 +58,7 @@ from torchrl_multicalf.experiments.training import (
     plot_learning_curve,
     resolve_path,
 )
+from torchrl_multicalf.experiments.ppo_update import LOSS_KEYS, PPOUpdate
 from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
 
 NORMALIZED = "observation_normalized"  # what the actor and value read when the policy normalises
@@ -228,6 +229,7 @@ def main(cfg: DictConfig) -> None:
             normalizer.load_state_dict(ts["normalizer"])
         set_rng_state(ts["rng"])
 
+    step = PPOUpdate(loss, optim, max_grad_norm=cfg.optim.max_grad_norm, compile=cfg.optim.compile_update)
     remaining = cfg.collector.total_frames - frames
     if remaining <= 0:
         raise ValueError(
@@ -303,22 +305,13 @@ def main(cfg: DictConfig) -> None:
                 buffer.extend(batch.reshape(-1))
                 for _ in range(minibatches):
                     if cfg.optim.anneal_lr:
-                        alpha = max(0.0, 1.0 - updates / total_updates)
-                        for group in optim.param_groups:
-                            group["lr"] = cfg.optim.lr * alpha
+                        step.set_lr(cfg.optim.lr * max(0.0, 1.0 - updates / total_updates))
                     updates += 1
-                    out = loss(buffer.sample())
-                    total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-                    total.backward()
-                    if cfg.optim.max_grad_norm:
-                        torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
-                    optim.step()
-                    optim.zero_grad(set_to_none=True)
-                    losses.append(out.select("loss_objective", "loss_critic", "loss_entropy").detach())
+                    losses.append(step(buffer.sample()))
             stacked = torch.stack(losses)
-            for key in ("loss_objective", "loss_critic", "loss_entropy"):
+            for key in LOSS_KEYS:
                 metrics[f"train/{key}"] = stacked[key].mean().item()
-            metrics["train/lr"] = optim.param_groups[0]["lr"]
+            metrics["train/lr"] = step.lr
             if normalizer is not None:  # then fold the batch in, and send weights and statistics to the workers
                 normalizer.update(batch.get("observation"))
             collector.update_policy_weights_()

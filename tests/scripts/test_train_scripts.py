@@ -39,6 +39,9 @@ PPO_TINY = [
     "env.max_episode_steps=40",
     "network.hidden_sizes=[16,16]",
     "logger.progress_bar=false",
+    # eager (conf/ppo.yaml compiles both; the compiled runs are tests/scripts/test_train_ppo_compiled.py)
+    "collector.compile_policy=false",
+    "optim.compile_update=false",
 ]
 # the single-process path with VecNorm on the env (conf/ppo.yaml's default is the policy normaliser and 2 workers,
 # tests/scripts/test_train_ppo_workers.py)

@@ -1,0 +1,114 @@
+"""One PPO gradient step (``ClipPPOLoss``, backward, gradient clip, Adam), eager or compiled."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.objectives import ClipPPOLoss
+
+from torchrl_multicalf.compile import compile_settings
+
+__all__ = ["PPOUpdate"]
+
+LOSS_KEYS = ("loss_objective", "loss_critic", "loss_entropy")
+
+
+class PPOUpdate:
+    r"""One PPO gradient step on a minibatch, the step ``scripts/train_ppo.py`` repeats.
+
+    The step: ``ClipPPOLoss`` on the minibatch, backward of the sum of its three terms, the
+    gradient-norm clip over the loss's parameters, ``optimizer.step()`` and ``zero_grad``. It
+    returns the three loss terms, detached.
+
+    With ``compile=True`` the step runs under ``torch.compile`` with
+    :func:`~torchrl_multicalf.compile.compile_settings` (``fullgraph=False``: ``backward()`` splits the
+    step into the loss graph and the optimiser graph, and autograd runs the compiled backward in
+    between). On this project's CPU that takes a step of the Hopper PPO networks (64x64, minibatch
+    64) from 3.8 ms to 1.4 ms (``benchmarks/bench_ppo_update.py``); the first call compiles (about
+    15 s, a C++ compiler needed). The filtered guards freeze the Python attributes of the loss and
+    the optimiser at the first call, so a compiled step keeps the learning rate as a 0-d tensor in
+    the optimiser's parameter groups and :meth:`set_lr` writes into it: the annealed rate reaches the
+    compiled graph. The coins of the loss (``TanhNormal``'s sampled entropy estimate) come from
+    inductor's generator instead of eager torch's, so a compiled run follows its own random path;
+    with ``entropy_coeff=0`` (our configs) that estimate does not enter the gradient, and the
+    parameters follow the eager step's to float rounding (``tests/experiments/test_ppo_update.py``).
+
+    Args:
+        loss (ClipPPOLoss): the loss; its ``parameters()`` are clipped.
+        optimizer (torch.optim.Optimizer): over the loss's parameters.
+
+    Keyword Args:
+        max_grad_norm (float, optional): the gradient-norm clip; ``None`` or ``0``: off. Defaults to ``None``.
+        compile (bool): compile the step. Defaults to ``False``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_multicalf.agents import make_ppo_actor, make_ppo_loss, make_ppo_value
+        >>> _ = torch.manual_seed(0)
+        >>> actor = make_ppo_actor(3, Bounded(-1.0, 1.0, shape=(1,)), hidden_sizes=(8,))
+        >>> loss, gae = make_ppo_loss(actor, make_ppo_value(3, hidden_sizes=(8,)))
+        >>> step = PPOUpdate(loss, torch.optim.Adam(loss.parameters(), lr=1e-3), max_grad_norm=0.5)
+        >>> batch = actor(TensorDict(observation=torch.randn(16, 3), batch_size=[16]))
+        >>> batch["advantage"], batch["value_target"] = torch.randn(16, 1), torch.randn(16, 1)
+        >>> sorted(step(batch).keys())
+        ['loss_critic', 'loss_entropy', 'loss_objective']
+        >>> step.set_lr(5e-4); step.lr
+        0.0005
+    """
+
+    def __init__(
+        self,
+        loss: ClipPPOLoss,
+        optimizer: torch.optim.Optimizer,
+        *,
+        max_grad_norm: float | None = None,
+        compile: bool = False,
+    ) -> None:
+        if not isinstance(loss, ClipPPOLoss):
+            raise TypeError(f"PPOUpdate: loss must be a ClipPPOLoss; got {type(loss).__name__}.")
+        if not isinstance(optimizer, torch.optim.Optimizer):
+            raise TypeError(f"PPOUpdate: optimizer must be a torch.optim.Optimizer; got {type(optimizer).__name__}.")
+        if max_grad_norm is not None and not max_grad_norm >= 0:
+            raise ValueError(f"PPOUpdate: max_grad_norm must be >= 0 or None; got {max_grad_norm!r}.")
+        if not isinstance(compile, bool):
+            raise TypeError(f"PPOUpdate: compile must be True or False; got {compile!r}.")
+        self.loss = loss
+        self.optimizer = optimizer
+        self.max_grad_norm = max_grad_norm or None
+        self._params = list(loss.parameters())
+        self.compiled = compile
+        if compile:  # a Python float would be frozen into the graph; a tensor is read at every call
+            for group in optimizer.param_groups:
+                if not isinstance(group["lr"], torch.Tensor):
+                    group["lr"] = torch.tensor(float(group["lr"]))
+            self._step = torch.compile(self._eager_step, **compile_settings(fullgraph=False))
+        else:
+            self._step = self._eager_step
+
+    def _eager_step(self, sample: TensorDictBase) -> TensorDictBase:
+        out = self.loss(sample)
+        total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+        total.backward()
+        if self.max_grad_norm is not None:
+            torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm)
+        self.optimizer.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        return out.select(*LOSS_KEYS).detach()
+
+    def __call__(self, sample: TensorDictBase) -> TensorDictBase:
+        """The step on ``sample``; returns the loss terms (detached)."""
+        return self._step(sample)
+
+    def set_lr(self, lr: float) -> None:
+        """Set the learning rate of every parameter group (in place when it is a tensor)."""
+        for group in self.optimizer.param_groups:
+            if isinstance(group["lr"], torch.Tensor):
+                group["lr"].fill_(lr)
+            else:
+                group["lr"] = lr
+
+    @property
+    def lr(self) -> float:
+        """The first parameter group's learning rate, as a float."""
+        return float(self.optimizer.param_groups[0]["lr"])
