@@ -229,7 +229,7 @@ def main(cfg: DictConfig) -> None:
             normalizer.load_state_dict(ts["normalizer"])
         set_rng_state(ts["rng"])
 
-    step = PPOUpdate(loss, optim, max_grad_norm=cfg.optim.max_grad_norm, compile=cfg.optim.compile_update)
+    step = PPOUpdate(loss, optim, gae, max_grad_norm=cfg.optim.max_grad_norm, compile=cfg.optim.compile_update)
     remaining = cfg.collector.total_frames - frames
     if remaining <= 0:
         raise ValueError(
@@ -300,8 +300,7 @@ def main(cfg: DictConfig) -> None:
                 batch.set(("next", NORMALIZED), normalizer.normalize(batch.get(("next", "observation"))))
             losses = []
             for _ in range(cfg.loss.ppo_epochs):
-                with torch.no_grad():
-                    batch = gae(batch)
+                batch = step.estimate(batch)
                 buffer.extend(batch.reshape(-1))
                 for _ in range(minibatches):
                     if cfg.optim.anneal_lr:

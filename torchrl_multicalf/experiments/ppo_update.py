@@ -1,10 +1,11 @@
-"""One PPO gradient step (``ClipPPOLoss``, backward, gradient clip, Adam), eager or compiled."""
+"""The PPO update: the advantage estimate and the gradient step (ClipPPOLoss, backward, clip, Adam), eager or compiled."""
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_multicalf.compile import compile_settings
 
@@ -14,18 +15,21 @@ LOSS_KEYS = ("loss_objective", "loss_critic", "loss_entropy")
 
 
 class PPOUpdate:
-    r"""One PPO gradient step on a minibatch, the step ``scripts/train_ppo.py`` repeats.
+    r"""The PPO update as ``scripts/train_ppo.py`` runs it: the advantage estimate and the gradient step.
 
-    The step: ``ClipPPOLoss`` on the minibatch, backward of the sum of its three terms, the
-    gradient-norm clip over the loss's parameters, ``optimizer.step()`` and ``zero_grad``. It
+    :meth:`estimate` writes the advantage and value target into a batch (``GAE``, without gradients;
+    the script calls it once per epoch, as TorchRL's sota recipe). Calling the object runs one
+    gradient step on a minibatch: ``ClipPPOLoss``, backward of the sum of its three terms, the
+    gradient-norm clip over the loss's parameters, ``optimizer.step()`` and ``zero_grad``; it
     returns the three loss terms, detached.
 
-    With ``compile=True`` the step runs under ``torch.compile`` with
+    With ``compile=True`` the gradient step runs under ``torch.compile`` with
     :func:`~torchrl_multicalf.compile.compile_settings` (``fullgraph=False``: ``backward()`` splits the
     step into the loss graph and the optimiser graph, and autograd runs the compiled backward in
     between). On this project's CPU that takes a step of the Hopper PPO networks (64x64, minibatch
     64) from 3.8 ms to 1.4 ms (``benchmarks/bench_ppo_update.py``); the first call compiles (about
-    15 s, a C++ compiler needed). The filtered guards freeze the Python attributes of the loss and
+    15 s, a C++ compiler needed). The estimate stays eager: compiled, GAE's graph breaks write new
+    keys into the batch and compile again on every epoch. The filtered guards freeze the Python attributes of the loss and
     the optimiser at the first call, so a compiled step keeps the learning rate as a 0-d tensor in
     the optimiser's parameter groups and :meth:`set_lr` writes into it: the annealed rate reaches the
     compiled graph. The coins of the loss (``TanhNormal``'s sampled entropy estimate) come from
@@ -36,6 +40,7 @@ class PPOUpdate:
     Args:
         loss (ClipPPOLoss): the loss; its ``parameters()`` are clipped.
         optimizer (torch.optim.Optimizer): over the loss's parameters.
+        advantage (ValueEstimatorBase): the advantage estimator (``GAE``).
 
     Keyword Args:
         max_grad_norm (float, optional): the gradient-norm clip; ``None`` or ``0``: off. Defaults to ``None``.
@@ -48,9 +53,15 @@ class PPOUpdate:
         >>> _ = torch.manual_seed(0)
         >>> actor = make_ppo_actor(3, Bounded(-1.0, 1.0, shape=(1,)), hidden_sizes=(8,))
         >>> loss, gae = make_ppo_loss(actor, make_ppo_value(3, hidden_sizes=(8,)))
-        >>> step = PPOUpdate(loss, torch.optim.Adam(loss.parameters(), lr=1e-3), max_grad_norm=0.5)
-        >>> batch = actor(TensorDict(observation=torch.randn(16, 3), batch_size=[16]))
-        >>> batch["advantage"], batch["value_target"] = torch.randn(16, 1), torch.randn(16, 1)
+        >>> step = PPOUpdate(loss, torch.optim.Adam(loss.parameters(), lr=1e-3), gae, max_grad_norm=0.5)
+        >>> with torch.no_grad():  # what a collector gathers
+        ...     batch = actor(TensorDict(observation=torch.randn(16, 3), batch_size=[16]))
+        >>> batch["next"] = TensorDict(observation=torch.randn(16, 3), reward=torch.randn(16, 1),
+        ...                            done=torch.zeros(16, 1, dtype=torch.bool),
+        ...                            terminated=torch.zeros(16, 1, dtype=torch.bool), batch_size=[16])
+        >>> batch = step.estimate(batch)
+        >>> batch["advantage"].shape
+        torch.Size([16, 1])
         >>> sorted(step(batch).keys())
         ['loss_critic', 'loss_entropy', 'loss_objective']
         >>> step.set_lr(5e-4); step.lr
@@ -61,6 +72,7 @@ class PPOUpdate:
         self,
         loss: ClipPPOLoss,
         optimizer: torch.optim.Optimizer,
+        advantage: ValueEstimatorBase,
         *,
         max_grad_norm: float | None = None,
         compile: bool = False,
@@ -69,12 +81,17 @@ class PPOUpdate:
             raise TypeError(f"PPOUpdate: loss must be a ClipPPOLoss; got {type(loss).__name__}.")
         if not isinstance(optimizer, torch.optim.Optimizer):
             raise TypeError(f"PPOUpdate: optimizer must be a torch.optim.Optimizer; got {type(optimizer).__name__}.")
+        if not isinstance(advantage, ValueEstimatorBase):
+            raise TypeError(
+                f"PPOUpdate: advantage must be a TorchRL value estimator (e.g. GAE); got {type(advantage).__name__}."
+            )
         if max_grad_norm is not None and not max_grad_norm >= 0:
             raise ValueError(f"PPOUpdate: max_grad_norm must be >= 0 or None; got {max_grad_norm!r}.")
         if not isinstance(compile, bool):
             raise TypeError(f"PPOUpdate: compile must be True or False; got {compile!r}.")
         self.loss = loss
         self.optimizer = optimizer
+        self.advantage = advantage
         self.max_grad_norm = max_grad_norm or None
         self._params = list(loss.parameters())
         self.compiled = compile
@@ -95,6 +112,11 @@ class PPOUpdate:
         self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
         return out.select(*LOSS_KEYS).detach()
+
+    @torch.no_grad()
+    def estimate(self, batch: TensorDictBase) -> TensorDictBase:
+        """``batch`` with the advantage and value target written (no gradients)."""
+        return self.advantage(batch)
 
     def __call__(self, sample: TensorDictBase) -> TensorDictBase:
         """The step on ``sample``; returns the loss terms (detached)."""
