@@ -76,6 +76,7 @@ from torchrl_multicalf.experiments.training import (
     plot_learning_curve,
     resolve_path,
 )
+from torchrl_multicalf.experiments.td3_update import TD3Update
 from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # multicalf.value is relative to it
@@ -290,6 +291,8 @@ def main(cfg: DictConfig) -> None:
         if ts.get("replay") is not None:
             restore_replay(replay_buffer, ts["replay"])
 
+    update = TD3Update(loss, updater, *opts, compile=cfg.optim.compile_update)
+
     remaining = cfg.collector.total_frames - frames
     if remaining <= 0:
         raise ValueError(
@@ -346,18 +349,9 @@ def main(cfg: DictConfig) -> None:
                 for _ in range(updates_per_batch):
                     updates += 1
                     sample = replay_buffer.sample()
-                    q_loss, _ = loss.value_loss(sample)
-                    q_loss.backward()
-                    opts[1].step()
-                    opts[1].zero_grad(set_to_none=True)
-                    q_losses.append(q_loss.detach())
+                    q_losses.append(update.critic_step(sample))
                     if updates % cfg.loss.policy_update_delay == 0:
-                        a_loss, _ = loss.actor_loss(sample)
-                        a_loss.backward()
-                        opts[0].step()
-                        opts[0].zero_grad(set_to_none=True)
-                        updater.step()
-                        a_losses.append(a_loss.detach())
+                        a_losses.append(update.actor_step(sample))
                 metrics["train/q_loss"] = torch.stack(q_losses).mean().item()
                 if a_losses:
                     metrics["train/a_loss"] = torch.stack(a_losses).mean().item()

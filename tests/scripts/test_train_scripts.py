@@ -29,6 +29,7 @@ TD3_TINY = [
     "env.max_episode_steps=40",
     "network.hidden_sizes=[16,16]",
     "logger.progress_bar=false",
+    "optim.compile_update=false",  # eager (conf/td3.yaml compiles; tests/scripts/test_train_compiled.py)
 ]
 PPO_TINY = [
     "collector.frames_per_batch=128",
@@ -39,7 +40,7 @@ PPO_TINY = [
     "env.max_episode_steps=40",
     "network.hidden_sizes=[16,16]",
     "logger.progress_bar=false",
-    # eager (conf/ppo.yaml compiles both; the compiled runs are tests/scripts/test_train_ppo_compiled.py)
+    # eager (conf/ppo.yaml compiles both; the compiled runs are tests/scripts/test_train_compiled.py)
     "collector.compile_policy=false",
     "optim.compile_update=false",
 ]

@@ -1,0 +1,98 @@
+"""TD3Update: the compiled steps follow the eager ones without recompiling, and check their arguments."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict._pytree import PYTREE_REGISTERED_TDS
+from torch.utils._pytree import SUPPORTED_NODES
+from torchrl.data import Bounded
+
+from torchrl_multicalf.agents import make_td3_actor, make_td3_loss, make_td3_qvalue
+from torchrl_multicalf.experiments.td3_update import TD3Update
+
+from .test_training import td3_batch
+
+
+@pytest.fixture
+def pytree_registry():
+    """Restore torch's pytree registry after a compiled TD3Update took the TensorDict classes out of it."""
+    saved = dict(SUPPORTED_NODES)
+    yield
+    SUPPORTED_NODES.clear()
+    SUPPORTED_NODES.update(saved)
+
+
+def build(compile: bool, *, policy_noise: float = 0.0) -> TD3Update:
+    torch.manual_seed(0)
+    spec = Bounded(-1.0, 1.0, shape=(2,))
+    actor, qvalue = make_td3_actor(4, spec, hidden_sizes=[16]), make_td3_qvalue(4, 2, hidden_sizes=[16])
+    loss, updater = make_td3_loss(actor, qvalue, spec, policy_noise=policy_noise)
+    kw = {"lr": 1e-3, "eps": 1e-4, "fused": True}
+    opt_actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), **kw)
+    opt_critic = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), **kw)
+    return TD3Update(loss, updater, opt_actor, opt_critic, compile=compile)
+
+
+def state(update: TD3Update) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in update.loss.state_dict().items()}
+
+
+def test_compiled_steps_follow_eager(eager_random_numbers, pytree_registry):
+    # policy_noise=0: the target is deterministic, so the two runs see the same numbers up to float rounding
+    eager, compiled = build(False), build(True)
+    start = state(eager)
+    assert not any(td in SUPPORTED_NODES for td in PYTREE_REGISTERED_TDS)  # taken out by the compiled update
+    for i in range(10):
+        sample = td3_batch(i)
+        q_e, q_c = eager.critic_step(sample.clone()), compiled.critic_step(sample.clone())
+        torch.testing.assert_close(q_c, q_e, rtol=0, atol=1e-6)
+        assert not q_c.requires_grad
+        if i % 2:
+            torch.testing.assert_close(
+                compiled.actor_step(sample.clone()), eager.actor_step(sample.clone()), rtol=0, atol=1e-6
+            )
+    after_e, after_c = state(eager), state(compiled)
+    assert set(after_c) == set(start)
+    for key, value in after_e.items():  # critics, actor and the soft-updated targets
+        torch.testing.assert_close(after_c[key], value, rtol=0, atol=1e-5, msg=key)
+    moved = {k for k in start if not torch.equal(after_c[k], start[k])}
+    assert any("target_actor" in k for k in moved) and any("target_qvalue" in k for k in moved)
+    assert any(k.startswith("actor_network") for k in moved) and any(k.startswith("qvalue_network") for k in moved)
+
+
+def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry):
+    # the eager actor (collection) between updates must not send the compiled steps back to Dynamo
+    update = build(True, policy_noise=0.2)
+    actor_call = TensorDict(observation=torch.zeros(1, 4), batch_size=[1])
+    for i in range(6):
+        update.critic_step(td3_batch(i))
+        update.actor_step(td3_batch(i))
+        with torch.no_grad():
+            update.loss.actor_network(actor_call.clone())
+    compiled_frames = torch._dynamo.utils.counters["frames"]["ok"]
+    for i in range(6, 12):
+        update.critic_step(td3_batch(i))
+        update.actor_step(td3_batch(i))
+    assert torch._dynamo.utils.counters["frames"]["ok"] == compiled_frames
+
+
+@pytest.mark.parametrize(
+    "position, value, message",
+    [
+        (0, "x", "TD3Update: loss must be a TD3Loss; got str."),
+        (1, None, "TD3Update: target_updater must be a SoftUpdate; got NoneType."),
+        (2, [], "TD3Update: actor_optimizer must be a torch.optim.Optimizer; got list."),
+        (3, 1, "TD3Update: critic_optimizer must be a torch.optim.Optimizer; got int."),
+    ],
+)
+def test_bad_arguments(position, value, message):
+    u = build(False)
+    args = [u.loss, u.target_updater, u.actor_optimizer, u.critic_optimizer]
+    args[position] = value
+    with pytest.raises(TypeError) as info:
+        TD3Update(*args)
+    assert str(info.value) == message
+    with pytest.raises(TypeError, match=r"^TD3Update: compile must be True or False; got 1\.$"):
+        TD3Update(u.loss, u.target_updater, u.actor_optimizer, u.critic_optimizer, compile=1)

@@ -1,0 +1,123 @@
+"""TD3's gradient steps (``TD3Loss``: the critic step, the delayed actor step and its target update), eager or compiled."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn.functional_modules import _exclude_td_from_pytree
+from torchrl.objectives import SoftUpdate, TD3Loss
+
+from torchrl_multicalf.compile import compile_settings
+
+__all__ = ["TD3Update"]
+
+
+class TD3Update:
+    r"""TD3's two gradient steps as ``scripts/train_td3.py`` runs them.
+
+    :meth:`critic_step` runs ``TD3Loss.value_loss`` on a replay sample, its backward and the
+    critic optimiser's step; :meth:`actor_step` (every ``policy_update_delay`` critic steps, as
+    the caller decides) runs ``TD3Loss.actor_loss``, its backward, the actor optimiser's step
+    and the target networks' ``SoftUpdate``. Both return their loss, detached.
+
+    With ``compile=True`` each step runs under ``torch.compile`` with
+    :func:`~torchrl_multicalf.compile.compile_settings` (``fullgraph=False``: ``backward()`` and
+    the fused Adam kernel run between the compiled graphs). Two things come with it:
+
+    - ``TD3Loss`` evaluates its twin critics through TorchRL's ``_pseudo_vmap``, which takes the
+      TensorDict classes out of torch's pytree registry and puts them back on every call; the
+      compiled graph guards on that registry's version and would compile again on every actor
+      step. A compiled ``TD3Update`` therefore takes TensorDicts out of the registry for the rest of
+      the process, as tensordict's own ``CudaGraphModule`` does (``EXCLUDE_TD_FROM_PYTREE=1`` is the
+      environment-variable form of the same setting; the TensorDict API is unchanged).
+    - The filtered guards freeze Python attributes of the loss and optimisers (learning rate,
+      ``gamma``, the noise settings) at the first call; TD3's configs keep them constant. The
+      target-smoothing noise comes from inductor's generator, not eager torch's, so a compiled run
+      follows its own random path.
+
+    On this project's CPU a cycle of two critic steps and one actor step of the Hopper networks
+    (256x256, batch 256) took 13% less time compiled (``benchmarks/bench_td3_update.py``); the
+    first calls compile (about 15 s).
+
+    Args:
+        loss (TD3Loss): the loss.
+        target_updater (SoftUpdate): its target updater.
+        actor_optimizer (torch.optim.Optimizer): over ``loss.actor_network_params``.
+        critic_optimizer (torch.optim.Optimizer): over ``loss.qvalue_network_params``.
+
+    Keyword Args:
+        compile (bool): compile the steps. Defaults to ``False``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_multicalf.agents import make_td3_actor, make_td3_loss, make_td3_qvalue
+        >>> _ = torch.manual_seed(0)
+        >>> spec = Bounded(-1.0, 1.0, shape=(1,))
+        >>> loss, updater = make_td3_loss(make_td3_actor(3, spec, hidden_sizes=(8,)),
+        ...                               make_td3_qvalue(3, 1, hidden_sizes=(8,)), spec)
+        >>> update = TD3Update(loss, updater,
+        ...                    torch.optim.Adam(loss.actor_network_params.flatten_keys().values()),
+        ...                    torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values()))
+        >>> sample = TensorDict(observation=torch.randn(8, 3), action=torch.zeros(8, 1), next=TensorDict(
+        ...     observation=torch.randn(8, 3), reward=torch.ones(8, 1), done=torch.zeros(8, 1, dtype=torch.bool),
+        ...     terminated=torch.zeros(8, 1, dtype=torch.bool), batch_size=[8]), batch_size=[8])
+        >>> q_loss = update.critic_step(sample)
+        >>> a_loss = update.actor_step(sample)
+        >>> q_loss.shape, q_loss.requires_grad, a_loss.shape
+        (torch.Size([]), False, torch.Size([]))
+    """
+
+    def __init__(
+        self,
+        loss: TD3Loss,
+        target_updater: SoftUpdate,
+        actor_optimizer: torch.optim.Optimizer,
+        critic_optimizer: torch.optim.Optimizer,
+        *,
+        compile: bool = False,
+    ) -> None:
+        if not isinstance(loss, TD3Loss):
+            raise TypeError(f"TD3Update: loss must be a TD3Loss; got {type(loss).__name__}.")
+        if not isinstance(target_updater, SoftUpdate):
+            raise TypeError(f"TD3Update: target_updater must be a SoftUpdate; got {type(target_updater).__name__}.")
+        for name, opt in (("actor_optimizer", actor_optimizer), ("critic_optimizer", critic_optimizer)):
+            if not isinstance(opt, torch.optim.Optimizer):
+                raise TypeError(f"TD3Update: {name} must be a torch.optim.Optimizer; got {type(opt).__name__}.")
+        if not isinstance(compile, bool):
+            raise TypeError(f"TD3Update: compile must be True or False; got {compile!r}.")
+        self.loss = loss
+        self.target_updater = target_updater
+        self.actor_optimizer = actor_optimizer
+        self.critic_optimizer = critic_optimizer
+        self.compiled = compile
+        if compile:
+            _exclude_td_from_pytree().set()  # see the class docstring: TensorDicts leave torch's pytree registry
+            settings = compile_settings(fullgraph=False)
+            self._critic = torch.compile(self._eager_critic_step, **settings)
+            self._actor = torch.compile(self._eager_actor_step, **settings)
+        else:
+            self._critic, self._actor = self._eager_critic_step, self._eager_actor_step
+
+    def _eager_critic_step(self, sample: TensorDictBase) -> torch.Tensor:
+        q_loss, _ = self.loss.value_loss(sample)
+        q_loss.backward()
+        self.critic_optimizer.step()
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        return q_loss.detach()
+
+    def _eager_actor_step(self, sample: TensorDictBase) -> torch.Tensor:
+        a_loss, _ = self.loss.actor_loss(sample)
+        a_loss.backward()
+        self.actor_optimizer.step()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        self.target_updater.step()
+        return a_loss.detach()
+
+    def critic_step(self, sample: TensorDictBase) -> torch.Tensor:
+        """One critic update on ``sample``; returns the critic loss (detached)."""
+        return self._critic(sample)
+
+    def actor_step(self, sample: TensorDictBase) -> torch.Tensor:
+        """One actor update on ``sample`` and the target networks' soft update; returns the actor loss (detached)."""
+        return self._actor(sample)
