@@ -7,8 +7,13 @@ target update, on minibatches of 256 from a replay buffer of Hopper-sized transi
 actions, 256x256 networks). All variants run side by side in this process, interleaved in rounds, from the same
 initial weights; the script prints the median time per cycle and the ratio to our training script's update:
 
-* ``ours``: the update of ``scripts/train_td3.py`` (``TD3Loss.value_loss`` / ``actor_loss``, ``deactivate_vmap=True``,
-  two fused Adam optimisers (``optim.fused=true``), ``SoftUpdate``), replay sampling included;
+* ``ours``: the eager update of ``scripts/train_td3.py`` (``TD3Update``: ``TD3Loss.value_loss`` / ``actor_loss``,
+  ``deactivate_vmap=True``, two fused Adam optimisers (``optim.fused=true``), ``SoftUpdate``), replay sampling
+  included;
+* ``ours, compiled``: the same with ``TD3Update(compile=True)`` (``optim.compile_update=true``, the default):
+  each step under ``torch.compile`` with ``compile_settings(fullgraph=False)``. Building it takes the TensorDict
+  classes out of torch's pytree registry for the process, so every variant of this process runs that way (eager
+  ``TD3Loss`` then does less work in its pseudo-vmap, not more);
 * ``ours, torch's default Adam``: the same with ``optim.fused=false`` (the per-parameter loop torch uses on a CPU);
 * ``ours, vmap``: the same with ``TD3Loss``'s default ``deactivate_vmap=False``;
 * ``sota compile``: TorchRL's sota ``td3.py`` route, ``compile_with_warmup(update, mode=None)`` over the same update
@@ -34,6 +39,7 @@ from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_multicalf.agents import make_td3_actor, make_td3_loss, make_td3_qvalue
+from torchrl_multicalf.experiments.td3_update import TD3Update
 
 OBS, ACT, BATCH = 11, 3, 256
 
@@ -59,41 +65,47 @@ def make_buffer(size: int = 20_000) -> TensorDictReplayBuffer:
 
 
 class TorchRLUpdate:
-    """Our training script's update, optionally compiled the way TorchRL's sota script does it."""
+    """Our training script's update (:class:`~torchrl_multicalf.experiments.td3_update.TD3Update`), optionally
+    compiled by it (``compile=True``) or the way TorchRL's sota script does it (``sota_compile=True``)."""
 
     def __init__(
-        self, buffer, *, deactivate_vmap: bool = True, compile_update: bool = False, fused: bool = True
+        self,
+        buffer,
+        *,
+        deactivate_vmap: bool = True,
+        compile: bool = False,
+        sota_compile: bool = False,
+        fused: bool = True,
     ) -> None:
         torch.manual_seed(0)
         spec = Bounded(-1.0, 1.0, shape=(ACT,))
         actor = make_td3_actor(OBS, spec)
-        self.loss, self.updater = make_td3_loss(actor, make_td3_qvalue(OBS, ACT), spec, deactivate_vmap=deactivate_vmap)
+        loss, updater = make_td3_loss(actor, make_td3_qvalue(OBS, ACT), spec, deactivate_vmap=deactivate_vmap)
         kw = {"lr": 3e-4, "eps": 1e-4, "fused": fused}
-        self.opt_actor = torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), **kw)
-        self.opt_critic = torch.optim.Adam(self.loss.qvalue_network_params.flatten_keys().values(), **kw)
+        opt_actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), **kw)
+        opt_critic = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), **kw)
+        self.update = TD3Update(loss, updater, opt_actor, opt_critic, compile=compile)
         self.buffer = buffer
-        self.update = self._update
-        if compile_update:
+        self.critic_step, self.actor_step = self.update.critic_step, self.update.actor_step
+        if sota_compile:
             from torchrl._utils import compile_with_warmup
 
-            self.update = compile_with_warmup(self._update, mode=None, warmup=1)
+            step = compile_with_warmup(self._sota_update, mode=None, warmup=1)
+            self.critic_step = lambda sample: step(sample, False)
+            self.actor_step = lambda sample: step(sample, True)
 
-    def _update(self, sample, update_actor: bool):
-        q_loss, _ = self.loss.value_loss(sample)
-        q_loss.backward()
-        self.opt_critic.step()
-        self.opt_critic.zero_grad(set_to_none=True)
+    def _sota_update(self, sample, update_actor: bool):
+        # the sota script's shape: one compiled function, the actor branch on a Python flag (guarded)
+        q_loss = self.update._eager_critic_step(sample)
         if update_actor:
-            a_loss, _ = self.loss.actor_loss(sample)
-            a_loss.backward()
-            self.opt_actor.step()
-            self.opt_actor.zero_grad(set_to_none=True)
-            self.updater.step()
-        return q_loss.detach()
+            self.update._eager_actor_step(sample)
+        return q_loss
 
     def cycle(self) -> None:
-        self.update(self.buffer.sample(), False)
-        self.update(self.buffer.sample(), True)
+        self.critic_step(self.buffer.sample())
+        sample = self.buffer.sample()
+        self.critic_step(sample)
+        self.actor_step(sample)
 
 
 class PlainUpdate:
@@ -145,7 +157,7 @@ def run_alone(name: str, cycles: int, rounds: int) -> tuple[float, float]:
     """``(median ms per cycle, compile seconds)`` of one variant in this process, nothing else run."""
     buffer = make_buffer()
     # both with torch's default Adam, as TorchRL's sota script builds it
-    runner = TorchRLUpdate(buffer, compile_update=name == "sota compile", fused=False)
+    runner = TorchRLUpdate(buffer, sota_compile=name == "sota compile", fused=False)
     t0 = time.perf_counter()
     for _ in range(3):  # the warm-up call, then the compiling calls (both update_actor values)
         runner.cycle()
@@ -175,6 +187,7 @@ def main() -> None:
     buffer = make_buffer()
     variants = {
         "ours": TorchRLUpdate(buffer).cycle,
+        "ours, compiled (TD3Update(compile=True))": TorchRLUpdate(buffer, compile=True).cycle,
         "ours, torch's default Adam (not fused)": TorchRLUpdate(buffer, fused=False).cycle,
         "ours, vmap": TorchRLUpdate(buffer, deactivate_vmap=False).cycle,
         "sampling only": lambda: (buffer.sample(), buffer.sample()),

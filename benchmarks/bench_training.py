@@ -4,11 +4,16 @@ Run ``python benchmarks/bench_training.py [--algo td3 ppo] [--threads 1] [--impl
 an otherwise idle machine (needs ``pip install -e ".[bench]"`` for SB3). Each implementation trains Hopper-v5 in a
 subprocess for two frame budgets, back to back, with the same ``torch`` thread count; the steady
 rate is ``(N2 - N1) / (t2 - t1)``, which cancels start-up and the fixed end-of-run work. The
-script prints frames/s per implementation and the ratio of ours to each peer. For PPO, ``ours`` is the
-single-process layout (``env.normalizer=env collector.workers=1``, as the sota script) and ``ours-workers``
-``env.normalizer=policy collector.workers=2`` (``conf/ppo.yaml``'s default): two collector processes (two cores
-while collecting), one trainer; ``ours-workers-compiled`` adds ``collector.compile_policy=true`` (each worker
-compiles its collection policy with ``compile_settings()``).
+script prints frames/s per implementation and the ratio of ours to each peer. Our variants pin every speed option,
+so a variant means the same whatever ``conf/`` defaults to:
+
+* PPO ``ours``: the single-process layout (``env.normalizer=env collector.workers=1``, as the sota script), eager;
+  ``ours-workers``: ``env.normalizer=policy collector.workers=2`` (two collector processes, two cores while
+  collecting, one trainer), eager; ``ours-workers-compiled``: that with ``collector.compile_policy=true`` (each
+  worker compiles its collection policy with ``compile_settings()``); ``ours-compiled``: that and
+  ``optim.compile_update=true`` (the compiled gradient step, ``PPOUpdate``): ``conf/ppo.yaml``'s defaults.
+* TD3 ``ours``: eager updates (``optim.compile_update=false``); ``ours-compiled``: the compiled critic and actor
+  steps (``TD3Update``, ``optim.compile_update=true``): ``conf/td3.yaml``'s default. Both with fused Adam.
 
 TorchRL's sota scripts ship in the torchrl wheel (``site-packages/sota-implementations``) without
 their YAML configs; the configs below restate the published defaults (``pytorch/rl`` at
@@ -74,15 +79,34 @@ def sota_dir() -> Path:
     raise FileNotFoundError("sota-implementations not found in site-packages (it ships with the torchrl wheel).")
 
 
-#: our PPO with the normalisation in the policy and a MultiSyncCollector of 2 single-env processes (2 cores)
-WORKERS = ["env.normalizer=policy", "collector.workers=2"]  # conf/ppo.yaml's default since the full run with it
-SINGLE = ["env.normalizer=env", "collector.workers=1"]  # one process, VecNorm on the env (the sota recipe's layout)
+#: our variants: the overrides each pins (``SPEED[algo][impl]``)
+SPEED = {
+    "ppo": {
+        "ours": [
+            *("env.normalizer=env", "collector.workers=1"),
+            *("collector.compile_policy=false", "optim.compile_update=false"),
+        ],
+        "ours-workers": [
+            *("env.normalizer=policy", "collector.workers=2"),
+            *("collector.compile_policy=false", "optim.compile_update=false"),
+        ],
+        "ours-workers-compiled": [
+            *("env.normalizer=policy", "collector.workers=2"),
+            *("collector.compile_policy=true", "optim.compile_update=false"),
+        ],
+        "ours-compiled": [
+            *("env.normalizer=policy", "collector.workers=2"),
+            *("collector.compile_policy=true", "optim.compile_update=true"),
+        ],
+    },
+    "td3": {"ours": ["optim.compile_update=false"], "ours-compiled": ["optim.compile_update=true"]},
+}
 
 
 def command(impl: str, algo: str, frames: int, threads: int, tmp: Path) -> list[str]:
     if impl.startswith("ours"):
-        if impl != "ours" and algo != "ppo":
-            raise ValueError(f"--impl {impl} is a PPO variant (collector.workers=2).")
+        if impl not in SPEED[algo]:
+            raise ValueError(f"--impl {impl} is not a {algo} variant; {algo} has {sorted(SPEED[algo])}.")
         common = [
             f"collector.total_frames={frames}",
             "logger.backend=",
@@ -92,10 +116,7 @@ def command(impl: str, algo: str, frames: int, threads: int, tmp: Path) -> list[
             f"optim.num_threads={threads}",
             f"hydra.run.dir={tmp}/{impl}_{algo}_{frames}",
         ]
-        if algo == "ppo":
-            common += SINGLE if impl == "ours" else WORKERS
-            if impl == "ours-workers-compiled":
-                common.append("collector.compile_policy=true")
+        common += SPEED[algo][impl]
         if algo == "td3":
             common += ["collector.init_random_frames=1000", "checkpoint.save_buffer=false", "optim.buffer_size=100000"]
         return [sys.executable, str(ROOT / "scripts" / f"train_{algo}.py"), *common]
@@ -130,7 +151,7 @@ def timed(cmd: list[str], threads: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--algo", nargs="+", default=["td3", "ppo"], choices=["td3", "ppo"])
-    impls = ["ours", "ours-workers", "ours-workers-compiled", "sota", "sb3"]
+    impls = ["ours", "ours-workers", "ours-workers-compiled", "ours-compiled", "sota", "sb3"]
     parser.add_argument("--impl", nargs="+", default=["ours", "sota", "sb3"], choices=impls)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--td3-frames", type=int, nargs=2, default=[2000, 5000])
@@ -149,7 +170,7 @@ def main() -> None:
             n1, n2 = args.td3_frames if algo == "td3" else args.ppo_frames
             rates = {}
             for impl in args.impl:
-                if impl.startswith("ours-") and algo != "ppo":
+                if impl.startswith("ours") and impl not in SPEED[algo]:
                     continue
                 t1 = timed(command(impl, algo, n1, args.threads, tmp), args.threads)
                 t2 = timed(command(impl, algo, n2, args.threads, tmp), args.threads)

@@ -45,6 +45,7 @@ from torchrl_multicalf.agents.observation_normalizer import ObservationNormalize
 from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
+from torchrl_multicalf.experiments.ppo_update import LOSS_KEYS, PPOUpdate
 from torchrl_multicalf.experiments.training import (
     StopRequest,
     check_env_id,
@@ -58,7 +59,6 @@ from torchrl_multicalf.experiments.training import (
     plot_learning_curve,
     resolve_path,
 )
-from torchrl_multicalf.experiments.ppo_update import LOSS_KEYS, PPOUpdate
 from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
 
 NORMALIZED = "observation_normalized"  # what the actor and value read when the policy normalises

@@ -63,6 +63,7 @@ from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.experiments.episode_max import EpisodeMax
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.linear_system import double_integrator, make_linear_system_env
+from torchrl_multicalf.experiments.td3_update import TD3Update
 from torchrl_multicalf.experiments.training import (
     StopRequest,
     check_env_id,
@@ -76,7 +77,6 @@ from torchrl_multicalf.experiments.training import (
     plot_learning_curve,
     resolve_path,
 )
-from torchrl_multicalf.experiments.td3_update import TD3Update
 from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # multicalf.value is relative to it

@@ -25,8 +25,10 @@ run() {  # algo seed extra-overrides...
     echo "[ladder] $(date -u +%FT%TZ) FAILED $algo seed $seed (rc $?)"
   fi
 }
-td3=(collector.total_frames=600_000 checkpoint.snapshot_interval=25_000 checkpoint.snapshot_start=300_000)
-ppo=(collector.total_frames=1_000_000 checkpoint.snapshot_interval=100_000 env.normalizer=env collector.workers=1)  # as trained
+td3=(collector.total_frames=600_000 checkpoint.snapshot_interval=25_000 checkpoint.snapshot_start=300_000
+     optim.compile_update=false)  # as trained (eager)
+ppo=(collector.total_frames=1_000_000 checkpoint.snapshot_interval=100_000 env.normalizer=env collector.workers=1
+     collector.compile_policy=false optim.compile_update=false)  # as trained (one process, eager)
 for spec in "${runs[@]}"; do
   algo="${spec%%:*}" seed="${spec##*:}"
   case "$algo" in

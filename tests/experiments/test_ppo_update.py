@@ -53,7 +53,7 @@ def test_compiled_step_follows_eager_with_annealed_lr(eager_random_numbers):
         out_e, out_c = eager(batch.clone()), compiled(batch.clone())
         torch.testing.assert_close(out_c["loss_objective"], out_e["loss_objective"], rtol=0, atol=1e-6)
         torch.testing.assert_close(out_c["loss_critic"], out_e["loss_critic"], rtol=0, atol=1e-6)
-    for p_e, p_c, p0 in zip(params(eager_loss), params(comp_loss), start, strict=True):
+    for p_e, p_c in zip(params(eager_loss), params(comp_loss), strict=True):
         torch.testing.assert_close(p_c, p_e, rtol=0, atol=1e-6)
     assert max((p - p0).abs().max().item() for p, p0 in zip(params(comp_loss), start, strict=True)) > 1e-3
     assert sorted(out_c.keys()) == sorted(LOSS_KEYS)
@@ -91,8 +91,11 @@ def test_gradient_clip():
     assert build(False, max_grad_norm=0)[2].max_grad_norm is None
     loss, _, step = build(False, max_grad_norm=1e-8)
     seen = []
-    step.optimizer.register_step_pre_hook(lambda opt, *_: seen.append(torch.nn.utils.get_total_norm(
-        [p.grad for p in loss.parameters() if p.grad is not None])))
+    step.optimizer.register_step_pre_hook(
+        lambda opt, *_: seen.append(
+            torch.nn.utils.get_total_norm([p.grad for p in loss.parameters() if p.grad is not None])
+        )
+    )
     step(step.estimate(rollout_batch(loss)))
     assert seen[0].item() == pytest.approx(1e-8, rel=1e-3)
 

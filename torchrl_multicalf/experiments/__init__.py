@@ -1,7 +1,9 @@
 """The experiment kit that reproduces our results: not needed to combine policies.
 
 Training helpers (:mod:`~torchrl_multicalf.experiments.training`,
-:class:`~torchrl_multicalf.experiments.training_schedule.TrainingSchedule`), evaluation statistics
+:class:`~torchrl_multicalf.experiments.training_schedule.TrainingSchedule`, the update steps
+:class:`~torchrl_multicalf.experiments.ppo_update.PPOUpdate` and
+:class:`~torchrl_multicalf.experiments.td3_update.TD3Update`), evaluation statistics
 (:mod:`~torchrl_multicalf.experiments.evaluation`, :mod:`~torchrl_multicalf.experiments.stats`), the
 observed guarantee quantities (:mod:`~torchrl_multicalf.experiments.guarantees`), and the test envs of the
 guarantee checks (:class:`~torchrl_multicalf.experiments.linear_system.LinearSystemEnv`,

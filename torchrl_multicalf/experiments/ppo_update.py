@@ -1,4 +1,4 @@
-"""The PPO update: the advantage estimate and the gradient step (ClipPPOLoss, backward, clip, Adam), eager or compiled."""
+"""The PPO update: the advantage estimate and the gradient step (ClipPPOLoss, backward, clip, Adam)."""
 
 from __future__ import annotations
 
@@ -29,13 +29,15 @@ class PPOUpdate:
     between). On this project's CPU that takes a step of the Hopper PPO networks (64x64, minibatch
     64) from 3.8 ms to 1.4 ms (``benchmarks/bench_ppo_update.py``); the first call compiles (about
     15 s, a C++ compiler needed). The estimate stays eager: compiled, GAE's graph breaks write new
-    keys into the batch and compile again on every epoch. The filtered guards freeze the Python attributes of the loss and
-    the optimiser at the first call, so a compiled step keeps the learning rate as a 0-d tensor in
-    the optimiser's parameter groups and :meth:`set_lr` writes into it: the annealed rate reaches the
-    compiled graph. The coins of the loss (``TanhNormal``'s sampled entropy estimate) come from
-    inductor's generator instead of eager torch's, so a compiled run follows its own random path;
-    with ``entropy_coeff=0`` (our configs) that estimate does not enter the gradient, and the
-    parameters follow the eager step's to float rounding (``tests/experiments/test_ppo_update.py``).
+    keys into the batch and compile again on every epoch.
+
+    The filtered guards freeze the Python attributes of the loss and the optimiser at the first
+    call, so a compiled step keeps the learning rate as a 0-d tensor in the optimiser's parameter
+    groups and :meth:`set_lr` writes into it: the annealed rate reaches the compiled graph. The
+    coins of the loss (``TanhNormal``'s sampled entropy estimate) come from inductor's generator
+    instead of eager torch's, so a compiled run follows its own random path; with
+    ``entropy_coeff=0`` (our configs) that estimate does not enter the gradient, and the parameters
+    follow the eager step's to float rounding (``tests/experiments/test_ppo_update.py``).
 
     Args:
         loss (ClipPPOLoss): the loss; its ``parameters()`` are clipped.

@@ -1,4 +1,4 @@
-"""TD3's gradient steps (``TD3Loss``: the critic step, the delayed actor step and its target update), eager or compiled."""
+"""TD3's gradient steps (``TD3Loss``): the critic step, the delayed actor step and its target update."""
 
 from __future__ import annotations
 

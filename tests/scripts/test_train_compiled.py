@@ -1,0 +1,85 @@
+"""The training scripts with their compiled defaults (optim.compile_update, collector.compile_policy)."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import pytest
+import torch
+
+from torchrl_multicalf.agents.checkpoint import read_checkpoint
+
+from .test_train_scripts import PPO_LR, PPO_TINY, TD3_TINY, scalars
+
+pytestmark = pytest.mark.mujoco
+
+# conf/ppo.yaml's layout and speed options: the policy normaliser, 2 workers, compiled collection and step
+PPO_COMPILED = [
+    *PPO_TINY,
+    "env.normalizer=policy",
+    "collector.workers=2",
+    "collector.compile_policy=true",
+    "optim.compile_update=true",
+]
+TD3_COMPILED = [*TD3_TINY, "optim.compile_update=true"]
+
+
+@pytest.fixture(scope="module")
+def ppo_compiled(tmp_path_factory, script_runner):
+    root = tmp_path_factory.mktemp("ppo_compiled")
+    script_runner("train_ppo.py", *PPO_COMPILED, "collector.total_frames=256", f"hydra.run.dir={root}/a")
+    shutil.copytree(root / "a", root / "b")
+    script_runner(
+        "train_ppo.py",
+        *PPO_COMPILED,
+        "collector.total_frames=512",
+        f"checkpoint.resume={root}/b/ppo.pt",
+        f"hydra.run.dir={root}/b",
+    )
+    return root
+
+
+def test_ppo_compiled_anneals_and_resumes(ppo_compiled):
+    exp = "ppo_Hopper-v5"
+    # the compiled step reads the annealed rate (a float32 tensor in the optimiser): lr * (1 - u / 16), u = 7, 15
+    lr = scalars(ppo_compiled / "a", exp, "train/lr")
+    assert [s for s, _ in lr] == [128, 256]
+    assert [v for _, v in lr] == pytest.approx([PPO_LR * 9 / 16, PPO_LR / 16], rel=1e-6)
+    a = read_checkpoint(ppo_compiled / "a" / "ppo.pt", algo="ppo")
+    group = a["train_state"]["optim"]["param_groups"][0]
+    assert isinstance(group["lr"], torch.Tensor) and float(group["lr"]) == pytest.approx(PPO_LR / 16, rel=1e-6)
+    assert all(math.isfinite(v) for _, v in scalars(ppo_compiled / "a", exp, "train/loss_critic"))
+    # resumed: 16 more updates, the annealing over the new 32, Adam's step counters continued
+    b = read_checkpoint(ppo_compiled / "b" / "ppo.pt", algo="ppo")
+    assert (a["train_state"]["updates"], b["train_state"]["updates"]) == (16, 32)
+    lr_b = scalars(ppo_compiled / "b", exp, "train/lr")
+    assert [v for _, v in lr_b[2:]] == pytest.approx([PPO_LR * 9 / 32, PPO_LR / 32], rel=1e-6)
+    step_a = next(iter(a["train_state"]["optim"]["state"].values()))["step"]
+    step_b = next(iter(b["train_state"]["optim"]["state"].values()))["step"]
+    assert (int(step_a), int(step_b)) == (16, 32)
+
+
+def test_td3_compiled_trains_and_resumes(tmp_path, script_runner):
+    script_runner("train_td3.py", *TD3_COMPILED, "collector.total_frames=200", f"hydra.run.dir={tmp_path}/a")
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    script_runner(
+        "train_td3.py",
+        *TD3_COMPILED,
+        "collector.total_frames=400",
+        f"checkpoint.resume={tmp_path}/b/td3.pt",
+        f"hydra.run.dir={tmp_path}/b",
+    )
+    a = read_checkpoint(tmp_path / "a" / "td3.pt", algo="td3")
+    b = read_checkpoint(tmp_path / "b" / "td3.pt", algo="td3")
+    assert (a["train_state"]["updates"], b["train_state"]["updates"]) == (200, 400)
+    # every update reached the optimisers: 400 critic steps, 200 actor steps (policy_update_delay=2)
+    critic_steps = [int(s["step"]) for s in b["train_state"]["opt_critic"]["state"].values()]
+    actor_steps = [int(s["step"]) for s in b["train_state"]["opt_actor"]["state"].values()]
+    assert set(critic_steps) == {400} and set(actor_steps) == {200}
+    q_loss = scalars(tmp_path / "b", "td3_Hopper-v5", "train/q_loss")
+    assert [s for s, _ in q_loss] == [100, 200, 300, 400] and all(math.isfinite(v) for _, v in q_loss)
+    # the soft target update ran inside the compiled actor step: the targets moved between the two checkpoints
+    before, after = a["train_state"]["loss"], b["train_state"]["loss"]
+    targets = [k for k in after if k.startswith(("target_actor_network_params", "target_qvalue_network_params"))]
+    assert targets and all(not torch.equal(before[k], after[k]) for k in targets if after[k].is_floating_point())
