@@ -10,7 +10,7 @@ initial weights; the script prints the median time per cycle and the ratio to ou
 * ``ours``: the eager update of ``scripts/train_td3.py`` (``TD3Update``: ``TD3Loss.value_loss`` / ``actor_loss``,
   ``deactivate_vmap=True``, two fused Adam optimisers (``optim.fused=true``), ``SoftUpdate``), replay sampling
   included;
-* ``ours, compiled``: the same with ``TD3Update(compile=True)`` (``optim.compile_update=true``, the default):
+* ``ours, compiled``: the same with ``TD3Update(compile=True)`` (``optim.compile_update=true``, off by default):
   each step under ``torch.compile`` with ``compile_settings(fullgraph=False)``. Building it takes the TensorDict
   classes out of torch's pytree registry for the process, so every variant of this process runs that way (eager
   ``TD3Loss`` then does less work in its pseudo-vmap, not more);

@@ -12,8 +12,8 @@ so a variant means the same whatever ``conf/`` defaults to:
   collecting, one trainer), eager; ``ours-workers-compiled``: that with ``collector.compile_policy=true`` (each
   worker compiles its collection policy with ``compile_settings()``); ``ours-compiled``: that and
   ``optim.compile_update=true`` (the compiled gradient step, ``PPOUpdate``): ``conf/ppo.yaml``'s defaults.
-* TD3 ``ours``: eager updates (``optim.compile_update=false``); ``ours-compiled``: the compiled critic and actor
-  steps (``TD3Update``, ``optim.compile_update=true``): ``conf/td3.yaml``'s default. Both with fused Adam.
+* TD3 ``ours``: eager updates (``optim.compile_update=false``, ``conf/td3.yaml``'s default); ``ours-compiled``: the
+  compiled critic and actor steps (``TD3Update``, ``optim.compile_update=true``). Both with fused Adam.
 
 TorchRL's sota scripts ship in the torchrl wheel (``site-packages/sota-implementations``) without
 their YAML configs; the configs below restate the published defaults (``pytorch/rl`` at

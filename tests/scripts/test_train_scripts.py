@@ -29,7 +29,6 @@ TD3_TINY = [
     "env.max_episode_steps=40",
     "network.hidden_sizes=[16,16]",
     "logger.progress_bar=false",
-    "optim.compile_update=false",  # eager (conf/td3.yaml compiles; tests/scripts/test_train_compiled.py)
 ]
 PPO_TINY = [
     "collector.frames_per_batch=128",

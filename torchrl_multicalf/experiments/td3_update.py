@@ -36,7 +36,9 @@ class TD3Update:
       follows its own random path.
 
     On this project's CPU a cycle of two critic steps and one actor step of the Hopper networks
-    (256x256, batch 256) took 13% less time compiled (``benchmarks/bench_td3_update.py``); the
+    (256x256, batch 256) took 7-13% less time compiled (``benchmarks/bench_td3_update.py``), which
+    did not show end to end (``benchmarks/bench_training.py``: 76.1 against 79.1 frames/s, within
+    the noise), so ``scripts/train_td3.py`` keeps it off by default (``optim.compile_update``). The
     first calls compile (about 15 s).
 
     Args:
