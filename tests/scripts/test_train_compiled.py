@@ -81,5 +81,5 @@ def test_td3_compiled_trains_and_resumes(tmp_path, script_runner):
     assert [s for s, _ in q_loss] == [100, 200, 300, 400] and all(math.isfinite(v) for _, v in q_loss)
     # the soft target update ran inside the compiled actor step: the targets moved between the two checkpoints
     before, after = a["train_state"]["loss"], b["train_state"]["loss"]
-    targets = [k for k in after if k.startswith(("target_actor_network_params", "target_qvalue_network_params"))]
-    assert targets and all(not torch.equal(before[k], after[k]) for k in targets if after[k].is_floating_point())
+    targets = [k for k in after if k.startswith("target_") and k.endswith(("weight", "bias"))]  # not action bounds
+    assert len(targets) == 12 and not any(torch.equal(before[k], after[k]) for k in targets)
