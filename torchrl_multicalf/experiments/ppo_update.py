@@ -27,8 +27,8 @@ class PPOUpdate:
     :func:`~torchrl_multicalf.compile.compile_settings` (``fullgraph=False``: ``backward()`` splits the
     step into the loss graph and the optimiser graph, and autograd runs the compiled backward in
     between). On this project's CPU that takes a step of the Hopper PPO networks (64x64, minibatch
-    64) from 3.8 ms to 1.4 ms (``benchmarks/bench_ppo_update.py``); the first call compiles (about
-    15 s, a C++ compiler needed). The estimate stays eager: compiled, GAE's graph breaks write new
+    64) from 4.3 ms to 1.6 ms (``benchmarks/bench_ppo_update.py``); the first call compiles (about
+    17 s, a C++ compiler needed). The estimate stays eager: compiled, GAE's graph breaks write new
     keys into the batch and compile again on every epoch.
 
     The filtered guards freeze the Python attributes of the loss and the optimiser at the first
