@@ -24,7 +24,7 @@ class PPOUpdate:
     returns the three loss terms, detached.
 
     With ``compile=True`` the gradient step runs under ``torch.compile`` with
-    :func:`~torchrl_multicalf.compile.compile_settings` (``fullgraph=False``: ``backward()`` splits the
+    :func:`~torchrl_multicalf.compile_settings` (``fullgraph=False``: ``backward()`` splits the
     step into the loss graph and the optimiser graph, and autograd runs the compiled backward in
     between). On this project's CPU that takes a step of the Hopper PPO networks (64x64, minibatch
     64) from 4.3 ms to 1.6 ms (``benchmarks/bench_ppo_update.py``); the first call compiles (about

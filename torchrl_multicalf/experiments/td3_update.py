@@ -21,7 +21,7 @@ class TD3Update:
     and the target networks' ``SoftUpdate``. Both return their loss, detached.
 
     With ``compile=True`` each step runs under ``torch.compile`` with
-    :func:`~torchrl_multicalf.compile.compile_settings` (``fullgraph=False``: ``backward()`` and
+    :func:`~torchrl_multicalf.compile_settings` (``fullgraph=False``: ``backward()`` and
     the fused Adam kernel run between the compiled graphs). Two things come with it:
 
     - ``TD3Loss`` evaluates its twin critics through TorchRL's ``_pseudo_vmap``, which takes the
