@@ -106,7 +106,8 @@ def test_gradient_clip():
         ({"loss": "x"}, TypeError, "PPOUpdate: loss must be a ClipPPOLoss; got str."),
         ({"optimizer": None}, TypeError, "PPOUpdate: optimizer must be a torch.optim.Optimizer; got NoneType."),
         ({"advantage": 1}, TypeError, "PPOUpdate: advantage must be a TorchRL value estimator (e.g. GAE); got int."),
-        ({"max_grad_norm": -1.0}, ValueError, "PPOUpdate: max_grad_norm must be >= 0 or None; got -1.0."),
+        ({"max_grad_norm": -1.0}, ValueError, "PPOUpdate: max_grad_norm must be a number >= 0 or None; got -1.0."),
+        ({"max_grad_norm": "0.5"}, ValueError, "PPOUpdate: max_grad_norm must be a number >= 0 or None; got '0.5'."),
         ({"compile": "yes"}, TypeError, "PPOUpdate: compile must be True or False; got 'yes'."),
     ],
 )

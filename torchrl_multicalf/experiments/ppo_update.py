@@ -87,8 +87,10 @@ class PPOUpdate:
             raise TypeError(
                 f"PPOUpdate: advantage must be a TorchRL value estimator (e.g. GAE); got {type(advantage).__name__}."
             )
-        if max_grad_norm is not None and not max_grad_norm >= 0:
-            raise ValueError(f"PPOUpdate: max_grad_norm must be >= 0 or None; got {max_grad_norm!r}.")
+        if max_grad_norm is not None and (
+            isinstance(max_grad_norm, bool) or not isinstance(max_grad_norm, (int, float)) or not max_grad_norm >= 0
+        ):
+            raise ValueError(f"PPOUpdate: max_grad_norm must be a number >= 0 or None; got {max_grad_norm!r}.")
         if not isinstance(compile, bool):
             raise TypeError(f"PPOUpdate: compile must be True or False; got {compile!r}.")
         self.loss = loss
