@@ -4,7 +4,8 @@ Run ``python benchmarks/bench_training.py [--algo td3 ppo] [--threads 1] [--impl
 an otherwise idle machine (needs ``pip install -e ".[bench]"`` for SB3). Each implementation trains Hopper-v5 in a
 subprocess for two frame budgets, back to back, with the same ``torch`` thread count; the steady
 rate is ``(N2 - N1) / (t2 - t1)``, which cancels start-up and the fixed end-of-run work. The
-script prints frames/s per implementation and the ratio of ours to each peer. Our variants pin every speed option,
+script prints frames/s per implementation and the ratio of ours to each peer. A compiled variant runs once untimed
+first, so inductor's on-disk caches are warm for both timed runs. Our variants pin every speed option,
 so a variant means the same whatever ``conf/`` defaults to:
 
 * PPO ``ours``: the single-process layout (``env.normalizer=env collector.workers=1``, as the sota script), eager;
@@ -172,6 +173,10 @@ def main() -> None:
             for impl in args.impl:
                 if impl.startswith("ours") and impl not in SPEED[algo]:
                     continue
+                if "compiled" in impl:
+                    # an untimed run first fills inductor's on-disk caches, so both timed runs find them warm (a cold
+                    # compile in the first one only would inflate the difference)
+                    timed(command(impl, algo, n1, args.threads, tmp), args.threads)
                 t1 = timed(command(impl, algo, n1, args.threads, tmp), args.threads)
                 t2 = timed(command(impl, algo, n2, args.threads, tmp), args.threads)
                 rates[impl] = (n2 - n1) / (t2 - t1)
