@@ -7,8 +7,8 @@ The step is :class:`~torchrl_multicalf.experiments.ppo_update.PPOUpdate`'s, as `
 shipped architecture (64x64 tanh actor and value), backward, the gradient-norm clip at 0.5 and Adam. Variants, side
 by side in this process, interleaved in rounds, from the same initial weights: ``eager`` (``compile=False``),
 ``compiled`` (``compile=True``, ``optim.compile_update=true``, the default) and ``eager`` again (drift check), plus
-the replay sampling alone; and the GAE of the whole batch (the script runs it once per epoch), eager and compiled.
-Prints the median time per step and the ratio to the first eager variant.
+the replay sampling alone and the eager GAE of the whole batch (the script runs it once per epoch). Prints the
+median time per step and the ratio to the first eager variant.
 """
 
 from __future__ import annotations
@@ -58,19 +58,14 @@ def main() -> None:
         "compiled (compile=True)": build(spec, True),
         "eager again": build(spec, False),
     }
-    compiled = variants["compiled (compile=True)"]
     t0 = time.perf_counter()
-    compiled(buffer.sample())
+    variants["compiled (compile=True)"](buffer.sample())
     compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(2):  # the first epoch's variant (the keys are new) is the batch's; later epochs overwrite them
-        compiled.estimate(batch.clone())
-    compile_gae_s = time.perf_counter() - t0
     for step in variants.values():
         for _ in range(3):
             step(buffer.sample())
     times: dict[str, list[float]] = {k: [] for k in variants}
-    sampling, gae, gae_compiled = [], [], []
+    sampling, gae = [], []
     for _ in range(args.rounds):
         for name, step in variants.items():
             t0 = time.perf_counter()
@@ -84,9 +79,6 @@ def main() -> None:
         t0 = time.perf_counter()
         collecting.estimate(batch)
         gae.append((time.perf_counter() - t0) * 1e3)
-        t0 = time.perf_counter()
-        compiled.estimate(batch)
-        gae_compiled.append((time.perf_counter() - t0) * 1e3)
     med = {k: statistics.median(v) for k, v in times.items()}
     base = med["eager (compile=False)"]
     print(f"torch {torch.__version__}, threads={args.threads}, {args.steps} steps x {args.rounds} rounds")
@@ -94,9 +86,8 @@ def main() -> None:
     for name, ms in med.items():
         print(f"| {name} | {ms:.2f} | {ms / base:.2f}x |")
     print(f"| replay sampling alone | {statistics.median(sampling):.2f} | {statistics.median(sampling) / base:.2f}x |")
-    eager_gae, comp_gae = statistics.median(gae), statistics.median(gae_compiled)
-    print(f"\nGAE of the {FRAMES}-frame batch (once per epoch): eager {eager_gae:.1f} ms, compiled {comp_gae:.1f} ms")
-    print(f"first compiled calls (compiling): step {compile_s:.1f} s, GAE {compile_gae_s:.1f} s")
+    print(f"\nGAE of the {FRAMES}-frame batch (eager, once per epoch): {statistics.median(gae):.1f} ms")
+    print(f"first compiled call (compiling): {compile_s:.1f} s")
 
 
 if __name__ == "__main__":

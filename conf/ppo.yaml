@@ -32,7 +32,7 @@ optim:
   max_grad_norm: 0.5           # gradient-norm clip (null: off)
   num_threads: 1               # torch intra-op threads
   fused: false                 # fused Adam kernel (same update up to float rounding); off until a full PPO run with it
-  compile_update: true         # torch.compile the gradient step (PPOUpdate; 2.7x faster step; ~15 s to compile)
+  compile_update: true         # torch.compile the gradient step (PPOUpdate; 2.7-3.5x faster step; ~17 s to compile)
 network:
   hidden_sizes: [64, 64]       # actor and critic MLP widths
   activation: tanh             # relu | tanh | elu

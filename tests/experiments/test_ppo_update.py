@@ -86,21 +86,6 @@ def test_estimate_is_the_advantage_module():
     assert not got["advantage"].requires_grad
 
 
-def test_compiled_estimate_is_the_eager_one(eager_random_numbers):
-    loss, gae, step = build(True)
-    frames = []
-    for i in range(3):  # three batches of three epochs: the first epoch writes the keys, later ones overwrite them
-        batch = rollout_batch(loss)
-        batch["next", "reward"] += i
-        compiled, eager = batch.clone(), batch.clone()
-        for _ in range(3):
-            compiled, eager = step.estimate(compiled), gae(eager)
-            torch.testing.assert_close(compiled["advantage"], eager["advantage"], rtol=0, atol=1e-6)
-            torch.testing.assert_close(compiled["value_target"], eager["value_target"], rtol=0, atol=1e-6)
-        frames.append(torch._dynamo.utils.counters["frames"]["ok"])
-    assert frames[2] == frames[1]  # the third batch compiled nothing new
-
-
 def test_gradient_clip():
     # max_grad_norm clips the loss's gradient norm before Adam (0 and None: off)
     assert build(False, max_grad_norm=0)[2].max_grad_norm is None

@@ -23,14 +23,13 @@ class PPOUpdate:
     gradient-norm clip over the loss's parameters, ``optimizer.step()`` and ``zero_grad``; it
     returns the three loss terms, detached.
 
-    With ``compile=True`` both run under ``torch.compile`` with
+    With ``compile=True`` the gradient step runs under ``torch.compile`` with
     :func:`~torchrl_multicalf.compile_settings` (``fullgraph=False``: ``backward()`` splits the
     step into the loss graph and the optimiser graph, and autograd runs the compiled backward in
     between). On this project's CPU that takes a step of the Hopper PPO networks (64x64, minibatch
-    64) from 4.3 ms to 1.6 ms, and GAE over a 2,048-frame batch from about 20 ms to about 5 ms
-    (``benchmarks/bench_ppo_update.py``). The first calls compile (about 17 s for the step and 20 s
-    for the estimate, a C++ compiler needed); the estimate compiles a few variants during the
-    first batch's epochs (its graph breaks write new keys into the batch), then no more.
+    64) from 4.3-5.5 ms to 1.6 ms (``benchmarks/bench_ppo_update.py``); the first call compiles (about
+    17 s, a C++ compiler needed). The estimate stays eager: compiled, GAE's graph breaks write new
+    keys into the batch and compile again on every epoch.
 
     The filtered guards freeze the Python attributes of the loss and the optimiser at the first
     call, so a compiled step keeps the learning rate as a 0-d tensor in the optimiser's parameter
@@ -104,11 +103,9 @@ class PPOUpdate:
             for group in optimizer.param_groups:
                 if not isinstance(group["lr"], torch.Tensor):
                     group["lr"] = torch.tensor(float(group["lr"]))
-            settings = compile_settings(fullgraph=False)
-            self._step = torch.compile(self._eager_step, **settings)
-            self._estimate = torch.compile(self._eager_estimate, **settings)
+            self._step = torch.compile(self._eager_step, **compile_settings(fullgraph=False))
         else:
-            self._step, self._estimate = self._eager_step, self._eager_estimate
+            self._step = self._eager_step
 
     def _eager_step(self, sample: TensorDictBase) -> TensorDictBase:
         out = self.loss(sample)
@@ -120,13 +117,10 @@ class PPOUpdate:
         self.optimizer.zero_grad(set_to_none=True)
         return out.select(*LOSS_KEYS).detach()
 
-    def _eager_estimate(self, batch: TensorDictBase) -> TensorDictBase:
-        with torch.no_grad():
-            return self.advantage(batch)
-
+    @torch.no_grad()
     def estimate(self, batch: TensorDictBase) -> TensorDictBase:
         """``batch`` with the advantage and value target written (no gradients)."""
-        return self._estimate(batch)
+        return self.advantage(batch)
 
     def __call__(self, sample: TensorDictBase) -> TensorDictBase:
         """The step on ``sample``; returns the loss terms (detached)."""
