@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -23,6 +24,22 @@ def run_script(name: str, *overrides: str, timeout: int = 600) -> subprocess.Com
     if proc.returncode != 0:
         raise AssertionError(f"{name} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}")
     return proc
+
+
+def train_and_resume(script: str, *overrides: str, root: Path, frames: int, then: int, first: tuple = ()) -> Path:
+    """Train ``script`` to ``frames`` in ``root/a``, copy that run to ``root/b`` and resume the copy to ``then`` frames
+    (a resumed run continues in its checkpoint's folder, so run a stays as it was); ``first``: run a's own overrides."""
+    checkpoint = script.removeprefix("train_").removesuffix(".py") + ".pt"
+    run_script(script, *overrides, *first, f"collector.total_frames={frames}", f"hydra.run.dir={root}/a")
+    shutil.copytree(root / "a", root / "b")
+    run_script(
+        script,
+        *overrides,
+        f"collector.total_frames={then}",
+        f"checkpoint.resume={root}/b/{checkpoint}",
+        f"hydra.run.dir={root}/b",
+    )
+    return root
 
 
 @pytest.fixture(scope="session")

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
-import shutil
 
 import pytest
 import torch
 
 from torchrl_multicalf.agents.checkpoint import read_checkpoint
 
+from .conftest import train_and_resume
 from .test_train_scripts import PPO_LR, PPO_TINY, TD3_TINY, scalars
 
 pytestmark = pytest.mark.mujoco
@@ -26,18 +26,10 @@ TD3_COMPILED = [*TD3_TINY, "optim.compile_update=true"]
 
 
 @pytest.fixture(scope="module")
-def ppo_compiled(tmp_path_factory, script_runner):
-    root = tmp_path_factory.mktemp("ppo_compiled")
-    script_runner("train_ppo.py", *PPO_COMPILED, "collector.total_frames=256", f"hydra.run.dir={root}/a")
-    shutil.copytree(root / "a", root / "b")
-    script_runner(
-        "train_ppo.py",
-        *PPO_COMPILED,
-        "collector.total_frames=512",
-        f"checkpoint.resume={root}/b/ppo.pt",
-        f"hydra.run.dir={root}/b",
+def ppo_compiled(tmp_path_factory):
+    return train_and_resume(
+        "train_ppo.py", *PPO_COMPILED, root=tmp_path_factory.mktemp("ppo_compiled"), frames=256, then=512
     )
-    return root
 
 
 def test_ppo_compiled_anneals_and_resumes(ppo_compiled):
@@ -60,16 +52,8 @@ def test_ppo_compiled_anneals_and_resumes(ppo_compiled):
     assert (int(step_a), int(step_b)) == (16, 32)
 
 
-def test_td3_compiled_trains_and_resumes(tmp_path, script_runner):
-    script_runner("train_td3.py", *TD3_COMPILED, "collector.total_frames=200", f"hydra.run.dir={tmp_path}/a")
-    shutil.copytree(tmp_path / "a", tmp_path / "b")
-    script_runner(
-        "train_td3.py",
-        *TD3_COMPILED,
-        "collector.total_frames=400",
-        f"checkpoint.resume={tmp_path}/b/td3.pt",
-        f"hydra.run.dir={tmp_path}/b",
-    )
+def test_td3_compiled_trains_and_resumes(tmp_path):
+    train_and_resume("train_td3.py", *TD3_COMPILED, root=tmp_path, frames=200, then=400)
     a = read_checkpoint(tmp_path / "a" / "td3.pt", algo="td3")
     b = read_checkpoint(tmp_path / "b" / "td3.pt", algo="td3")
     assert (a["train_state"]["updates"], b["train_state"]["updates"]) == (200, 400)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
-
 import pytest
 import torch
 from tensordict import TensorDict
@@ -17,6 +15,7 @@ from torchrl_multicalf.agents.loaders import load_ppo
 from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
 from torchrl_multicalf.compile import compile_settings
 
+from .conftest import train_and_resume
 from .test_train_scripts import PPO_SINGLE, PPO_TINY, scalars
 
 WORKERS = ["env.normalizer=policy", "collector.workers=2"]
@@ -56,19 +55,9 @@ def test_workers_normalise_with_the_statistics_the_trainer_sent(compiled):
 
 
 @pytest.fixture(scope="module")
-def worker_runs(tmp_path_factory, script_runner):
+def worker_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("ppo_workers")
-    script_runner("train_ppo.py", *PPO_TINY, *WORKERS, "collector.total_frames=256", f"hydra.run.dir={root}/a")
-    shutil.copytree(root / "a", root / "b")
-    script_runner(
-        "train_ppo.py",
-        *PPO_TINY,
-        *WORKERS,
-        "collector.total_frames=512",
-        f"checkpoint.resume={root}/b/ppo.pt",
-        f"hydra.run.dir={root}/b",
-    )
-    return root
+    return train_and_resume("train_ppo.py", *PPO_TINY, *WORKERS, root=root, frames=256, then=512)
 
 
 class TestPolicyNormalizerWithWorkers:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import math
-import shutil
 from pathlib import Path
 
 import pytest
@@ -16,6 +15,8 @@ from torchrl_multicalf import MultiCALFModule
 from torchrl_multicalf.agents.checkpoint import CheckpointError, read_checkpoint
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 from torchrl_multicalf.envs import make_gym_env
+
+from .conftest import train_and_resume
 
 pytestmark = pytest.mark.mujoco
 
@@ -56,38 +57,19 @@ def scalars(run: Path, exp_name: str, name: str) -> list[tuple[int, float]]:
 
 
 @pytest.fixture(scope="module")
-def td3_runs(tmp_path_factory, script_runner):
+def td3_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("td3")
-    script_runner(
-        "train_td3.py", *TD3_TINY, "collector.total_frames=200", "checkpoint.interval=100", f"hydra.run.dir={root}/a"
+    return train_and_resume(
+        "train_td3.py", *TD3_TINY, root=root, frames=200, then=400, first=("checkpoint.interval=100",)
     )
-    # a resumed run continues in its checkpoint's folder: resume a copy, so run a stays as it was
-    shutil.copytree(root / "a", root / "b")
-    script_runner(
-        "train_td3.py",
-        *TD3_TINY,
-        "collector.total_frames=400",
-        f"checkpoint.resume={root}/b/td3.pt",
-        f"hydra.run.dir={root}/b",
-    )
-    return root
 
 
 @pytest.fixture(scope="module")
-def ppo_runs(tmp_path_factory, script_runner):
+def ppo_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("ppo")
-    script_runner(
-        "train_ppo.py", *PPO_SINGLE, "collector.total_frames=256", "checkpoint.interval=128", f"hydra.run.dir={root}/a"
+    return train_and_resume(
+        "train_ppo.py", *PPO_SINGLE, root=root, frames=256, then=512, first=("checkpoint.interval=128",)
     )
-    shutil.copytree(root / "a", root / "b")
-    script_runner(
-        "train_ppo.py",
-        *PPO_SINGLE,
-        "collector.total_frames=512",
-        f"checkpoint.resume={root}/b/ppo.pt",
-        f"hydra.run.dir={root}/b",
-    )
-    return root
 
 
 class TestTrainTD3:

@@ -98,7 +98,6 @@ class PPOUpdate:
         self.advantage = advantage
         self.max_grad_norm = max_grad_norm or None
         self._params = list(loss.parameters())
-        self.compiled = compile
         if compile:  # a Python float would be frozen into the graph; a tensor is read at every call
             for group in optimizer.param_groups:
                 if not isinstance(group["lr"], torch.Tensor):

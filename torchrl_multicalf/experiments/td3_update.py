@@ -92,7 +92,6 @@ class TD3Update:
         self.target_updater = target_updater
         self.actor_optimizer = actor_optimizer
         self.critic_optimizer = critic_optimizer
-        self.compiled = compile
         if compile:
             _exclude_td_from_pytree().set()  # see the class docstring: TensorDicts leave torch's pytree registry
             settings = compile_settings(fullgraph=False)
