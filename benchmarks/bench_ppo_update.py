@@ -7,8 +7,9 @@ The step is :class:`~torchrl_multicalf.experiments.ppo_update.PPOUpdate`'s, as `
 shipped architecture (64x64 tanh actor and value), backward, the gradient-norm clip at 0.5 and Adam. Variants, side
 by side in this process, interleaved in rounds, from the same initial weights: ``eager`` (``compile=False``),
 ``compiled`` (``compile=True``, ``optim.compile_update=true``, the default) and ``eager`` again (drift check), plus
-the replay sampling alone and the eager GAE of the whole batch (the script runs it once per epoch). Prints the
-median time per step and the ratio to the first eager variant.
+the replay sampling alone and the eager GAE of the whole batch (the script runs it once per epoch), vectorised (what
+``make_ppo_loss`` builds) against TorchRL's loop over time steps. Prints the median time per step and the ratio to the
+first eager variant.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import time
 import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.objectives.value import GAE
 
 from torchrl_multicalf.agents import make_ppo_actor, make_ppo_loss, make_ppo_value
 from torchrl_multicalf.envs.gym_factory import make_gym_env
@@ -65,7 +67,10 @@ def main() -> None:
         for _ in range(3):
             step(buffer.sample())
     times: dict[str, list[float]] = {k: [] for k in variants}
-    sampling, gae = [], []
+    loop_gae = GAE(gamma=0.99, lmbda=0.95, value_network=collecting.loss.critic_network, vectorized=False)
+    with torch.no_grad():
+        torch.testing.assert_close(loop_gae(batch.clone())["advantage"], batch["advantage"], rtol=0, atol=1e-4)
+    sampling, gae, gae_loop = [], [], []
     for _ in range(args.rounds):
         for name, step in variants.items():
             t0 = time.perf_counter()
@@ -79,6 +84,10 @@ def main() -> None:
         t0 = time.perf_counter()
         collecting.estimate(batch)
         gae.append((time.perf_counter() - t0) * 1e3)
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            loop_gae(batch)
+        gae_loop.append((time.perf_counter() - t0) * 1e3)
     med = {k: statistics.median(v) for k, v in times.items()}
     base = med["eager (compile=False)"]
     print(f"torch {torch.__version__}, threads={args.threads}, {args.steps} steps x {args.rounds} rounds")
@@ -86,7 +95,8 @@ def main() -> None:
     for name, ms in med.items():
         print(f"| {name} | {ms:.2f} | {ms / base:.2f}x |")
     print(f"| replay sampling alone | {statistics.median(sampling):.2f} | {statistics.median(sampling) / base:.2f}x |")
-    print(f"\nGAE of the {FRAMES}-frame batch (eager, once per epoch): {statistics.median(gae):.1f} ms")
+    vec, loop = statistics.median(gae), statistics.median(gae_loop)
+    print(f"\nGAE of the {FRAMES}-frame batch (eager, once per epoch): vectorised {vec:.1f} ms, loop {loop:.1f} ms")
     print(f"first compiled call (compiling): {compile_s:.1f} s")
 
 

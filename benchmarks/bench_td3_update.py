@@ -14,6 +14,8 @@ initial weights; the script prints the median time per cycle and the ratio to ou
   each step under ``torch.compile`` with ``compile_settings(fullgraph=False)``. Building it takes the TensorDict
   classes out of torch's pytree registry for the process, so every variant of this process runs that way (eager
   ``TD3Loss`` then does less work in its pseudo-vmap, not more);
+* ``ours, critic compiled``: ``TD3Update(compile="critic")`` (``optim.compile_update=critic``): the critic step
+  compiled, the actor step eager (``benchmarks/bench_inductor_mask.py`` shows why the actor step loses compiled);
 * ``ours, torch's default Adam``: the same with ``optim.fused=false`` (the per-parameter loop torch uses on a CPU);
 * ``ours, vmap``: the same with ``TD3Loss``'s default ``deactivate_vmap=False``;
 * ``sota compile``: TorchRL's sota ``td3.py`` route, ``compile_with_warmup(update, mode=None)`` over the same update
@@ -73,7 +75,7 @@ class TorchRLUpdate:
         buffer,
         *,
         deactivate_vmap: bool = True,
-        compile: bool = False,
+        compile: bool | str = False,
         sota_compile: bool = False,
         fused: bool = True,
     ) -> None:
@@ -188,6 +190,7 @@ def main() -> None:
     variants = {
         "ours": TorchRLUpdate(buffer).cycle,
         "ours, compiled (TD3Update(compile=True))": TorchRLUpdate(buffer, compile=True).cycle,
+        'ours, critic compiled (TD3Update(compile="critic"))': TorchRLUpdate(buffer, compile="critic").cycle,
         "ours, torch's default Adam (not fused)": TorchRLUpdate(buffer, fused=False).cycle,
         "ours, vmap": TorchRLUpdate(buffer, deactivate_vmap=False).cycle,
         "sampling only": lambda: (buffer.sample(), buffer.sample()),

@@ -14,7 +14,8 @@ so a variant means the same whatever ``conf/`` defaults to:
   worker compiles its collection policy with ``compile_settings()``); ``ours-compiled``: that and
   ``optim.compile_update=true`` (the compiled gradient step, ``PPOUpdate``): ``conf/ppo.yaml``'s defaults.
 * TD3 ``ours``: eager updates (``optim.compile_update=false``, ``conf/td3.yaml``'s default); ``ours-compiled``: the
-  compiled critic and actor steps (``TD3Update``, ``optim.compile_update=true``). Both with fused Adam.
+  compiled critic and actor steps (``TD3Update``, ``optim.compile_update=true``); ``ours-compiled-critic``: the
+  critic step compiled, the actor step eager (``optim.compile_update=critic``). All with fused Adam.
 
 TorchRL's sota scripts ship in the torchrl wheel (``site-packages/sota-implementations``) without
 their YAML configs; the configs below restate the published defaults (``pytorch/rl`` at
@@ -100,7 +101,11 @@ SPEED = {
             *("collector.compile_policy=true", "optim.compile_update=true"),
         ],
     },
-    "td3": {"ours": ["optim.compile_update=false"], "ours-compiled": ["optim.compile_update=true"]},
+    "td3": {
+        "ours": ["optim.compile_update=false"],
+        "ours-compiled": ["optim.compile_update=true"],
+        "ours-compiled-critic": ["optim.compile_update=critic"],
+    },
 }
 
 
@@ -152,7 +157,7 @@ def timed(cmd: list[str], threads: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--algo", nargs="+", default=["td3", "ppo"], choices=["td3", "ppo"])
-    impls = ["ours", "ours-workers", "ours-workers-compiled", "ours-compiled", "sota", "sb3"]
+    impls = ["ours", "ours-workers", "ours-workers-compiled", "ours-compiled", "ours-compiled-critic", "sota", "sb3"]
     parser.add_argument("--impl", nargs="+", default=["ours", "sota", "sb3"], choices=impls)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--td3-frames", type=int, nargs=2, default=[2000, 5000])

@@ -288,7 +288,9 @@ def main(cfg: DictConfig) -> None:
 
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
     with StopRequest() as stop:
+        t_wait = time.perf_counter()
         for batch in collector:
+            t_collected = time.perf_counter()
             batch_frames = batch.numel()
             frames += batch_frames
             metrics: dict[str, float] = {}
@@ -298,6 +300,7 @@ def main(cfg: DictConfig) -> None:
                 metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
             if normalizer is not None:  # with the statistics the batch was collected with
                 batch.set(("next", NORMALIZED), normalizer.normalize(batch.get(("next", "observation"))))
+            t_train = time.perf_counter()
             losses = []
             for _ in range(cfg.loss.ppo_epochs):
                 batch = step.estimate(batch)
@@ -307,6 +310,7 @@ def main(cfg: DictConfig) -> None:
                         step.set_lr(cfg.optim.lr * max(0.0, 1.0 - updates / total_updates))
                     updates += 1
                     losses.append(step(buffer.sample()))
+            t_trained = time.perf_counter()
             stacked = torch.stack(losses)
             for key in LOSS_KEYS:
                 metrics[f"train/{key}"] = stacked[key].mean().item()
@@ -323,6 +327,8 @@ def main(cfg: DictConfig) -> None:
                 eval_history.append([frames, last_eval, episode_std(returns)])
                 metrics.update(eval_metrics(returns, lengths))
             metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
+            metrics["time/collect"] = t_collected - t_wait  # waiting for the collector's batch
+            metrics["time/train"] = t_trained - t_train  # the batch's gradient steps
             log_metrics(logger, metrics, frames)
             pbar.update(batch_frames)
             pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
@@ -333,6 +339,7 @@ def main(cfg: DictConfig) -> None:
             if due.stop:
                 print(stop.message(frames, ckpt_path))
                 break
+            t_wait = time.perf_counter()
     collector.shutdown()
     pbar.close()
     if logger is not None and cfg.logger.backend == "csv":

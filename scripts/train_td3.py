@@ -291,7 +291,10 @@ def main(cfg: DictConfig) -> None:
         if ts.get("replay") is not None:
             restore_replay(replay_buffer, ts["replay"])
 
-    update = TD3Update(loss, updater, *opts, compile=cfg.optim.compile_update)
+    compile_update = cfg.optim.compile_update
+    if not (isinstance(compile_update, bool) or compile_update == "critic"):
+        raise ValueError(f"optim.compile_update must be true, false or critic; got {compile_update!r}.")
+    update = TD3Update(loss, updater, *opts, compile=compile_update)
 
     remaining = cfg.collector.total_frames - frames
     if remaining <= 0:
@@ -339,11 +342,14 @@ def main(cfg: DictConfig) -> None:
 
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
     with StopRequest() as stop:
+        t_wait = time.perf_counter()
         for batch in collector:
+            t_collected = time.perf_counter()
             batch_frames = batch.numel()
             frames += batch_frames
             replay_buffer.extend(batch.reshape(-1))
             metrics: dict[str, float] = {}
+            t_train = time.perf_counter()
             if frames >= cfg.collector.init_random_frames:
                 q_losses, a_losses = [], []
                 for _ in range(updates_per_batch):
@@ -355,6 +361,7 @@ def main(cfg: DictConfig) -> None:
                 metrics["train/q_loss"] = torch.stack(q_losses).mean().item()
                 if a_losses:
                     metrics["train/a_loss"] = torch.stack(a_losses).mean().item()
+            t_trained = time.perf_counter()
             metrics.update(guard_metrics(batch, relax))
             done = batch["next", "done"]
             if done.any():
@@ -367,6 +374,8 @@ def main(cfg: DictConfig) -> None:
                 eval_history.append([frames, last_eval, episode_std(returns)])
                 metrics.update(eval_metrics(returns, lengths))
             metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
+            metrics["time/collect"] = t_collected - t_wait  # waiting for the collector's batch
+            metrics["time/train"] = t_trained - t_train  # the batch's gradient steps
             log_metrics(logger, metrics, frames)
             pbar.update(batch_frames)
             pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
@@ -377,6 +386,7 @@ def main(cfg: DictConfig) -> None:
             if due.stop:
                 print(stop.message(frames, ckpt_path))
                 break
+            t_wait = time.perf_counter()
     collector.shutdown()
     pbar.close()
     if logger is not None and cfg.logger.backend == "csv":

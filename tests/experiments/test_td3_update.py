@@ -24,7 +24,7 @@ def pytree_registry():
     SUPPORTED_NODES.update(saved)
 
 
-def build(compile: bool, *, policy_noise: float = 0.0) -> TD3Update:
+def build(compile: bool | str, *, policy_noise: float = 0.0) -> TD3Update:
     torch.manual_seed(0)
     spec = Bounded(-1.0, 1.0, shape=(2,))
     actor, qvalue = make_td3_actor(4, spec, hidden_sizes=[16]), make_td3_qvalue(4, 2, hidden_sizes=[16])
@@ -39,9 +39,10 @@ def state(update: TD3Update) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in update.loss.state_dict().items()}
 
 
-def test_compiled_steps_follow_eager(eager_random_numbers, pytree_registry):
+@pytest.mark.parametrize("compile", [True, "critic"])
+def test_compiled_steps_follow_eager(eager_random_numbers, pytree_registry, compile):
     # policy_noise=0: the target is deterministic, so the two runs see the same numbers up to float rounding
-    eager, compiled = build(False), build(True)
+    eager, compiled = build(False), build(compile)
     start = state(eager)
     assert not any(td in SUPPORTED_NODES for td in PYTREE_REGISTERED_TDS)  # taken out by the compiled update
     for i in range(10):
@@ -62,16 +63,23 @@ def test_compiled_steps_follow_eager(eager_random_numbers, pytree_registry):
     assert any(k.startswith("actor_network") for k in moved) and any(k.startswith("qvalue_network") for k in moved)
 
 
-def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry):
+@pytest.mark.parametrize("compile", [True, "critic"])
+def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry, compile):
     # the eager actor (collection) between updates must not send the compiled steps back to Dynamo
-    update = build(True, policy_noise=0.2)
+    update = build(compile, policy_noise=0.2)
     actor_call = TensorDict(observation=torch.zeros(1, 4), batch_size=[1])
+    frames = torch._dynamo.utils.counters["frames"]
     for i in range(6):
+        before = frames["ok"]
         update.critic_step(td3_batch(i))
+        after_critic = frames["ok"]
         update.actor_step(td3_batch(i))
+        if i == 0:  # the first calls compile; with "critic" the actor step stays eager
+            assert after_critic > before
+            assert (frames["ok"] > after_critic) is (compile is True)
         with torch.no_grad():
             update.loss.actor_network(actor_call.clone())
-    compiled_frames = torch._dynamo.utils.counters["frames"]["ok"]
+    compiled_frames = frames["ok"]
     for i in range(6, 12):
         update.critic_step(td3_batch(i))
         update.actor_step(td3_batch(i))
@@ -94,5 +102,7 @@ def test_bad_arguments(position, value, message):
     with pytest.raises(TypeError) as info:
         TD3Update(*args)
     assert str(info.value) == message
-    with pytest.raises(TypeError, match=r"^TD3Update: compile must be True or False; got 1\.$"):
+    with pytest.raises(TypeError, match=r"^TD3Update: compile must be True, False or 'critic'; got 1\.$"):
         TD3Update(u.loss, u.target_updater, u.actor_optimizer, u.critic_optimizer, compile=1)
+    with pytest.raises(ValueError, match=r"^TD3Update: compile must be True, False or 'critic'; got 'actor'\.$"):
+        TD3Update(u.loss, u.target_updater, u.actor_optimizer, u.critic_optimizer, compile="actor")

@@ -22,7 +22,6 @@ PPO_COMPILED = [
     "collector.compile_policy=true",
     "optim.compile_update=true",
 ]
-TD3_COMPILED = [*TD3_TINY, "optim.compile_update=true"]
 
 
 @pytest.fixture(scope="module")
@@ -52,8 +51,11 @@ def test_ppo_compiled_anneals_and_resumes(ppo_compiled):
     assert (int(step_a), int(step_b)) == (16, 32)
 
 
-def test_td3_compiled_trains_and_resumes(tmp_path):
-    train_and_resume("train_td3.py", *TD3_COMPILED, root=tmp_path, frames=200, then=400)
+@pytest.mark.parametrize("compile_update", ["true", "critic"])
+def test_td3_compiled_trains_and_resumes(tmp_path, compile_update):
+    train_and_resume(
+        "train_td3.py", *TD3_TINY, f"optim.compile_update={compile_update}", root=tmp_path, frames=200, then=400
+    )
     a = read_checkpoint(tmp_path / "a" / "td3.pt", algo="td3")
     b = read_checkpoint(tmp_path / "b" / "td3.pt", algo="td3")
     assert (a["train_state"]["updates"], b["train_state"]["updates"]) == (200, 400)
@@ -63,7 +65,30 @@ def test_td3_compiled_trains_and_resumes(tmp_path):
     assert set(critic_steps) == {400} and set(actor_steps) == {200}
     q_loss = scalars(tmp_path / "b", "td3_Hopper-v5", "train/q_loss")
     assert [s for s, _ in q_loss] == [100, 200, 300, 400] and all(math.isfinite(v) for _, v in q_loss)
-    # the soft target update ran inside the compiled actor step: the targets moved between the two checkpoints
+    # the soft target update ran inside the actor step: the targets moved between the two checkpoints
     before, after = a["train_state"]["loss"], b["train_state"]["loss"]
     targets = [k for k in after if k.startswith("target_") and k.endswith(("weight", "bias"))]  # not action bounds
     assert len(targets) == 12 and not any(torch.equal(before[k], after[k]) for k in targets)
+
+
+def test_td3_bad_compile_update(tmp_path):
+    import subprocess
+    import sys
+
+    from .conftest import ROOT
+
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "train_td3.py"),
+            *TD3_TINY,
+            "optim.compile_update=actor",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert proc.returncode != 0
+    assert "optim.compile_update must be true, false or critic; got 'actor'." in proc.stderr

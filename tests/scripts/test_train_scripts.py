@@ -91,7 +91,9 @@ class TestTrainTD3:
         run, exp = td3_runs / "a", "td3_Hopper-v5"
         # one row per collected batch of 100 frames; one evaluation, at 200 frames (eval_interval)
         assert [step for step, _ in scalars(run, exp, "train/q_loss")] == [100, 200]
-        assert [step for step, _ in scalars(run, exp, "time/fps")] == [100, 200]
+        for key in ("time/fps", "time/collect", "time/train"):
+            assert [step for step, _ in scalars(run, exp, key)] == [100, 200]
+            assert all(seconds > 0 for _, seconds in scalars(run, exp, key))
         ((step, reward),) = scalars(run, exp, "eval/reward")
         assert step == 200 and math.isfinite(reward)
         ((_, length),) = scalars(run, exp, "eval/episode_length")
@@ -173,6 +175,9 @@ class TestTrainPPO:
         assert [v for _, v in lr] == pytest.approx([PPO_LR * 9 / 16, PPO_LR / 16], rel=1e-12)
         ((step, reward),) = scalars(run, exp, "eval/reward")
         assert step == 256 and math.isfinite(reward)
+        for key in ("time/collect", "time/train"):  # where each batch's time went
+            assert [s for s, _ in scalars(run, exp, key)] == [128, 256]
+            assert all(seconds > 0 for _, seconds in scalars(run, exp, key))
 
     def test_resume_continues(self, ppo_runs):
         a = read_checkpoint(ppo_runs / "a" / "ppo.pt")

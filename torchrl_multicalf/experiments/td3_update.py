@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn.functional_modules import _exclude_td_from_pytree
@@ -22,24 +24,29 @@ class TD3Update:
 
     With ``compile=True`` each step runs under ``torch.compile`` with
     :func:`~torchrl_multicalf.compile_settings` (``fullgraph=False``: ``backward()`` and
-    the fused Adam kernel run between the compiled graphs). Two things come with it:
+    the fused Adam kernel run between the compiled graphs); ``compile="critic"`` compiles the
+    critic step only and runs the actor step eagerly. Two things come with compiling:
 
     - ``TD3Loss`` evaluates its twin critics through TorchRL's ``_pseudo_vmap``, which takes the
-      TensorDict classes out of torch's pytree registry and puts them back on every call; the
-      compiled graph guards on that registry's version and would compile again on every actor
-      step. A compiled ``TD3Update`` therefore takes TensorDicts out of the registry for the rest of
-      the process, as tensordict's own ``CudaGraphModule`` does (``EXCLUDE_TD_FROM_PYTREE=1`` is the
-      environment-variable form of the same setting; the TensorDict API is unchanged).
+      TensorDict classes out of torch's pytree registry and puts them back on every call; a
+      compiled graph guards on that registry's version and would compile again on every call
+      after an actor step. A compiled ``TD3Update`` therefore takes TensorDicts out of the registry
+      for the rest of the process, as tensordict's own ``CudaGraphModule`` does
+      (``EXCLUDE_TD_FROM_PYTREE=1`` is the environment-variable form of the same setting; the
+      TensorDict API is unchanged).
     - The filtered guards freeze Python attributes of the loss and optimisers (learning rate,
       ``gamma``, the noise settings) at the first call; TD3's configs keep them constant. The
       target-smoothing noise comes from inductor's generator, not eager torch's, so a compiled run
       follows its own random path.
 
-    On this project's CPU a cycle of two critic steps and one actor step of the Hopper networks
-    (256x256, batch 256) took 7-13% less time compiled (``benchmarks/bench_td3_update.py``), which
-    did not show end to end (``benchmarks/bench_training.py``: 76.1 against 79.1 frames/s, within
-    the noise), so ``scripts/train_td3.py`` keeps it off by default (``optim.compile_update``). The
-    first calls compile (about 15 s).
+    Why ``"critic"``: in the actor loss the critics' weights take no gradient, so AOTAutograd saves
+    the 1-byte masks of their ReLUs for the backward pass instead of the activations, and on this
+    project's CPU inductor's kernels that store such masks are 10-20x slower than eager torch
+    (``benchmarks/bench_inductor_mask.py``: a compiled actor loss through a frozen 256x256 critic
+    takes 2.2x its eager time). The critic step stores no masks. On this CPU a cycle of two critic
+    steps and one actor step of the Hopper networks (256x256, batch 256) took 0.75x the eager time
+    with ``"critic"`` and 0.90x with ``True`` (``benchmarks/bench_td3_update.py``). The first calls
+    compile (about 15 s).
 
     Args:
         loss (TD3Loss): the loss.
@@ -48,7 +55,8 @@ class TD3Update:
         critic_optimizer (torch.optim.Optimizer): over ``loss.qvalue_network_params``.
 
     Keyword Args:
-        compile (bool): compile the steps. Defaults to ``False``.
+        compile (bool or str): ``True``: compile both steps; ``"critic"``: the critic step only;
+            ``False``: neither. Defaults to ``False``.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -77,7 +85,7 @@ class TD3Update:
         actor_optimizer: torch.optim.Optimizer,
         critic_optimizer: torch.optim.Optimizer,
         *,
-        compile: bool = False,
+        compile: bool | Literal["critic"] = False,
     ) -> None:
         if not isinstance(loss, TD3Loss):
             raise TypeError(f"TD3Update: loss must be a TD3Loss; got {type(loss).__name__}.")
@@ -86,19 +94,21 @@ class TD3Update:
         for name, opt in (("actor_optimizer", actor_optimizer), ("critic_optimizer", critic_optimizer)):
             if not isinstance(opt, torch.optim.Optimizer):
                 raise TypeError(f"TD3Update: {name} must be a torch.optim.Optimizer; got {type(opt).__name__}.")
-        if not isinstance(compile, bool):
-            raise TypeError(f"TD3Update: compile must be True or False; got {compile!r}.")
+        if not isinstance(compile, (bool, str)):
+            raise TypeError(f"TD3Update: compile must be True, False or 'critic'; got {compile!r}.")
+        if isinstance(compile, str) and compile != "critic":
+            raise ValueError(f"TD3Update: compile must be True, False or 'critic'; got {compile!r}.")
         self.loss = loss
         self.target_updater = target_updater
         self.actor_optimizer = actor_optimizer
         self.critic_optimizer = critic_optimizer
+        self._critic, self._actor = self._eager_critic_step, self._eager_actor_step
         if compile:
             _exclude_td_from_pytree().set()  # see the class docstring: TensorDicts leave torch's pytree registry
             settings = compile_settings(fullgraph=False)
             self._critic = torch.compile(self._eager_critic_step, **settings)
-            self._actor = torch.compile(self._eager_actor_step, **settings)
-        else:
-            self._critic, self._actor = self._eager_critic_step, self._eager_actor_step
+            if compile is True:
+                self._actor = torch.compile(self._eager_actor_step, **settings)
 
     def _eager_critic_step(self, sample: TensorDictBase) -> torch.Tensor:
         q_loss, _ = self.loss.value_loss(sample)
