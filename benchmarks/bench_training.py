@@ -5,8 +5,10 @@ an otherwise idle machine (needs ``pip install -e ".[bench]"`` for SB3). Each im
 subprocess for two frame budgets, back to back, with the same ``torch`` thread count; the steady
 rate is ``(N2 - N1) / (t2 - t1)``, which cancels start-up and the fixed end-of-run work. The
 script prints frames/s per implementation and the ratio of ours to each peer. A compiled variant runs once untimed
-first, so inductor's on-disk caches are warm for both timed runs. Our variants pin every speed option,
-so a variant means the same whatever ``conf/`` defaults to:
+first, so inductor's on-disk caches are warm for both timed runs. ``--repeats R`` measures every implementation R
+times in rounds (the order reversed every other round) and prints the median ratio with each round's: on a shared
+machine the rate of one command moves 20-30% between calls, so one round's ratio is weak evidence. Our variants pin
+every speed option, so a variant means the same whatever ``conf/`` defaults to:
 
 * PPO ``ours``: the single-process layout (``env.normalizer=env collector.workers=1``, as the sota script), eager;
   ``ours-workers``: ``env.normalizer=policy collector.workers=2`` (two collector processes, two cores while
@@ -27,6 +29,7 @@ from __future__ import annotations
 import argparse
 import os
 import site
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -162,7 +165,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--td3-frames", type=int, nargs=2, default=[2000, 5000])
     parser.add_argument("--ppo-frames", type=int, nargs=2, default=[4096, 16384])
+    parser.add_argument(
+        "--repeats", type=int, default=1, help="rounds over the implementations (order reversed every other round)"
+    )
     args = parser.parse_args()
+    if args.repeats < 1:
+        raise ValueError(f"--repeats must be >= 1; got {args.repeats}.")
     for name, frames, batch in (("--td3-frames", args.td3_frames, 1000), ("--ppo-frames", args.ppo_frames, 2048)):
         if any(n % batch for n in frames):
             # TorchRL collectors round total_frames up to a whole batch; SB3 does not: keep the budgets comparable
@@ -174,25 +182,31 @@ def main() -> None:
         tmp = Path(tmp_name)
         for algo in args.algo:
             n1, n2 = args.td3_frames if algo == "td3" else args.ppo_frames
-            rates = {}
-            for impl in args.impl:
-                if impl.startswith("ours") and impl not in SPEED[algo]:
-                    continue
+            impls = [i for i in args.impl if not (i.startswith("ours") and i not in SPEED[algo])]
+            for impl in impls:
                 if "compiled" in impl:
-                    # an untimed run first fills inductor's on-disk caches, so both timed runs find them warm (a cold
+                    # an untimed run first fills inductor's on-disk caches, so every timed run finds them warm (a cold
                     # compile in the first one only would inflate the difference)
                     timed(command(impl, algo, n1, args.threads, tmp), args.threads)
-                t1 = timed(command(impl, algo, n1, args.threads, tmp), args.threads)
-                t2 = timed(command(impl, algo, n2, args.threads, tmp), args.threads)
-                rates[impl] = (n2 - n1) / (t2 - t1)
-                print(
-                    f"{algo} {impl:>21}: {rates[impl]:8.1f} frames/s  (N={n1}: {t1:.1f}s, N={n2}: {t2:.1f}s)",
-                    flush=True,
-                )
-            for mine in [impl for impl in rates if impl.startswith("ours")]:
-                for impl, rate in rates.items():
+            rounds: list[dict[str, float]] = []
+            for r in range(args.repeats):
+                rates = {}
+                for impl in impls if r % 2 == 0 else impls[::-1]:
+                    t1 = timed(command(impl, algo, n1, args.threads, tmp), args.threads)
+                    t2 = timed(command(impl, algo, n2, args.threads, tmp), args.threads)
+                    rates[impl] = (n2 - n1) / (t2 - t1)
+                    print(
+                        f"{algo} {impl:>21}: {rates[impl]:8.1f} frames/s  (N={n1}: {t1:.1f}s, N={n2}: {t2:.1f}s)"
+                        + (f"  [round {r + 1}]" if args.repeats > 1 else ""),
+                        flush=True,
+                    )
+                rounds.append(rates)
+            for mine in [impl for impl in impls if impl.startswith("ours")]:
+                for impl in impls:
                     if impl != mine and (not impl.startswith("ours") or impl == "ours"):
-                        print(f"{algo} {mine} / {impl}: {rates[mine] / rate:.2f}x")
+                        ratios = [rates[mine] / rates[impl] for rates in rounds]
+                        per_round = f"  (rounds: {', '.join(f'{x:.2f}x' for x in ratios)})" if len(ratios) > 1 else ""
+                        print(f"{algo} {mine} / {impl}: {statistics.median(ratios):.2f}x{per_round}")
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ optim:
   buffer_size: 1_000_000       # replay capacity
   num_threads: 1               # torch intra-op threads
   fused: true                  # fused Adam kernel: the same update up to float rounding, 6-16% off an update here
-  compile_update: false        # torch.compile the critic and actor steps (TD3Update): 7-13% off a cycle, no gain end to end
+  compile_update: false        # torch.compile the steps (TD3Update): true | critic (critic step only: 1.21x end to end) | false
 network:
   hidden_sizes: [256, 256]     # actor and critic MLP widths
   activation: relu             # relu | tanh | elu

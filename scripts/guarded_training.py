@@ -28,12 +28,11 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_multicalf import GeometricRelax
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
-from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
-from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
 from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.experiments.episode_max import EpisodeMax
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
-from torchrl_multicalf.experiments.linear_system import double_integrator, make_linear_system_env
+from torchrl_multicalf.experiments.linear_system import make_linear_system_env
 from torchrl_multicalf.experiments.training import evaluate_episodes
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -86,9 +85,7 @@ def alternative(cfg: DictConfig):
     """The task's alternative alone (the guard's certified controller)."""
     if cfg.env.name != "LinearSystem":
         return EnergySwingUpController()
-    A, B = double_integrator(cfg.env.linear.dt)
-    K, _ = lqr_gain(A, B, R=torch.eye(1, dtype=torch.float64) * cfg.env.linear.r)
-    return LQRController(K)
+    return DoubleIntegratorLQR(dt=cfg.env.linear.dt, r=cfg.env.linear.r).controller()
 
 
 def task_env(cfg: DictConfig, *, num_envs: int, seed: int):
@@ -110,7 +107,7 @@ def alternative_alone(cfg: DictConfig) -> dict:
     cert = None
     if cfg.env.name == "LinearSystem":
         lin = cfg.env.linear
-        cert = LQRCertificate(*double_integrator(lin.dt), policy.K, w_max=lin.w_max, goal_radius=lin.goal_radius)
+        cert = DoubleIntegratorLQR(dt=lin.dt, r=lin.r).certificate(w_max=lin.w_max, goal_radius=lin.goal_radius)
     returns, worst, ends, bound = [], [], [], []
     for seed in SEEDS:
         env = task_env(cfg, num_envs=5, seed=seed + 10_000)

@@ -159,12 +159,9 @@ def goal_rates(out: Path, task: str) -> str:
     cfg.env.num_envs, cfg.pendulum.num_envs = 400, 256
     rows = []
     if task == "linear":
-        A, B, K, _, alt, _ = vg.build(cfg)
-        from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
-
+        lqr, _, alt, _ = vg.build(cfg)
         targets = ([1.0, 0.0], [0.0, 1.0], [-1.0, 0.0])
-        _, P = vg.lqr_gain(A, B, R=torch.eye(1, dtype=torch.float64) * cfg.env.r)
-        candidates = [(vg._Shifted(K, c), QuadraticValue(P, center=torch.tensor(c))) for c in targets]
+        candidates = [(lqr.controller(target=c), lqr.value(center=c)) for c in targets]
         comparators, ks = ("relative", "paper"), KS
 
         def rollout(policy, primer=None):

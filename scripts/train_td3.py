@@ -57,12 +57,11 @@ from torchrl_multicalf.agents.checkpoint import (
     write_snapshot,
 )
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
-from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
-from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
 from torchrl_multicalf.envs.gym_factory import make_gym_env
+from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.experiments.episode_max import EpisodeMax
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
-from torchrl_multicalf.experiments.linear_system import double_integrator, make_linear_system_env
+from torchrl_multicalf.experiments.linear_system import make_linear_system_env
 from torchrl_multicalf.experiments.td3_update import TD3Update
 from torchrl_multicalf.experiments.training import (
     StopRequest,
@@ -126,10 +125,8 @@ def energy_alternative(m: DictConfig) -> tuple:
 
 def lqr_alternative(cfg: DictConfig) -> tuple:
     """The linear system: the LQR controller of ``env.linear`` and its exact cost-to-go ``-x'Px``."""
-    lin = cfg.env.linear
-    A, B = double_integrator(lin.dt)
-    K, P = lqr_gain(A, B, R=torch.eye(B.shape[1], dtype=torch.float64) * lin.r)
-    return LQRController(K), QuadraticValue(P)
+    lqr = DoubleIntegratorLQR(dt=cfg.env.linear.dt, r=cfg.env.linear.r)
+    return lqr.controller(), lqr.value()
 
 
 def make_guard(cfg: DictConfig, explore, loss, train_env) -> tuple:

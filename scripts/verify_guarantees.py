@@ -33,38 +33,25 @@ from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents.loaders import load_td3, load_value
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
-from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
-from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
-from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
 from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.guarantees import reaching_times
 from torchrl_multicalf.experiments.linear_system import LinearSystemEnv, double_integrator
 from torchrl_multicalf.experiments.stats import clopper_pearson
 
-
-class _Shifted(LQRController):
-    """LQR towards a target point: u = -K (x - c)."""
-
-    def __init__(self, K, target):
-        super().__init__(K)
-        self.register_buffer("target", torch.as_tensor(target, dtype=torch.float32))
-
-    def control(self, x):
-        return -((x - self.target) @ self.K.T)
-
-
 REPO_ROOT = Path(__file__).resolve().parents[1]  # config paths are relative to it
 
 
 def build(cfg: DictConfig):
-    A, B = double_integrator(cfg.env.dt)
-    R = torch.eye(1, dtype=torch.float64) * cfg.env.r
-    K, P = lqr_gain(A, B, R=R)
-    alt = (LQRController(K), QuadraticValue(P))
-    base = (_Shifted(K, cfg.base.target), QuadraticValue(P, center=torch.tensor(list(cfg.base.target))))
-    cert = LQRCertificate(A, B, K, w_max=cfg.env.w_max, goal_radius=cfg.env.goal_radius, horizon=cfg.env.horizon + 1)
-    return A, B, K, base, alt, cert
+    """The LQR design, the base (LQR steering to ``base.target``, with its cost-to-go), the alternative (LQR to the
+    origin) and the alternative's certificate."""
+    lqr = DoubleIntegratorLQR(dt=cfg.env.dt, r=cfg.env.r)
+    target = list(cfg.base.target)
+    base = (lqr.controller(target=target), lqr.value(center=target))
+    alt = (lqr.controller(), lqr.value())
+    cert = lqr.certificate(w_max=cfg.env.w_max, goal_radius=cfg.env.goal_radius, horizon=cfg.env.horizon + 1)
+    return lqr, base, alt, cert
 
 
 def make_env(cfg: DictConfig, primer=None):
@@ -321,7 +308,7 @@ def main(cfg: DictConfig) -> dict:
         return pendulum(cfg, out)
     if cfg.task != "linear":
         raise ValueError(f"task must be 'linear' or 'pendulum'; got {cfg.task!r}.")
-    A, B, K, base, alt, cert = build(cfg)
+    lqr, base, alt, cert = build(cfg)
     relax = GeometricRelax(cfg.multicalf.p_relax, cfg.multicalf.decay)
     results, distances = {}, {}
     for name, policy, primer, guard in [
@@ -340,7 +327,7 @@ def main(cfg: DictConfig) -> dict:
             x0 = ro["observation"][:, 0]
 
     # Theorem 2 / Corollary 1 with the guard on: per-episode d_max, delta and tau_f in closed form
-    d_max = d_max_guarded(cfg, A, B, K, x0)
+    d_max = d_max_guarded(cfg, lqr.A, lqr.B, lqr.K, x0)
     delta = torch.tensor([float(cert.betas(float(dm)).max()) for dm in d_max])
     tau_f = torch.tensor([cert.tau_f(float(dm), cfg.check.d_star) for dm in d_max])
     guarded = results["Multi-CALF (guard on)"]

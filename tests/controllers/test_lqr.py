@@ -74,3 +74,20 @@ class TestLQRCertificate:
         A, B, K = system()
         with pytest.raises(ValueError, match="not inside the goal ball"):
             LQRCertificate(A, B, K, w_max=0.01, goal_radius=0.1)
+
+
+class TestLQRController:
+    def test_control_towards_a_target(self):
+        K = torch.tensor([[1.0, 2.0]])
+        x = torch.tensor([[3.0, -1.0], [1.0, 0.0]])
+        assert LQRController(K).control(x).tolist() == [[-1.0], [-1.0]]  # -K x
+        ctrl = LQRController(K, target=torch.tensor([1.0, 0.0]), u_max=1.5)
+        assert ctrl.control(x).tolist() == [[0.0], [0.0]]  # -K (x - c) = -(2 - 2), -(0)
+        assert ctrl.control(torch.tensor([[-2.0, 1.0]])).tolist() == [[1.0]]  # -K [-3, 1] = 1
+        assert ctrl.control(torch.tensor([[-5.0, 0.0]])).tolist() == [[1.5]]  # 6, clipped
+        assert set(ctrl.state_dict()) == {"K", "target"}
+
+    def test_target_shape_is_checked(self):
+        with pytest.raises(ValueError) as info:
+            LQRController(torch.tensor([[1.0, 2.0]]), target=torch.zeros(3))
+        assert str(info.value) == "LQRController: target must have shape (2,) (K is (1, 2)); got (3,)."

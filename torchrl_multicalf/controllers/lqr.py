@@ -36,12 +36,13 @@ def lqr_gain(A, B, Q=None, R=None, *, iters: int = 10_000, tol: float = 1e-12) -
 
 
 class LQRController(TensorDictModuleBase):
-    """``u = clip(-K x, -u_max, u_max)`` as a TensorDict module.
+    """``u = clip(-K (x - c), -u_max, u_max)`` as a TensorDict module.
 
     Args:
         K (torch.Tensor): ``[m, n]`` gain.
 
     Keyword Args:
+        target (torch.Tensor, optional): the point ``c`` steered to. Defaults to the origin.
         u_max (float or None): action clip. Defaults to ``None`` (no clip).
         observation_key (NestedKey): the state. Defaults to ``"observation"``.
         action_key (NestedKey): the action. Defaults to ``"action"``.
@@ -51,25 +52,35 @@ class LQRController(TensorDictModuleBase):
         >>> ctrl = LQRController(torch.tensor([[1.0, 2.0]]))
         >>> ctrl(TensorDict(observation=torch.tensor([1.0, 1.0])))["action"].tolist()
         [-3.0]
+        >>> LQRController(torch.tensor([[1.0, 2.0]]), target=torch.tensor([1.0, 0.0])).control(torch.ones(2)).tolist()
+        [-2.0]
     """
 
     def __init__(
         self,
         K: torch.Tensor,
         *,
+        target: torch.Tensor | None = None,
         u_max: float | None = None,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
     ) -> None:
         super().__init__()
         self.register_buffer("K", torch.as_tensor(K, dtype=torch.float32))
+        n = self.K.shape[-1]
+        c = torch.zeros(n) if target is None else torch.as_tensor(target, dtype=torch.float32)
+        if c.shape != (n,):
+            raise ValueError(
+                f"LQRController: target must have shape ({n},) (K is {tuple(self.K.shape)}); got {tuple(c.shape)}."
+            )
+        self.register_buffer("target", c)
         self.u_max = u_max
         self.in_keys = [observation_key]
         self.out_keys = [action_key]
 
     def control(self, x: torch.Tensor) -> torch.Tensor:
-        """``u = -K x``, clipped (``forward`` without the tensordict)."""
-        u = -(x @ self.K.T)
+        """``u = -K (x - c)``, clipped (``forward`` without the tensordict)."""
+        u = -((x - self.target) @ self.K.T)
         return u if self.u_max is None else u.clamp(-self.u_max, self.u_max)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -7,7 +7,8 @@ Training helpers (:mod:`~torchrl_multicalf.experiments.training`,
 (:mod:`~torchrl_multicalf.experiments.evaluation`, :mod:`~torchrl_multicalf.experiments.stats`), the
 observed guarantee quantities (:mod:`~torchrl_multicalf.experiments.guarantees`), and the test envs of the
 guarantee checks (:class:`~torchrl_multicalf.experiments.linear_system.LinearSystemEnv`,
-:func:`~torchrl_multicalf.experiments.linear_system.make_linear_system_env`,
+:func:`~torchrl_multicalf.experiments.linear_system.make_linear_system_env`, the shared LQR design
+:class:`~torchrl_multicalf.experiments.double_integrator_lqr.DoubleIntegratorLQR`,
 :class:`~torchrl_multicalf.experiments.goal_distance.BoxGoalDistance`,
 :class:`~torchrl_multicalf.experiments.episode_max.EpisodeMax`).
 """
