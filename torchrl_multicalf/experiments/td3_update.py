@@ -44,8 +44,9 @@ class TD3Update:
     project's CPU inductor's kernels that store such masks are 10-20x slower than eager torch
     (``benchmarks/bench_inductor_mask.py``: a compiled actor loss through a frozen 256x256 critic
     takes 2.2x its eager time). The critic step stores no masks. On this CPU a cycle of two critic
-    steps and one actor step of the Hopper networks (256x256, batch 256) took 0.75x the eager time
-    with ``"critic"`` and 0.90x with ``True`` (``benchmarks/bench_td3_update.py``). The first calls
+    steps and one actor step of the Hopper networks (256x256, batch 256) took 0.72x the eager time
+    with ``"critic"`` and 0.84x with ``True`` (``benchmarks/bench_td3_update.py``); end to end
+    ``"critic"`` trained at 1.21x the eager rate (``benchmarks/bench_training.py``). The first calls
     compile (about 15 s).
 
     Args:
