@@ -86,6 +86,7 @@ class TestLQRController:
         assert ctrl.control(torch.tensor([[-2.0, 1.0]])).tolist() == [[1.0]]  # -K [-3, 1] = 1
         assert ctrl.control(torch.tensor([[-5.0, 0.0]])).tolist() == [[1.5]]  # 6, clipped
         assert set(ctrl.state_dict()) == {"K", "target"}
+        assert set(LQRController(K).state_dict()) == {"K"}  # no target: the state dict it always had
 
     def test_target_shape_is_checked(self):
         with pytest.raises(ValueError) as info:

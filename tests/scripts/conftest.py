@@ -11,9 +11,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def run_script(name: str, *overrides: str, timeout: int = 600) -> subprocess.CompletedProcess:
+def _run(name: str, overrides: tuple[str, ...], timeout: int) -> subprocess.CompletedProcess:
     env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "1"}
-    proc = subprocess.run(
+    return subprocess.run(
         [sys.executable, str(ROOT / "scripts" / name), *overrides],
         capture_output=True,
         text=True,
@@ -21,9 +21,21 @@ def run_script(name: str, *overrides: str, timeout: int = 600) -> subprocess.Com
         cwd=ROOT,
         env=env,
     )
+
+
+def run_script(name: str, *overrides: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    proc = _run(name, overrides, timeout)
     if proc.returncode != 0:
         raise AssertionError(f"{name} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}")
     return proc
+
+
+def script_error(name: str, *overrides: str, timeout: int = 600) -> str:
+    """The stderr of a script run that must fail (an ``AssertionError`` if it exits 0)."""
+    proc = _run(name, overrides, timeout)
+    if proc.returncode == 0:
+        raise AssertionError(f"{name} {' '.join(overrides)} exited 0; expected it to refuse.")
+    return proc.stderr
 
 
 def train_and_resume(script: str, *overrides: str, root: Path, frames: int, then: int, first: tuple = ()) -> Path:

@@ -9,7 +9,7 @@ import torch
 
 from torchrl_multicalf.agents.checkpoint import read_checkpoint
 
-from .conftest import train_and_resume
+from .conftest import script_error, train_and_resume
 from .test_train_scripts import PPO_LR, PPO_TINY, TD3_TINY, scalars
 
 pytestmark = pytest.mark.mujoco
@@ -72,23 +72,5 @@ def test_td3_compiled_trains_and_resumes(tmp_path, compile_update):
 
 
 def test_td3_bad_compile_update(tmp_path):
-    import subprocess
-    import sys
-
-    from .conftest import ROOT
-
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "scripts" / "train_td3.py"),
-            *TD3_TINY,
-            "optim.compile_update=actor",
-            f"hydra.run.dir={tmp_path}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=ROOT,
-    )
-    assert proc.returncode != 0
-    assert "optim.compile_update must be true, false or critic; got 'actor'." in proc.stderr
+    stderr = script_error("train_td3.py", *TD3_TINY, "optim.compile_update=actor", f"hydra.run.dir={tmp_path}")
+    assert "optim.compile_update must be true, false or critic; got 'actor'." in stderr

@@ -127,28 +127,10 @@ def test_replay_holds_the_executed_action(tmp_path, script_runner, mode):
     ],
 )
 def test_unsupported_alternative(tmp_path, overrides, message):
-    import subprocess
-    import sys
+    from .conftest import script_error
 
-    from .conftest import ROOT
-
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "scripts" / "train_td3.py"),
-            "--config-name",
-            "td3_guarded",
-            *overrides,
-            "collector.total_frames=10",
-            f"hydra.run.dir={tmp_path}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=ROOT,
-    )
-    assert proc.returncode != 0
-    assert message in proc.stderr
+    overrides = ["--config-name", "td3_guarded", *overrides, "collector.total_frames=10", f"hydra.run.dir={tmp_path}"]
+    assert message in script_error("train_td3.py", *overrides)
 
 
 @pytest.mark.parametrize("mode", ["module", "transform", "plain"])

@@ -108,40 +108,20 @@ class TestPolicyNormalizerWithWorkers:
     ],
 )
 def test_bad_collection_settings(tmp_path, overrides, message):
-    import subprocess
-    import sys
+    from .conftest import script_error
 
-    from .conftest import ROOT
-
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "train_ppo.py"), *overrides, f"hydra.run.dir={tmp_path}"],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=ROOT,
-    )
-    assert proc.returncode != 0 and message in proc.stderr
+    assert message in script_error("train_ppo.py", *overrides, f"hydra.run.dir={tmp_path}")
 
 
 def test_resuming_a_vecnorm_run_with_the_policy_normalizer_is_refused(tmp_path, script_runner):
-    import subprocess
-    import sys
-
-    from .conftest import ROOT
+    from .conftest import script_error
 
     script_runner("train_ppo.py", *PPO_SINGLE, "collector.total_frames=128", f"hydra.run.dir={tmp_path}")
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "scripts" / "train_ppo.py"),
-            *PPO_TINY,
-            "env.normalizer=policy",
-            "collector.total_frames=256",
-            f"checkpoint.resume={tmp_path}/ppo.pt",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=ROOT,
+    stderr = script_error(
+        "train_ppo.py",
+        *PPO_TINY,
+        "env.normalizer=policy",
+        "collector.total_frames=256",
+        f"checkpoint.resume={tmp_path}/ppo.pt",
     )
-    assert proc.returncode != 0 and "was trained with env.normalizer=env" in proc.stderr
+    assert "was trained with env.normalizer=env" in stderr

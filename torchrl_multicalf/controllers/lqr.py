@@ -67,20 +67,19 @@ class LQRController(TensorDictModuleBase):
     ) -> None:
         super().__init__()
         self.register_buffer("K", torch.as_tensor(K, dtype=torch.float32))
-        n = self.K.shape[-1]
-        c = torch.zeros(n) if target is None else torch.as_tensor(target, dtype=torch.float32)
-        if c.shape != (n,):
+        c = None if target is None else torch.as_tensor(target, dtype=torch.float32)
+        if c is not None and c.shape != (n := self.K.shape[-1],):
             raise ValueError(
                 f"LQRController: target must have shape ({n},) (K is {tuple(self.K.shape)}); got {tuple(c.shape)}."
             )
-        self.register_buffer("target", c)
+        self.register_buffer("target", c)  # None (the origin): no buffer, and no subtraction per step
         self.u_max = u_max
         self.in_keys = [observation_key]
         self.out_keys = [action_key]
 
     def control(self, x: torch.Tensor) -> torch.Tensor:
         """``u = -K (x - c)``, clipped (``forward`` without the tensordict)."""
-        u = -((x - self.target) @ self.K.T)
+        u = -((x if self.target is None else x - self.target) @ self.K.T)
         return u if self.u_max is None else u.clamp(-self.u_max, self.u_max)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

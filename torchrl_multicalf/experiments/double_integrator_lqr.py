@@ -55,12 +55,12 @@ class DoubleIntegratorLQR:
     def controller(self, target=None, **kwargs) -> LQRController:
         """``u = -K (x - target)`` (towards the origin by default); ``kwargs`` go to
         :class:`~torchrl_multicalf.controllers.lqr.LQRController`."""
-        return LQRController(self.K, target=None if target is None else torch.as_tensor(target), **kwargs)
+        return LQRController(self.K, target=target, **kwargs)
 
     def value(self, center=None, **kwargs) -> QuadraticValue:
         """The cost-to-go ``-(x - center)' P (x - center)``; ``kwargs`` go to
         :class:`~torchrl_multicalf.controllers.quadratic_value.QuadraticValue`."""
-        return QuadraticValue(self.P, center=None if center is None else torch.as_tensor(center), **kwargs)
+        return QuadraticValue(self.P, center=center, **kwargs)
 
     def certificate(self, **kwargs) -> LQRCertificate:
         """The closed loop's goal-reaching certificate; ``kwargs`` (``w_max``, ``goal_radius``, ``horizon``) go to
