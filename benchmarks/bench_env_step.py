@@ -7,7 +7,8 @@ the ratio to Gymnasium's. Variants: ``gymnasium.make("Hopper-v5")`` stepped and 
 ``DummyVecEnv`` does per env, less its bookkeeping); TorchRL's ``GymEnv("Hopper-v5")`` through
 ``step_and_maybe_reset`` (what a collector calls per step), then with the transforms added one by one up to
 ``make_gym_env("Hopper-v5")``'s four, which every script here uses (``DoubleToFloat``, ``StepCounter``,
-``InitTracker``, ``RewardSum``). The
+``InitTracker``, ``RewardSum``); last ``make_gym_env("Hopper-v5", bookkeeping=False)``, PPO's training env since
+``env.bookkeeping=false`` (the float32 cast and the time limit inside Gymnasium, no TorchRL transform). The
 difference is the per-step price of TorchRL's env API on this CPU, which PPO's collection pays 2,048 times per batch.
 """
 
@@ -55,6 +56,7 @@ def main() -> None:
         "+ DoubleToFloat": TransformedEnv(GymEnv("Hopper-v5"), DoubleToFloat()),
         "+ DoubleToFloat, StepCounter": TransformedEnv(GymEnv("Hopper-v5"), DoubleToFloat()),
         "make_gym_env (the four transforms)": make_gym_env("Hopper-v5"),
+        "make_gym_env(bookkeeping=False)": make_gym_env("Hopper-v5", bookkeeping=False),
     }
     envs["+ DoubleToFloat, StepCounter"].append_transform(StepCounter(max_steps=1000))
     variants = {"gymnasium.make (step, reset at episode ends)": lambda: gymnasium_steps(args.steps, raw, rng)}

@@ -14,7 +14,10 @@ every speed option, so a variant means the same whatever ``conf/`` defaults to:
   ``ours-workers``: ``env.normalizer=policy collector.workers=2`` (two collector processes, two cores while
   collecting, one trainer), eager; ``ours-workers-compiled``: that with ``collector.compile_policy=true`` (each
   worker compiles its collection policy with ``compile_settings()``); ``ours-compiled``: that and
-  ``optim.compile_update=true`` (the compiled gradient step, ``PPOUpdate``): ``conf/ppo.yaml``'s defaults.
+  ``optim.compile_update=true`` (the compiled gradient step, ``PPOUpdate``); all four with the standard env
+  transforms (``env.bookkeeping=true``). ``ours-compiled-lean``: ``ours-compiled`` with ``env.bookkeeping=false`` (no
+  per-step ``StepCounter``/``InitTracker``/``RewardSum``/``DoubleToFloat``; the same data): ``conf/ppo.yaml``'s
+  defaults.
 * TD3 ``ours``: eager updates (``optim.compile_update=false``, ``conf/td3.yaml``'s default); ``ours-compiled``: the
   compiled critic and actor steps (``TD3Update``, ``optim.compile_update=true``); ``ours-compiled-critic``: the
   critic step compiled, the actor step eager (``optim.compile_update=critic``). All with fused Adam.
@@ -89,19 +92,23 @@ SPEED = {
     "ppo": {
         "ours": [
             *("env.normalizer=env", "collector.workers=1"),
-            *("collector.compile_policy=false", "optim.compile_update=false"),
+            *("collector.compile_policy=false", "optim.compile_update=false", "env.bookkeeping=true"),
         ],
         "ours-workers": [
             *("env.normalizer=policy", "collector.workers=2"),
-            *("collector.compile_policy=false", "optim.compile_update=false"),
+            *("collector.compile_policy=false", "optim.compile_update=false", "env.bookkeeping=true"),
         ],
         "ours-workers-compiled": [
             *("env.normalizer=policy", "collector.workers=2"),
-            *("collector.compile_policy=true", "optim.compile_update=false"),
+            *("collector.compile_policy=true", "optim.compile_update=false", "env.bookkeeping=true"),
         ],
         "ours-compiled": [
             *("env.normalizer=policy", "collector.workers=2"),
-            *("collector.compile_policy=true", "optim.compile_update=true"),
+            *("collector.compile_policy=true", "optim.compile_update=true", "env.bookkeeping=true"),
+        ],
+        "ours-compiled-lean": [
+            *("env.normalizer=policy", "collector.workers=2"),
+            *("collector.compile_policy=true", "optim.compile_update=true", "env.bookkeeping=false"),
         ],
     },
     "td3": {
@@ -160,7 +167,17 @@ def timed(cmd: list[str], threads: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--algo", nargs="+", default=["td3", "ppo"], choices=["td3", "ppo"])
-    impls = ["ours", "ours-workers", "ours-workers-compiled", "ours-compiled", "ours-compiled-critic", "sota", "sb3"]
+    impls = [
+        *(
+            "ours",
+            "ours-workers",
+            "ours-workers-compiled",
+            "ours-compiled",
+            "ours-compiled-lean",
+            "ours-compiled-critic",
+        ),
+        *("sota", "sb3"),
+    ]
     parser.add_argument("--impl", nargs="+", default=["ours", "sota", "sb3"], choices=impls)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--td3-frames", type=int, nargs=2, default=[2000, 5000])
@@ -203,7 +220,7 @@ def main() -> None:
                 rounds.append(rates)
             for mine in [impl for impl in impls if impl.startswith("ours")]:
                 for impl in impls:
-                    if impl != mine and (not impl.startswith("ours") or impl == "ours"):
+                    if impl != mine and (not impl.startswith("ours") or impl in ("ours", "ours-compiled")):
                         ratios = [rates[mine] / rates[impl] for rates in rounds]
                         per_round = f"  (rounds: {', '.join(f'{x:.2f}x' for x in ratios)})" if len(ratios) > 1 else ""
                         print(f"{algo} {mine} / {impl}: {statistics.median(ratios):.2f}x{per_round}")

@@ -29,7 +29,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-from torchrl.envs import ClipTransform, VecNorm
+from torchrl.envs import ClipTransform, TransformedEnv, VecNorm
 
 from torchrl_multicalf.agents import make_ppo_actor, make_ppo_loss, make_ppo_value
 from torchrl_multicalf.agents.checkpoint import (
@@ -45,6 +45,7 @@ from torchrl_multicalf.agents.observation_normalizer import ObservationNormalize
 from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
+from torchrl_multicalf.experiments.episode_tracker import EpisodeTracker
 from torchrl_multicalf.experiments.ppo_update import LOSS_KEYS, PPOUpdate
 from torchrl_multicalf.experiments.training import (
     StopRequest,
@@ -81,12 +82,15 @@ def make_train_env(cfg: DictConfig, *, seed: int | None, num_envs: int | None = 
         max_episode_steps=cfg.env.max_episode_steps,
         seed=seed,
         extra_transforms=extra,
+        bookkeeping=cfg.env.bookkeeping,
     )
 
 
 def check_collection(cfg: DictConfig) -> None:
     if cfg.env.normalizer not in ("policy", "env"):
         raise ValueError(f"env.normalizer must be 'policy' or 'env'; got {cfg.env.normalizer!r}.")
+    if not isinstance(cfg.env.bookkeeping, bool):
+        raise ValueError(f"env.bookkeeping must be true or false; got {cfg.env.bookkeeping!r}.")
     if not isinstance(cfg.collector.compile_policy, bool):
         raise ValueError(f"collector.compile_policy must be true or false; got {cfg.collector.compile_policy!r}.")
     workers = cfg.collector.workers
@@ -125,6 +129,8 @@ def make_collector(cfg: DictConfig, train_env, policy, *, total_frames: int, see
 
 
 def vecnorm_of(env) -> VecNorm | None:
+    if not isinstance(env, TransformedEnv):  # env.bookkeeping=false without VecNorm: no transforms at all
+        return None
     for t in env.transform:
         if isinstance(t, VecNorm):
             return t
@@ -286,6 +292,7 @@ def main(cfg: DictConfig) -> None:
         else:
             save_checkpoint(ckpt_path, payload)
 
+    episodes = EpisodeTracker()  # train/reward and train/episode_length, from the batches
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
     with StopRequest() as stop:
         t_wait = time.perf_counter()
@@ -294,10 +301,10 @@ def main(cfg: DictConfig) -> None:
             batch_frames = batch.numel()
             frames += batch_frames
             metrics: dict[str, float] = {}
-            done = batch["next", "done"]
-            if done.any():
-                metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
-                metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+            returns, lengths = episodes.update(batch)
+            if len(lengths):
+                metrics["train/reward"] = returns.mean().item()
+                metrics["train/episode_length"] = lengths.double().mean().item()
             if normalizer is not None:  # with the statistics the batch was collected with
                 batch.set(("next", NORMALIZED), normalizer.normalize(batch.get(("next", "observation"))))
             t_train = time.perf_counter()

@@ -4,7 +4,17 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torchrl.envs import DoubleToFloat, GymEnv, InitTracker, ParallelEnv, RewardSum, SerialEnv, StepCounter
+from torchrl.envs import (
+    DoubleToFloat,
+    GymEnv,
+    GymWrapper,
+    InitTracker,
+    ParallelEnv,
+    RewardSum,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+)
 
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.keys import make_state_primer
@@ -82,3 +92,72 @@ class TestMakeGymEnv:
     def test_invalid_batch_mode(self):
         with pytest.raises(ValueError, match=r"batch_mode must be 'serial' or 'parallel'; got 'threads'\."):
             make_gym_env("Pendulum-v1", num_envs=2, batch_mode="threads")  # type: ignore[arg-type]
+
+
+class TestMakeGymEnvWithoutBookkeeping:
+    """bookkeeping=False: the same tensors without the four transforms (the training collectors' env)."""
+
+    @pytest.mark.mujoco
+    @pytest.mark.parametrize("num_envs", [1, 2])
+    def test_same_tensors_as_the_standard_env(self, num_envs):
+        # Hopper-v5: float64 observations cast in Gymnasium; random actions fall often, so resets are covered
+        def rollout(bookkeeping):
+            env = make_gym_env("Hopper-v5", num_envs=num_envs, max_episode_steps=30, seed=3, bookkeeping=bookkeeping)
+            torch.manual_seed(0)
+            return env.rollout(80, break_when_any_done=False)
+
+        lean, standard = rollout(False), rollout(True)
+        assert lean["next", "done"].sum() >= 3 * num_envs  # episodes end inside the rollout
+        assert lean["next", "truncated"].any()  # the 30-step horizon is reached
+        for key in ["action", "observation", ("next", "observation"), ("next", "reward"), ("next", "done")]:
+            assert lean[key].dtype == standard[key].dtype
+            assert torch.equal(lean[key], standard[key]), key
+        for key in [("next", "terminated"), ("next", "truncated")]:
+            assert torch.equal(lean[key], standard[key]), key
+        assert set(lean["next"].keys()) == {"observation", "reward", "done", "terminated", "truncated"}
+
+    @pytest.mark.mujoco
+    def test_mujoco_observations_become_float32_in_gymnasium(self):
+        env = make_gym_env("Hopper-v5", seed=0, bookkeeping=False)
+        assert type(env) is GymWrapper  # nothing to wrap it in
+        assert env.observation_spec["observation"].dtype == torch.float32
+        assert env.rollout(2)["observation"].dtype == torch.float32
+
+    @pytest.mark.parametrize(
+        ("max_episode_steps", "gym_kwargs", "end"),
+        [
+            (5, None, 4),  # below Gymnasium's 200: ours
+            (300, None, 199),  # above it: Gymnasium's, as StepCounter on top of it would give
+            (None, None, 199),
+            (300, {"max_episode_steps": 250}, 249),  # a lifted Gymnasium limit
+            (100, {"max_episode_steps": 250}, 99),
+        ],
+    )
+    def test_horizon_is_the_one_stepcounter_would_cut_at(self, max_episode_steps, gym_kwargs, end):
+        def first_end(bookkeeping):
+            env = make_gym_env(
+                "Pendulum-v1",
+                max_episode_steps=max_episode_steps,
+                gym_kwargs=gym_kwargs,
+                seed=0,
+                bookkeeping=bookkeeping,
+            )
+            ro = env.rollout(end + 2, ZERO, break_when_any_done=False)
+            return ro["next", "done"].flatten().nonzero().flatten().tolist()
+
+        assert first_end(False) == first_end(True) == [end]
+
+    def test_extra_transforms_still_apply(self):
+        primer = make_state_primer()
+        env = make_gym_env("Pendulum-v1", extra_transforms=[primer], bookkeeping=False)
+        assert isinstance(env, TransformedEnv) and list(env.transform) == [primer]
+        assert type(env.base_env) is GymWrapper
+
+    def test_batched(self):
+        env = make_gym_env("Pendulum-v1", num_envs=2, bookkeeping=False)
+        assert type(env) is SerialEnv and env.batch_size == torch.Size([2])
+
+    @pytest.mark.parametrize("bookkeeping", [0, "false", None])
+    def test_invalid_bookkeeping(self, bookkeeping):
+        with pytest.raises(TypeError, match=rf"bookkeeping must be a bool; got {bookkeeping!r}\."):
+            make_gym_env("Pendulum-v1", bookkeeping=bookkeeping)

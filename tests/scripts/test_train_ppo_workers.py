@@ -100,6 +100,7 @@ class TestPolicyNormalizerWithWorkers:
         (["env.normalizer=env", "collector.workers=2"], "collector.workers=2 needs env.normalizer=policy"),
         (["env.normalizer=gpu"], "env.normalizer must be 'policy' or 'env'; got 'gpu'."),
         (["collector.compile_policy=yes"], "collector.compile_policy must be true or false; got 'yes'."),
+        (["env.bookkeeping=1"], "env.bookkeeping must be true or false; got 1."),
         (["env.normalizer=policy", "collector.workers=3"], "collector.frames_per_batch=2048 must be a multiple of"),
         (
             ["env.normalizer=policy", "collector.workers=2", "env.num_envs=2"],

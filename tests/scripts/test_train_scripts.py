@@ -179,6 +179,29 @@ class TestTrainPPO:
             assert [s for s, _ in scalars(run, exp, key)] == [128, 256]
             assert all(seconds > 0 for _, seconds in scalars(run, exp, key))
 
+    def test_bookkeeping_transforms_change_nothing_but_speed(self, ppo_runs, tmp_path, script_runner):
+        # run a trained on conf/ppo.yaml's lean env (env.bookkeeping=false, episodes counted by EpisodeTracker);
+        # the same run with StepCounter/InitTracker/RewardSum on the env learns the same weights and logs the same
+        # episodes (the 40-step horizon cut by Gymnasium's TimeLimit in one, by StepCounter in the other)
+        script_runner(
+            "train_ppo.py",
+            *PPO_SINGLE,
+            "env.bookkeeping=true",
+            "collector.total_frames=256",
+            f"hydra.run.dir={tmp_path}",
+        )
+        lean, standard = read_checkpoint(ppo_runs / "a" / "ppo.pt"), read_checkpoint(tmp_path / "ppo.pt")
+        for name in ("actor", "value"):
+            assert lean["weights"][name].keys() == standard["weights"][name].keys()
+            for key, tensor in lean["weights"][name].items():
+                assert torch.equal(tensor, standard["weights"][name][key]), (name, key)
+        assert torch.equal(lean["obs_norm"]["loc"], standard["obs_norm"]["loc"])
+        exp = "ppo_Hopper-v5"
+        for key in ("train/reward", "train/episode_length"):
+            assert scalars(ppo_runs / "a", exp, key) == scalars(tmp_path, exp, key)
+        lengths = [v for _, v in scalars(tmp_path, exp, "train/episode_length")]
+        assert len(lengths) == 2 and all(1 <= v <= 40 for v in lengths)
+
     def test_resume_continues(self, ppo_runs):
         a = read_checkpoint(ppo_runs / "a" / "ppo.pt")
         b = read_checkpoint(ppo_runs / "b" / "ppo.pt")

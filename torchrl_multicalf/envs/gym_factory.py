@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Sequence
 from typing import Literal
 
+import gymnasium as gym
+import numpy as np
 import torch
 from torchrl.envs import (
     DoubleToFloat,
     EnvBase,
     GymEnv,
+    GymWrapper,
     InitTracker,
     ParallelEnv,
     RewardSum,
@@ -29,6 +33,24 @@ def _single_gym_env(env_name: str, device: torch.device | str | None, gym_kwargs
     return GymEnv(env_name, device=device, **gym_kwargs)
 
 
+def _lean_gym_env(env_name: str, device: torch.device | str | None, gym_kwargs: dict) -> EnvBase:
+    """``GymWrapper`` of ``gymnasium.make(env_name, **gym_kwargs)``, float64 boxes cast to float32 in Gymnasium."""
+    raw = gym.make(env_name, **gym_kwargs)
+    space = raw.observation_space
+    if isinstance(space, gym.spaces.Box) and space.dtype == np.float64:
+        with warnings.catch_warnings():  # Gymnasium warns that the infinite float64 bounds lose precision
+            warnings.filterwarnings("ignore", message=".*precision lowered by casting to float32")
+            raw = gym.wrappers.DtypeObservation(raw, np.float32)
+    return GymWrapper(raw, device=device)
+
+
+def _lean_time_limit(env_name: str, max_episode_steps: int | None, gym_kwargs: dict) -> dict:
+    """``gym_kwargs`` with the horizon ``StepCounter(max_episode_steps)`` on Gymnasium's own limit would give."""
+    registered = gym_kwargs.get("max_episode_steps", gym.spec(env_name).max_episode_steps)
+    limits = [n for n in (registered, max_episode_steps) if n is not None]
+    return {**gym_kwargs, "max_episode_steps": min(limits)} if limits else dict(gym_kwargs)
+
+
 def make_gym_env(
     env_name: str,
     *,
@@ -39,12 +61,24 @@ def make_gym_env(
     extra_transforms: Sequence[Transform] = (),
     gym_kwargs: dict | None = None,
     device: torch.device | str | None = None,
-) -> TransformedEnv:
+    bookkeeping: bool = True,
+) -> EnvBase:
     """Builds a (batched) Gymnasium env with the project's standard transforms.
 
     The transforms are, in order: ``DoubleToFloat`` (MuJoCo observations are float64),
     ``StepCounter(max_steps=max_episode_steps)``, ``InitTracker`` (Multi-CALF and the
     primers need ``is_init``), ``RewardSum`` (``episode_reward``), then ``extra_transforms``.
+
+    With ``bookkeeping=False`` none of the four runs: the float32 cast happens inside Gymnasium
+    (``gymnasium.wrappers.DtypeObservation``) and the horizon is Gymnasium's ``TimeLimit``, set to
+    what ``StepCounter`` would have cut at (the smaller of ``max_episode_steps`` and the env's own
+    limit). Observations, rewards and done flags are the same tensors as with the transforms; the
+    env writes no ``step_count``, ``is_init`` or ``episode_reward``. That is the training
+    collectors' env: the four transforms cost about 200 us of a 430 us Hopper-v5 step here
+    (``benchmarks/bench_env_step.py``), and the scripts count episodes from the batch instead
+    (:class:`~torchrl_multicalf.experiments.episode_tracker.EpisodeTracker`). A Multi-CALF policy
+    needs ``is_init``: keep the default for it. With no ``extra_transforms`` either, the env comes back
+    unwrapped (a ``TransformedEnv`` without transforms still costs about 57 us a step).
 
     Args:
         env_name (str): a Gymnasium id, e.g. ``"Hopper-v5"``.
@@ -61,6 +95,7 @@ def make_gym_env(
         gym_kwargs (dict, optional): passed to ``gymnasium.make`` (e.g. ``{"max_episode_steps": 400}``
             to lift Gymnasium's own time limit). Defaults to ``None``.
         device (torch.device, optional): env device. Defaults to ``None``.
+        bookkeeping (bool): add the four standard transforms. Defaults to ``True``.
 
     Examples:
         >>> env = make_gym_env("Pendulum-v1", num_envs=2, max_episode_steps=5, seed=0)
@@ -68,12 +103,24 @@ def make_gym_env(
         torch.Size([2])
         >>> env.rollout(3)["next", "step_count"][0].flatten().tolist()
         [1, 2, 3]
+        >>> lean = make_gym_env("Pendulum-v1", max_episode_steps=5, seed=0, bookkeeping=False)
+        >>> rollout = lean.rollout(7, break_when_any_done=False)
+        >>> rollout["next", "done"].flatten().tolist(), "step_count" in rollout["next"].keys()
+        ([False, False, False, False, True, False, False], False)
     """
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be a positive int; got {num_envs!r}.")
     if batch_mode not in ("serial", "parallel"):
         raise ValueError(f"batch_mode must be 'serial' or 'parallel'; got {batch_mode!r}.")
-    make_one = functools.partial(_single_gym_env, env_name, device, dict(gym_kwargs or {}))
+    if not isinstance(bookkeeping, bool):
+        raise TypeError(f"bookkeeping must be a bool; got {bookkeeping!r}.")
+    gym_kwargs = dict(gym_kwargs or {})
+    if bookkeeping:
+        make_one = functools.partial(_single_gym_env, env_name, device, gym_kwargs)
+    else:
+        make_one = functools.partial(
+            _lean_gym_env, env_name, device, _lean_time_limit(env_name, max_episode_steps, gym_kwargs)
+        )
     base: EnvBase
     if num_envs == 1:
         base = make_one()
@@ -81,13 +128,16 @@ def make_gym_env(
         base = SerialEnv(num_envs, make_one, device=device)
     else:
         base = ParallelEnv(num_envs, make_one, device=device, mp_start_method="spawn")
-    env = TransformedEnv(base)
-    env.append_transform(DoubleToFloat())
-    env.append_transform(StepCounter(max_steps=max_episode_steps))
-    env.append_transform(InitTracker())
-    env.append_transform(RewardSum())
-    for transform in extra_transforms:
-        env.append_transform(transform)
+    env: EnvBase = base
+    if bookkeeping or extra_transforms:
+        env = TransformedEnv(base)
+        if bookkeeping:
+            env.append_transform(DoubleToFloat())
+            env.append_transform(StepCounter(max_steps=max_episode_steps))
+            env.append_transform(InitTracker())
+            env.append_transform(RewardSum())
+        for transform in extra_transforms:
+            env.append_transform(transform)
     if seed is not None:
         env.set_seed(seed)
     return env

@@ -3,7 +3,8 @@
 Training helpers (:mod:`~torchrl_multicalf.experiments.training`,
 :class:`~torchrl_multicalf.experiments.training_schedule.TrainingSchedule`, the update steps
 :class:`~torchrl_multicalf.experiments.ppo_update.PPOUpdate` and
-:class:`~torchrl_multicalf.experiments.td3_update.TD3Update`), evaluation statistics
+:class:`~torchrl_multicalf.experiments.td3_update.TD3Update`, the episode counts of a lean training env
+:class:`~torchrl_multicalf.experiments.episode_tracker.EpisodeTracker`), evaluation statistics
 (:mod:`~torchrl_multicalf.experiments.evaluation`, :mod:`~torchrl_multicalf.experiments.stats`), the
 observed guarantee quantities (:mod:`~torchrl_multicalf.experiments.guarantees`), and the test envs of the
 guarantee checks (:class:`~torchrl_multicalf.experiments.linear_system.LinearSystemEnv`,
