@@ -87,8 +87,8 @@ def make_gym_env(
         num_envs (int): number of sub-envs. ``1`` gives an unbatched env. Defaults to ``1``.
         batch_mode (str): ``"serial"`` (:class:`~torchrl.envs.SerialEnv`, best on few cores) or
             ``"parallel"`` (:class:`~torchrl.envs.ParallelEnv`). Defaults to ``"serial"``.
-        max_episode_steps (int or None): truncation horizon enforced by ``StepCounter``.
-            Defaults to ``1000``.
+        max_episode_steps (int or None): truncation horizon enforced by ``StepCounter`` (by
+            Gymnasium's ``TimeLimit`` with ``bookkeeping=False``). Defaults to ``1000``.
         seed (int or None): seed passed to ``env.set_seed``. Defaults to ``None`` (unseeded).
         extra_transforms (sequence of Transform): appended after the standard ones.
             Defaults to ``()``.
