@@ -18,9 +18,12 @@ every speed option, so a variant means the same whatever ``conf/`` defaults to:
   transforms (``env.bookkeeping=true``). ``ours-compiled-lean``: ``ours-compiled`` with ``env.bookkeeping=false`` (no
   per-step ``StepCounter``/``InitTracker``/``RewardSum``/``DoubleToFloat``; the same data): ``conf/ppo.yaml``'s
   defaults.
-* TD3 ``ours``: eager updates (``optim.compile_update=false``, ``conf/td3.yaml``'s default); ``ours-compiled``: the
+* TD3 ``ours``: eager updates (``optim.compile_update=false``); ``ours-compiled``: the
   compiled critic and actor steps (``TD3Update``, ``optim.compile_update=true``); ``ours-compiled-critic``: the
-  critic step compiled, the actor step eager (``optim.compile_update=critic``). All with fused Adam.
+  critic step compiled, the actor step eager (``optim.compile_update=critic``); these three with the standard env
+  transforms (``env.bookkeeping=true``). ``ours-lean`` and ``ours-compiled-critic-lean``: ``ours`` and
+  ``ours-compiled-critic`` on the lean env (``env.bookkeeping=false``); ``ours-lean`` is ``conf/td3.yaml``'s
+  defaults. All with fused Adam.
 
 TorchRL's sota scripts ship in the torchrl wheel (``site-packages/sota-implementations``) without
 their YAML configs; the configs below restate the published defaults (``pytorch/rl`` at
@@ -112,9 +115,11 @@ SPEED = {
         ],
     },
     "td3": {
-        "ours": ["optim.compile_update=false"],
-        "ours-compiled": ["optim.compile_update=true"],
-        "ours-compiled-critic": ["optim.compile_update=critic"],
+        "ours": ["optim.compile_update=false", "env.bookkeeping=true"],
+        "ours-compiled": ["optim.compile_update=true", "env.bookkeeping=true"],
+        "ours-compiled-critic": ["optim.compile_update=critic", "env.bookkeeping=true"],
+        "ours-lean": ["optim.compile_update=false", "env.bookkeeping=false"],
+        "ours-compiled-critic-lean": ["optim.compile_update=critic", "env.bookkeeping=false"],
     },
 }
 
@@ -174,7 +179,9 @@ def main() -> None:
             "ours-workers-compiled",
             "ours-compiled",
             "ours-compiled-lean",
+            "ours-lean",
             "ours-compiled-critic",
+            "ours-compiled-critic-lean",
         ),
         *("sota", "sb3"),
     ]
@@ -220,7 +227,9 @@ def main() -> None:
                 rounds.append(rates)
             for mine in [impl for impl in impls if impl.startswith("ours")]:
                 for impl in impls:
-                    if impl != mine and (not impl.startswith("ours") or impl in ("ours", "ours-compiled")):
+                    if impl != mine and (
+                        not impl.startswith("ours") or impl in ("ours", "ours-compiled", "ours-compiled-critic")
+                    ):
                         ratios = [rates[mine] / rates[impl] for rates in rounds]
                         per_round = f"  (rounds: {', '.join(f'{x:.2f}x' for x in ratios)})" if len(ratios) > 1 else ""
                         print(f"{algo} {mine} / {impl}: {statistics.median(ratios):.2f}x{per_round}")

@@ -2,7 +2,8 @@
 env:
   name: Hopper-v5              # Gymnasium id
   seed: 42                     # seeds torch, numpy and the envs
-  max_episode_steps: 1000      # StepCounter truncation horizon
+  max_episode_steps: 1000      # truncation horizon
+  bookkeeping: false           # StepCounter/InitTracker/RewardSum on the training env (off: same data; guarded: true)
   num_envs: 1                  # sub-envs collected from in parallel (one batched env)
   batch_mode: serial           # serial | parallel (SerialEnv is faster on a 2-core machine)
 collector:

@@ -6,6 +6,7 @@ defaults:
 env:
   name: Pendulum-v1            # the task with a certified alternative (the energy swing-up controller)
   max_episode_steps: 200       # Gymnasium's Pendulum horizon
+  bookkeeping: true            # Multi-CALF and the goal transforms read InitTracker's is_init
   seed: 0                      # seeds torch, numpy and the envs
 collector:
   total_frames: 20_000         # as the shipped Pendulum TD3 (docs/results/guarantees.md)

@@ -57,9 +57,10 @@ from torchrl_multicalf.agents.checkpoint import (
     write_snapshot,
 )
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
-from torchrl_multicalf.envs.gym_factory import make_gym_env
+from torchrl_multicalf.envs.gym_factory import BOOKKEEPING_KEYS, make_gym_env
 from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.experiments.episode_max import EpisodeMax
+from torchrl_multicalf.experiments.episode_tracker import EpisodeTracker
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.linear_system import make_linear_system_env
 from torchrl_multicalf.experiments.td3_update import TD3Update
@@ -83,7 +84,8 @@ LINEAR_SYSTEM = "LinearSystem"  # env.name of the native linear system (not a Gy
 ALTERNATIVES = {"energy_swing_up": "Pendulum-v1", "lqr": LINEAR_SYSTEM}  # multicalf.alternative -> its env.name
 
 
-def make_env(cfg: DictConfig, *, num_envs: int, seed: int):
+def make_env(cfg: DictConfig, *, num_envs: int, seed: int, bookkeeping: bool = True):
+    """The training (``bookkeeping=cfg.env.bookkeeping``) or evaluation env (the standard transforms)."""
     if cfg.env.name == LINEAR_SYSTEM:  # the double integrator of the guarantee checks (conf/td3_guarded_linear.yaml)
         return make_linear_system_env(
             num_envs=num_envs, max_episode_steps=cfg.env.max_episode_steps, seed=seed, **cfg.env.linear
@@ -94,7 +96,18 @@ def make_env(cfg: DictConfig, *, num_envs: int, seed: int):
         batch_mode=cfg.env.batch_mode,
         max_episode_steps=cfg.env.max_episode_steps,
         seed=seed,
+        bookkeeping=bookkeeping,
     )
+
+
+def check_bookkeeping(cfg: DictConfig) -> None:
+    if not isinstance(cfg.env.bookkeeping, bool):
+        raise ValueError(f"env.bookkeeping must be true or false; got {cfg.env.bookkeeping!r}.")
+    if not cfg.env.bookkeeping and cfg.get("multicalf") is not None:
+        raise ValueError(
+            "a config with a multicalf block needs env.bookkeeping=true: Multi-CALF and the goal transforms read "
+            "InitTracker's is_init on the training env."
+        )
 
 
 def make_agent(cfg: DictConfig, env):
@@ -233,9 +246,19 @@ def replay_state(replay_buffer: TensorDictReplayBuffer) -> dict:
     return {"len": n, "data": data, "writer": replay_buffer._writer.state_dict()}
 
 
-def restore_replay(replay_buffer: TensorDictReplayBuffer, state: dict) -> None:
+def restore_replay(replay_buffer: TensorDictReplayBuffer, state: dict, *, bookkeeping: bool, path: str) -> None:
+    """Refill the buffer; a buffer collected with the standard transforms loses their entries on a lean env."""
     if state["len"]:
-        replay_buffer.extend(TensorDict(state["data"], batch_size=[state["len"]]))
+        data = TensorDict(state["data"], batch_size=[state["len"]])
+        stored = BOOKKEEPING_KEYS[0] in data.keys()
+        if bookkeeping and not stored:
+            raise CheckpointError(
+                f"checkpoint {path!r} holds a replay buffer collected with env.bookkeeping=false (no "
+                f"{BOOKKEEPING_KEYS} entries); resume it with env.bookkeeping=false."
+            )
+        if not bookkeeping and stored:  # the entries only the transforms wrote; TD3Loss reads none of them
+            data = data.exclude(*BOOKKEEPING_KEYS, *(("next", key) for key in BOOKKEEPING_KEYS))
+        replay_buffer.extend(data)
     replay_buffer._writer.load_state_dict(state["writer"])
 
 
@@ -271,7 +294,9 @@ def main(cfg: DictConfig) -> None:
         eval_history = list(ts.get("eval_history", []))
 
     # A resumed run re-seeds its envs with seed + frames, so it does not replay old episodes.
-    train_env = make_env(cfg, num_envs=cfg.env.num_envs, seed=cfg.env.seed + frames)
+    check_bookkeeping(cfg)
+    lean = cfg.env.name != LINEAR_SYSTEM and not cfg.env.bookkeeping
+    train_env = make_env(cfg, num_envs=cfg.env.num_envs, seed=cfg.env.seed + frames, bookkeeping=not lean)
     eval_env = make_env(cfg, num_envs=cfg.logger.eval_episodes, seed=cfg.env.seed + 10_000)
     actor, explore, loss, updater, obs_dim, action_spec = make_agent(cfg, train_env)
     opts = make_optimizers(cfg, loss, ts if resume is not None else None)
@@ -286,7 +311,7 @@ def main(cfg: DictConfig) -> None:
         loss.load_state_dict(ts["loss"])
         set_rng_state(ts["rng"])
         if ts.get("replay") is not None:
-            restore_replay(replay_buffer, ts["replay"])
+            restore_replay(replay_buffer, ts["replay"], bookkeeping=not lean, path=str(cfg.checkpoint.resume))
 
     compile_update = cfg.optim.compile_update
     if not (isinstance(compile_update, bool) or compile_update == "critic"):
@@ -337,6 +362,7 @@ def main(cfg: DictConfig) -> None:
         payload = checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, updates, {})
         write_snapshot(snapshot_dir, payload)
 
+    episodes = EpisodeTracker()  # train/reward and train/episode_length, from the batches
     t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
     with StopRequest() as stop:
         t_wait = time.perf_counter()
@@ -360,10 +386,10 @@ def main(cfg: DictConfig) -> None:
                     metrics["train/a_loss"] = torch.stack(a_losses).mean().item()
             t_trained = time.perf_counter()
             metrics.update(guard_metrics(batch, relax))
-            done = batch["next", "done"]
-            if done.any():
-                metrics["train/reward"] = batch["next", "episode_reward"][done].mean().item()
-                metrics["train/episode_length"] = batch["next", "step_count"][done].float().mean().item()
+            returns, lengths = episodes.update(batch)
+            if len(lengths):
+                metrics["train/reward"] = returns.mean().item()
+                metrics["train/episode_length"] = lengths.double().mean().item()
             due = schedule.advance(frames, stop)
             if due.evaluate:
                 returns, lengths = evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps)

@@ -64,7 +64,6 @@ def test_training_configs_share_vocabulary():
     assert set(td3.network) == set(ppo.network) == {"activation", "hidden_sizes"}
     assert set(td3.env) <= set(ppo.env)
     assert set(ppo.env) - set(td3.env) == {
-        "bookkeeping",  # PPO's lean training env (TD3's keeps the transforms: its replay buffer stores their keys)
         "normalize_observation",
         "normalizer",
         "obs_clip",

@@ -25,12 +25,12 @@ run() {  # algo seed extra-overrides...
     echo "[ladder] $(date -u +%FT%TZ) FAILED $algo seed $seed (rc $?)"
   fi
 }
-# the settings the ladder was trained with (before fused Adam and the compiled steps became defaults); PPO's GAE has
+# the settings the ladder was trained with (before fused Adam, the compiled steps and the lean env became defaults); PPO's GAE has
 # been TorchRL's vectorised estimate since 4aa19fd (the same advantages to float rounding, so not bit-for-bit the runs)
 td3=(collector.total_frames=600_000 checkpoint.snapshot_interval=25_000 checkpoint.snapshot_start=300_000
-     optim.compile_update=false optim.fused=false)  # as trained (eager, torch's default Adam)
+     optim.compile_update=false optim.fused=false env.bookkeeping=true)  # as trained (eager, torch's default Adam)
 ppo=(collector.total_frames=1_000_000 checkpoint.snapshot_interval=100_000 env.normalizer=env collector.workers=1
-     collector.compile_policy=false optim.compile_update=false optim.fused=false)  # as trained (one process, eager)
+     collector.compile_policy=false optim.compile_update=false optim.fused=false env.bookkeeping=true)  # as trained (one process, eager)
 for spec in "${runs[@]}"; do
   algo="${spec%%:*}" seed="${spec##*:}"
   case "$algo" in

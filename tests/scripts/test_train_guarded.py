@@ -124,9 +124,15 @@ def test_replay_holds_the_executed_action(tmp_path, script_runner, mode):
             "'LinearSystem'} (alternative: env.name); got alternative='energy_swing_up' on env.name='Hopper-v5'.",
         ),
         (["multicalf.alternative=lqr"], "got alternative='lqr' on env.name='Pendulum-v1'."),
+        (
+            ["env.bookkeeping=false"],  # the lean training env has no is_init for the guard
+            "a config with a multicalf block needs env.bookkeeping=true: Multi-CALF and the goal transforms read "
+            "InitTracker's is_init on the training env.",
+        ),
+        (["env.bookkeeping=no"], "env.bookkeeping must be true or false; got 'no'."),
     ],
 )
-def test_unsupported_alternative(tmp_path, overrides, message):
+def test_refused_guard_settings(tmp_path, overrides, message):
     from .conftest import script_error
 
     overrides = ["--config-name", "td3_guarded", *overrides, "collector.total_frames=10", f"hydra.run.dir={tmp_path}"]

@@ -56,6 +56,14 @@ def scalars(run: Path, exp_name: str, name: str) -> list[tuple[int, float]]:
         return [(int(step), float(value)) for step, value in csv.reader(f)]
 
 
+def assert_same_tensors(a: dict, b: dict) -> None:
+    """Two nested dicts of tensors (checkpoint weights, state dicts) hold the same keys and equal tensors."""
+    flat_a, flat_b = TensorDict(a).flatten_keys(), TensorDict(b).flatten_keys()
+    assert set(flat_a.keys()) == set(flat_b.keys())
+    for key in flat_a.keys():
+        assert torch.equal(flat_a[key], flat_b[key]), key
+
+
 @pytest.fixture(scope="module")
 def td3_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("td3")
@@ -121,6 +129,61 @@ class TestTrainTD3:
         assert [s for s, _ in eval_b] == [200, 400]
         assert eval_b[0] == scalars(td3_runs / "a", exp, "eval/reward")[0]
         assert all(math.isfinite(r) for _, r in eval_b)
+
+    def test_bookkeeping_transforms_change_nothing_but_speed(self, td3_runs, tmp_path, script_runner):
+        # run a trained on conf/td3.yaml's lean env (env.bookkeeping=false); with StepCounter/InitTracker/RewardSum
+        # on the env the same run learns the same weights from a buffer that only adds the transforms' entries
+        standard = tmp_path / "standard"
+        script_runner(
+            "train_td3.py",
+            *TD3_TINY,
+            "env.bookkeeping=true",
+            "checkpoint.interval=100",
+            "collector.total_frames=200",
+            f"hydra.run.dir={standard}",
+        )
+        lean_ckpt, standard_ckpt = read_checkpoint(td3_runs / "a" / "td3.pt"), read_checkpoint(standard / "td3.pt")
+        assert_same_tensors(lean_ckpt["weights"], standard_ckpt["weights"])
+        assert_same_tensors(lean_ckpt["train_state"]["loss"], standard_ckpt["train_state"]["loss"])
+        lean_buffer = TensorDict(lean_ckpt["train_state"]["replay"]["data"], batch_size=[200])
+        standard_buffer = TensorDict(standard_ckpt["train_state"]["replay"]["data"], batch_size=[200])
+        extra = {"step_count", "is_init", "episode_reward"}
+        keys = set(lean_buffer.keys(True, True))
+        assert set(standard_buffer.keys(True, True)) == keys | extra | {("next", k) for k in extra}
+        for key in keys:
+            assert torch.equal(lean_buffer[key], standard_buffer[key]), key
+        exp = "td3_Hopper-v5"
+        for key in ("train/reward", "train/episode_length", "train/q_loss"):
+            assert scalars(td3_runs / "a", exp, key) == scalars(standard, exp, key)
+        # a standard-env checkpoint resumes on the lean env: its buffer loses the transforms' entries, and the run
+        # continues exactly as the lean run b did
+        resumed = tmp_path / "resumed"
+        resumed.mkdir()
+        (resumed / "td3.pt").write_bytes((standard / "td3.pt").read_bytes())
+        script_runner(
+            "train_td3.py",
+            *TD3_TINY,
+            "collector.total_frames=400",
+            f"checkpoint.resume={resumed}/td3.pt",
+            f"hydra.run.dir={resumed}",
+        )
+        b, continued = read_checkpoint(td3_runs / "b" / "td3.pt"), read_checkpoint(resumed / "td3.pt")
+        assert_same_tensors(b["weights"], continued["weights"])
+        assert set(TensorDict(continued["train_state"]["replay"]["data"], batch_size=[400]).keys(True, True)) == keys
+
+    def test_lean_buffer_does_not_resume_with_the_transforms(self, td3_runs, tmp_path):
+        from .conftest import script_error
+
+        err = script_error(
+            "train_td3.py",
+            *TD3_TINY,
+            "env.bookkeeping=true",
+            "collector.total_frames=400",
+            f"checkpoint.resume={td3_runs}/a/td3.pt",
+            f"hydra.run.dir={tmp_path}",
+        )
+        assert "holds a replay buffer collected with env.bookkeeping=false" in err
+        assert "resume it with env.bookkeeping=false" in err
 
     def test_load_td3_plugs_into_multicalf(self, td3_runs, ppo_runs):
         actor, value = load_td3(td3_runs / "b" / "td3.pt")

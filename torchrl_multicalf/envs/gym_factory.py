@@ -24,7 +24,10 @@ from torchrl.envs import (
     TransformedEnv,
 )
 
-__all__ = ["make_gym_env"]
+__all__ = ["BOOKKEEPING_KEYS", "make_gym_env"]
+
+#: The entries the standard transforms write (at the root and under ``"next"``), which ``bookkeeping=False`` omits.
+BOOKKEEPING_KEYS: tuple[str, ...] = ("step_count", "is_init", "episode_reward")
 
 BatchMode = Literal["serial", "parallel"]
 
