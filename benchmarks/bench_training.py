@@ -22,8 +22,9 @@ every speed option, so a variant means the same whatever ``conf/`` defaults to:
   compiled critic and actor steps (``TD3Update``, ``optim.compile_update=true``); ``ours-compiled-critic``: the
   critic step compiled, the actor step eager (``optim.compile_update=critic``); these three with the standard env
   transforms (``env.bookkeeping=true``). ``ours-lean`` and ``ours-compiled-critic-lean``: ``ours`` and
-  ``ours-compiled-critic`` on the lean env (``env.bookkeeping=false``); ``ours-lean`` is ``conf/td3.yaml``'s
-  defaults. All with fused Adam.
+  ``ours-compiled-critic`` on the lean env (``env.bookkeeping=false``); ``ours-dynamo-lean``: both steps captured
+  by Dynamo and run with eager kernels (``optim.compile_update=dynamo``, the eager updates bit for bit) on the lean
+  env, ``conf/td3.yaml``'s defaults. All with fused Adam.
 
 TorchRL's sota scripts ship in the torchrl wheel (``site-packages/sota-implementations``) without
 their YAML configs; the configs below restate the published defaults (``pytorch/rl`` at
@@ -120,6 +121,7 @@ SPEED = {
         "ours-compiled-critic": ["optim.compile_update=critic", "env.bookkeeping=true"],
         "ours-lean": ["optim.compile_update=false", "env.bookkeeping=false"],
         "ours-compiled-critic-lean": ["optim.compile_update=critic", "env.bookkeeping=false"],
+        "ours-dynamo-lean": ["optim.compile_update=dynamo", "env.bookkeeping=false"],
     },
 }
 
@@ -182,6 +184,7 @@ def main() -> None:
             "ours-lean",
             "ours-compiled-critic",
             "ours-compiled-critic-lean",
+            "ours-dynamo-lean",
         ),
         *("sota", "sb3"),
     ]
@@ -228,7 +231,8 @@ def main() -> None:
             for mine in [impl for impl in impls if impl.startswith("ours")]:
                 for impl in impls:
                     if impl != mine and (
-                        not impl.startswith("ours") or impl in ("ours", "ours-compiled", "ours-compiled-critic")
+                        not impl.startswith("ours")
+                        or impl in ("ours", "ours-compiled", "ours-compiled-critic", "ours-lean")
                     ):
                         ratios = [rates[mine] / rates[impl] for rates in rounds]
                         per_round = f"  (rounds: {', '.join(f'{x:.2f}x' for x in ratios)})" if len(ratios) > 1 else ""

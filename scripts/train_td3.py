@@ -314,8 +314,8 @@ def main(cfg: DictConfig) -> None:
             restore_replay(replay_buffer, ts["replay"], bookkeeping=not lean, path=str(cfg.checkpoint.resume))
 
     compile_update = cfg.optim.compile_update
-    if not (isinstance(compile_update, bool) or compile_update == "critic"):
-        raise ValueError(f"optim.compile_update must be true, false or critic; got {compile_update!r}.")
+    if not (isinstance(compile_update, bool) or compile_update in ("critic", "dynamo")):
+        raise ValueError(f"optim.compile_update must be true, false, critic or dynamo; got {compile_update!r}.")
     update = TD3Update(loss, updater, *opts, compile=compile_update)
 
     remaining = cfg.collector.total_frames - frames

@@ -74,8 +74,10 @@ def test_training_configs_share_vocabulary():
     assert set(td3.checkpoint) & set(ppo.checkpoint) == shared
     assert {"device", "frames_per_batch", "total_frames"} <= set(td3.collector) & set(ppo.collector)
     for group in ("optim", "loss"):
-        for key in set(td3[group]) & set(ppo[group]):
+        for key in set(td3[group]) & set(ppo[group]) - {"compile_update"}:
             assert type(td3[group][key]) is type(ppo[group][key]), (group, key)
+    # optim.compile_update: PPO's is a bool; TD3's also takes "critic" and "dynamo" (its default)
+    assert type(ppo.optim.compile_update) is bool and td3.optim.compile_update == "dynamo"
 
 
 def test_every_key_is_commented():

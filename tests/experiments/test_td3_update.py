@@ -39,6 +39,28 @@ def state(update: TD3Update) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in update.loss.state_dict().items()}
 
 
+def test_dynamo_capture_is_the_eager_update_bit_for_bit(pytree_registry):
+    # compile="dynamo": the graphs run eager kernels and draw eager torch's random numbers, so with the target
+    # smoothing noise on (no fallback_random needed) the weights, targets and losses are the eager ones exactly
+    torch._dynamo.reset()
+    eager, captured = build(False, policy_noise=0.2), build("dynamo", policy_noise=0.2)
+    frames = torch._dynamo.utils.counters["frames"]
+    before = frames["ok"]
+    losses = {"eager": [], "dynamo": []}
+    for name, update in (("eager", eager), ("dynamo", captured)):
+        torch.manual_seed(7)
+        for i in range(8):
+            losses[name].append(update.critic_step(td3_batch(i)))
+            if i % 2:
+                losses[name].append(update.actor_step(td3_batch(i)))
+    assert frames["ok"] > before  # both steps were captured
+    assert all(torch.equal(a, b) for a, b in zip(losses["eager"], losses["dynamo"], strict=True))
+    after_e, after_d = state(eager), state(captured)
+    assert set(after_e) == set(after_d)
+    for key, value in after_e.items():
+        assert torch.equal(after_d[key], value), key
+
+
 @pytest.mark.parametrize("compile", [True, "critic"])
 def test_compiled_steps_follow_eager(eager_random_numbers, pytree_registry, compile):
     # policy_noise=0: the target is deterministic, so the two runs see the same numbers up to float rounding
@@ -63,7 +85,7 @@ def test_compiled_steps_follow_eager(eager_random_numbers, pytree_registry, comp
     assert any(k.startswith("actor_network") for k in moved) and any(k.startswith("qvalue_network") for k in moved)
 
 
-@pytest.mark.parametrize("compile", [True, "critic"])
+@pytest.mark.parametrize("compile", [True, "critic", "dynamo"])
 def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry, compile):
     # the eager actor (collection) between updates must not send the compiled steps back to Dynamo
     update = build(compile, policy_noise=0.2)
@@ -74,9 +96,9 @@ def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry, comp
         update.critic_step(td3_batch(i))
         after_critic = frames["ok"]
         update.actor_step(td3_batch(i))
-        if i == 0:  # the first calls compile; with "critic" the actor step stays eager
+        if i == 0:  # the first calls compile (with "critic" and "dynamo" the actor step is captured, eager kernels)
             assert after_critic > before
-            assert (frames["ok"] > after_critic) is (compile is True)
+            assert frames["ok"] > after_critic
         with torch.no_grad():
             update.loss.actor_network(actor_call.clone())
     compiled_frames = frames["ok"]
@@ -102,7 +124,9 @@ def test_bad_arguments(position, value, message):
     with pytest.raises(TypeError) as info:
         TD3Update(*args)
     assert str(info.value) == message
-    with pytest.raises(TypeError, match=r"^TD3Update: compile must be True, False or 'critic'; got 1\.$"):
+    with pytest.raises(TypeError, match=r"^TD3Update: compile must be True, False, 'critic' or 'dynamo'; got 1\.$"):
         TD3Update(u.loss, u.target_updater, u.actor_optimizer, u.critic_optimizer, compile=1)
-    with pytest.raises(ValueError, match=r"^TD3Update: compile must be True, False or 'critic'; got 'actor'\.$"):
+    with pytest.raises(
+        ValueError, match=r"^TD3Update: compile must be True, False, 'critic' or 'dynamo'; got 'actor'\.$"
+    ):
         TD3Update(u.loss, u.target_updater, u.actor_optimizer, u.critic_optimizer, compile="actor")

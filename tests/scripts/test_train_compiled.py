@@ -51,7 +51,7 @@ def test_ppo_compiled_anneals_and_resumes(ppo_compiled):
     assert (int(step_a), int(step_b)) == (16, 32)
 
 
-@pytest.mark.parametrize("compile_update", ["true", "critic"])
+@pytest.mark.parametrize("compile_update", ["true", "critic", "dynamo"])
 def test_td3_compiled_trains_and_resumes(tmp_path, compile_update):
     train_and_resume(
         "train_td3.py", *TD3_TINY, f"optim.compile_update={compile_update}", root=tmp_path, frames=200, then=400
@@ -73,4 +73,4 @@ def test_td3_compiled_trains_and_resumes(tmp_path, compile_update):
 
 def test_td3_bad_compile_update(tmp_path):
     stderr = script_error("train_td3.py", *TD3_TINY, "optim.compile_update=actor", f"hydra.run.dir={tmp_path}")
-    assert "optim.compile_update must be true, false or critic; got 'actor'." in stderr
+    assert "optim.compile_update must be true, false, critic or dynamo; got 'actor'." in stderr

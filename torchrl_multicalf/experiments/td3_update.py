@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from tensordict.nn.functional_modules import _exclude_td_from_pytree
 from torchrl.objectives import SoftUpdate, TD3Loss
 
-from torchrl_multicalf.compile import compile_settings
+from torchrl_multicalf.compile import compile_settings, policy_guard_filter
 
 __all__ = ["TD3Update"]
 
@@ -24,8 +24,12 @@ class TD3Update:
 
     With ``compile=True`` each step runs under ``torch.compile`` with
     :func:`~torchrl_multicalf.compile_settings` (``fullgraph=False``: ``backward()`` and
-    the fused Adam kernel run between the compiled graphs); ``compile="critic"`` compiles the
-    critic step only and runs the actor step eagerly. Two things come with compiling:
+    the fused Adam kernel run between the compiled graphs). ``compile="dynamo"`` captures both
+    steps with Dynamo but runs the captured graphs with eager kernels (``backend="eager"``): the
+    TensorDict plumbing of ``TD3Loss`` leaves the step, the arithmetic and the random numbers are
+    eager torch's, so the updates are the eager ones bit for bit (tested), at 0.79x the eager cycle
+    here. ``compile="critic"`` compiles the critic step with inductor and captures the actor step
+    as ``"dynamo"`` does. Three things come with any of them:
 
     - ``TD3Loss`` evaluates its twin critics through TorchRL's ``_pseudo_vmap``, which takes the
       TensorDict classes out of torch's pytree registry and puts them back on every call; a
@@ -35,9 +39,10 @@ class TD3Update:
       (``EXCLUDE_TD_FROM_PYTREE=1`` is the environment-variable form of the same setting; the
       TensorDict API is unchanged).
     - The filtered guards freeze Python attributes of the loss and optimisers (learning rate,
-      ``gamma``, the noise settings) at the first call; TD3's configs keep them constant. The
-      target-smoothing noise comes from inductor's generator, not eager torch's, so a compiled run
-      follows its own random path.
+      ``gamma``, the noise settings) at the first call; TD3's configs keep them constant.
+    - With inductor (``True``, ``"critic"``) the target-smoothing noise comes from inductor's
+      generator, not eager torch's, so a compiled run follows its own random path; ``"dynamo"``
+      draws eager torch's numbers.
 
     Why ``"critic"``: in the actor loss the critics' weights take no gradient, so AOTAutograd saves
     the 1-byte masks of their ReLUs for the backward pass instead of the activations, and on this
@@ -45,9 +50,9 @@ class TD3Update:
     (``benchmarks/bench_inductor_mask.py``: a compiled actor loss through a frozen 256x256 critic
     takes 2.2x its eager time). The critic step stores no masks. On this CPU a cycle of two critic
     steps and one actor step of the Hopper networks (256x256, batch 256) took 0.72x the eager time
-    with ``"critic"`` and 0.84x with ``True`` (``benchmarks/bench_td3_update.py``); end to end
-    ``"critic"`` trained at 1.21x the eager rate (``benchmarks/bench_training.py``). The first calls
-    compile (about 15 s).
+    with ``"critic"`` (with the actor step still eager; captured, a further 0.94x), 0.84x with
+    ``True`` and 0.79x with ``"dynamo"`` (``benchmarks/bench_td3_update.py``). The first calls
+    compile (about 15 s with inductor, about 10 s with ``"dynamo"``).
 
     Args:
         loss (TD3Loss): the loss.
@@ -56,8 +61,10 @@ class TD3Update:
         critic_optimizer (torch.optim.Optimizer): over ``loss.qvalue_network_params``.
 
     Keyword Args:
-        compile (bool or str): ``True``: compile both steps; ``"critic"``: the critic step only;
-            ``False``: neither. Defaults to ``False``.
+        compile (bool or str): ``True``: compile both steps with inductor; ``"critic"``: the critic
+            step with inductor, the actor step captured with eager kernels; ``"dynamo"``: both steps
+            captured with eager kernels (the eager updates bit for bit); ``False``: neither.
+            Defaults to ``False``.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -86,7 +93,7 @@ class TD3Update:
         actor_optimizer: torch.optim.Optimizer,
         critic_optimizer: torch.optim.Optimizer,
         *,
-        compile: bool | Literal["critic"] = False,
+        compile: bool | Literal["critic", "dynamo"] = False,
     ) -> None:
         if not isinstance(loss, TD3Loss):
             raise TypeError(f"TD3Update: loss must be a TD3Loss; got {type(loss).__name__}.")
@@ -96,9 +103,9 @@ class TD3Update:
             if not isinstance(opt, torch.optim.Optimizer):
                 raise TypeError(f"TD3Update: {name} must be a torch.optim.Optimizer; got {type(opt).__name__}.")
         if not isinstance(compile, (bool, str)):
-            raise TypeError(f"TD3Update: compile must be True, False or 'critic'; got {compile!r}.")
-        if isinstance(compile, str) and compile != "critic":
-            raise ValueError(f"TD3Update: compile must be True, False or 'critic'; got {compile!r}.")
+            raise TypeError(f"TD3Update: compile must be True, False, 'critic' or 'dynamo'; got {compile!r}.")
+        if isinstance(compile, str) and compile not in ("critic", "dynamo"):
+            raise ValueError(f"TD3Update: compile must be True, False, 'critic' or 'dynamo'; got {compile!r}.")
         self.loss = loss
         self.target_updater = target_updater
         self.actor_optimizer = actor_optimizer
@@ -106,10 +113,15 @@ class TD3Update:
         self._critic, self._actor = self._eager_critic_step, self._eager_actor_step
         if compile:
             _exclude_td_from_pytree().set()  # see the class docstring: TensorDicts leave torch's pytree registry
-            settings = compile_settings(fullgraph=False)
-            self._critic = torch.compile(self._eager_critic_step, **settings)
-            if compile is True:
-                self._actor = torch.compile(self._eager_actor_step, **settings)
+            inductor = compile_settings(fullgraph=False)
+            # Dynamo's capture with eager kernels (inductor's size_asserts option does not apply to it)
+            captured = compile_settings(
+                lean_guards=False, fullgraph=False, backend="eager", options={"guard_filter_fn": policy_guard_filter}
+            )
+            critic = inductor if compile in (True, "critic") else captured
+            actor = inductor if compile is True else captured
+            self._critic = torch.compile(self._eager_critic_step, **critic)
+            self._actor = torch.compile(self._eager_actor_step, **actor)
 
     def _eager_critic_step(self, sample: TensorDictBase) -> torch.Tensor:
         q_loss, _ = self.loss.value_loss(sample)
