@@ -301,10 +301,7 @@ def main(cfg: DictConfig) -> None:
             batch_frames = batch.numel()
             frames += batch_frames
             metrics: dict[str, float] = {}
-            returns, lengths = episodes.update(batch)
-            if len(lengths):
-                metrics["train/reward"] = returns.mean().item()
-                metrics["train/episode_length"] = lengths.double().mean().item()
+            metrics.update(episodes.metrics(batch))
             if normalizer is not None:  # with the statistics the batch was collected with
                 batch.set(("next", NORMALIZED), normalizer.normalize(batch.get(("next", "observation"))))
             t_train = time.perf_counter()

@@ -386,10 +386,7 @@ def main(cfg: DictConfig) -> None:
                     metrics["train/a_loss"] = torch.stack(a_losses).mean().item()
             t_trained = time.perf_counter()
             metrics.update(guard_metrics(batch, relax))
-            returns, lengths = episodes.update(batch)
-            if len(lengths):
-                metrics["train/reward"] = returns.mean().item()
-                metrics["train/episode_length"] = lengths.double().mean().item()
+            metrics.update(episodes.metrics(batch))
             due = schedule.advance(frames, stop)
             if due.evaluate:
                 returns, lengths = evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps)

@@ -127,8 +127,8 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
 
     Keyword Args:
         lean_guards (bool): add :func:`policy_guard_filter` as ``options["guard_filter_fn"]``, and
-            inductor's ``size_asserts=False`` (the input sizes and strides are checked once, by the
-            kept tensor guards, instead of twice). Defaults to ``True``.
+            with the inductor backend its ``size_asserts=False`` (the input sizes and strides are checked
+            once, by the kept tensor guards, instead of twice). Defaults to ``True``.
         **compile_kwargs: more ``torch.compile`` arguments; they override ``fullgraph=True`` and
             ``dynamic=False``, and an ``options`` dict is merged with the guard filter.
 
@@ -138,6 +138,8 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
         (True, False, 'policy_guard_filter')
         >>> settings["options"]["size_asserts"]
         False
+        >>> sorted(compile_settings(backend="eager")["options"])  # Dynamo's capture, eager kernels
+        ['guard_filter_fn']
         >>> compile_settings(lean_guards=False, mode="max-autotune")
         {'fullgraph': True, 'dynamic': False, 'mode': 'max-autotune'}
     """
@@ -149,9 +151,10 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
                 "pass lean_guards=False to use your own filter."
             )
         options["guard_filter_fn"] = policy_guard_filter
-        # inductor re-checks every input's sizes and strides inside the graph; the TENSOR_MATCH guards kept by
-        # the filter already check them before the graph runs
-        options.setdefault("size_asserts", False)
+        if compile_kwargs.get("backend", "inductor") == "inductor":
+            # inductor re-checks every input's sizes and strides inside the graph; the TENSOR_MATCH guards kept by
+            # the filter already check them before the graph runs (an inductor option: other backends get none)
+            options.setdefault("size_asserts", False)
     settings: dict[str, Any] = {"fullgraph": True, "dynamic": False, **compile_kwargs}
     if options:
         settings["options"] = options

@@ -38,6 +38,19 @@ class TestEpisodeTracker:
         # env 0: one open step + 1 then a one-step episode; env 1: the four steps since the start; env 2: none
         assert returns.tolist() == [1.0, 1.0, 8.0] and lengths.tolist() == [1, 1, 4]
 
+    def test_metrics_are_the_means_the_scripts_log(self):
+        tracker = EpisodeTracker()
+        assert tracker.metrics(batch([[1.0, 2.0], [3.0, 4.0]], [[False, False], [False, True]])) == {
+            "train/reward": 7.0,
+            "train/episode_length": 2.0,
+        }
+        # env 0's episode is 4 steps long when it ends (1 + 2 carried, then 5 + 6); env 1's second one 2 steps
+        assert tracker.metrics(batch([[5.0, 6.0], [1.0, 1.0]], [[False, True], [False, True]]), prefix="x/") == {
+            "x/reward": 8.0,
+            "x/episode_length": 3.0,
+        }
+        assert tracker.metrics(batch([[1.0], [1.0]], [[False], [False]])) == {}
+
     def test_leading_dims_are_flattened(self):
         tracker = EpisodeTracker()
         reward = [[[1.0, 2.0]], [[3.0, 4.0]]]  # [workers, envs, time]

@@ -33,6 +33,8 @@ class EpisodeTracker:
         (tensor([3.], dtype=torch.float64), tensor([2]))
         >>> tracker.update(batch([[4.0, 5.0, 6.0], [1.0, 1.0, 1.0]], [[True, False, False], [False, True, False]]))
         (tensor([7., 5.], dtype=torch.float64), tensor([2, 5]))
+        >>> tracker.metrics(batch([[1.0, 1.0, 1.0], [2.0, 2.0, 2.0]], [[True, False, False], [False, False, True]]))
+        {'train/reward': 9.5, 'train/episode_length': 3.5}
     """
 
     def __init__(self, *, reward_key: NestedKey = ("next", "reward"), done_key: NestedKey = ("next", "done")) -> None:
@@ -50,13 +52,12 @@ class EpisodeTracker:
             raise ValueError(f"batch must have a time dimension; got batch_size={tuple(batch.batch_size)}.")
         reward = batch.get(self.reward_key)
         done = batch.get(self.done_key)
-        time_shape = batch.batch_size
-        if reward.shape[: len(time_shape)] != time_shape or reward[(0,) * len(time_shape)].numel() != 1:
+        if reward.numel() != batch.numel():  # its leading dims are the batch's (TensorDict checks that)
             raise ValueError(
-                f"{self.reward_key!r} must hold one reward per frame of batch_size={tuple(time_shape)}; "
+                f"{self.reward_key!r} must hold one reward per frame of batch_size={tuple(batch.batch_size)}; "
                 f"got shape {tuple(reward.shape)}."
             )
-        steps = time_shape[-1]
+        steps = batch.batch_size[-1]
         reward = reward.reshape(-1, steps).double()
         done = done.reshape(-1, steps)
         num_envs = reward.shape[0]
@@ -85,3 +86,11 @@ class EpisodeTracker:
         self._carry_return = torch.where(ended, tail, self._carry_return + tail)
         self._carry_length = torch.where(ended, steps - 1 - last, self._carry_length + steps)
         return returns, lengths
+
+    def metrics(self, batch: TensorDictBase, prefix: str = "train/") -> dict[str, float]:
+        """:meth:`update`, as the training scripts log it: ``{prefix}reward`` and ``{prefix}episode_length``,
+        the means over the episodes that end in ``batch`` (an empty dict when none does)."""
+        returns, lengths = self.update(batch)
+        if not len(lengths):
+            return {}
+        return {f"{prefix}reward": returns.mean().item(), f"{prefix}episode_length": lengths.double().mean().item()}

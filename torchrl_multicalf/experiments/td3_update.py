@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from tensordict.nn.functional_modules import _exclude_td_from_pytree
 from torchrl.objectives import SoftUpdate, TD3Loss
 
-from torchrl_multicalf.compile import compile_settings, policy_guard_filter
+from torchrl_multicalf.compile import compile_settings
 
 __all__ = ["TD3Update"]
 
@@ -114,10 +114,7 @@ class TD3Update:
         if compile:
             _exclude_td_from_pytree().set()  # see the class docstring: TensorDicts leave torch's pytree registry
             inductor = compile_settings(fullgraph=False)
-            # Dynamo's capture with eager kernels (inductor's size_asserts option does not apply to it)
-            captured = compile_settings(
-                lean_guards=False, fullgraph=False, backend="eager", options={"guard_filter_fn": policy_guard_filter}
-            )
+            captured = compile_settings(fullgraph=False, backend="eager")  # Dynamo's capture, eager kernels
             critic = inductor if compile in (True, "critic") else captured
             actor = inductor if compile is True else captured
             self._critic = torch.compile(self._eager_critic_step, **critic)
