@@ -62,14 +62,19 @@ def test_dynamo_capture_is_the_eager_update_bit_for_bit(pytree_registry):
 
 
 @pytest.mark.parametrize("compile", [True, "critic"])
-def test_compiled_steps_follow_eager(eager_random_numbers, pytree_registry, compile):
-    # policy_noise=0: the target is deterministic, so the two runs see the same numbers up to float rounding
-    eager, compiled = build(False), build(compile)
+def test_compiled_steps_follow_eager(pytree_registry, compile):
+    # the target smoothing noise on: the inductor graphs draw eager torch's random numbers (TD3Update sets
+    # fallback_random itself), so the two runs see the same noise and differ by float rounding only
+    torch._dynamo.reset()
+    eager, compiled = build(False, policy_noise=0.2), build(compile, policy_noise=0.2)
     start = state(eager)
     assert not any(td in SUPPORTED_NODES for td in PYTREE_REGISTERED_TDS)  # taken out by the compiled update
     for i in range(10):
         sample = td3_batch(i)
-        q_e, q_c = eager.critic_step(sample.clone()), compiled.critic_step(sample.clone())
+        torch.manual_seed(100 + i)
+        q_e = eager.critic_step(sample.clone())
+        torch.manual_seed(100 + i)
+        q_c = compiled.critic_step(sample.clone())
         torch.testing.assert_close(q_c, q_e, rtol=0, atol=1e-6)
         assert not q_c.requires_grad
         if i % 2:

@@ -40,9 +40,11 @@ class TD3Update:
       TensorDict API is unchanged).
     - The filtered guards freeze Python attributes of the loss and optimisers (learning rate,
       ``gamma``, the noise settings) at the first call; TD3's configs keep them constant.
-    - With inductor (``True``, ``"critic"``) the target-smoothing noise comes from inductor's
-      generator, not eager torch's, so a compiled run follows its own random path; ``"dynamo"``
-      draws eager torch's numbers.
+    - With inductor (``True``, ``"critic"``) the graphs are compiled with inductor's
+      ``fallback_random``: the target-smoothing noise is drawn by eager torch's generator, the
+      same numbers as an eager run, and only the fused arithmetic differs (float rounding: after
+      30 Hopper-sized cycles from the same weights and seed the largest weight difference to the
+      eager update was 3e-8). ``"dynamo"`` is the eager update bit for bit.
 
     Why ``"critic"``: in the actor loss the critics' weights take no gradient, so AOTAutograd saves
     the 1-byte masks of their ReLUs for the backward pass instead of the activations, and on this
@@ -113,7 +115,9 @@ class TD3Update:
         self._critic, self._actor = self._eager_critic_step, self._eager_actor_step
         if compile:
             _exclude_td_from_pytree().set()  # see the class docstring: TensorDicts leave torch's pytree registry
-            inductor = compile_settings(fullgraph=False)
+            # fallback_random: inductor's graphs draw their random numbers with eager torch's generator (the
+            # target-smoothing noise), so a compiled run follows the eager run's random path (see the docstring)
+            inductor = compile_settings(fullgraph=False, options={"fallback_random": True})
             captured = compile_settings(fullgraph=False, backend="eager")  # Dynamo's capture, eager kernels
             critic = inductor if compile in (True, "critic") else captured
             actor = inductor if compile is True else captured
