@@ -8,7 +8,8 @@ and the ratios against two baselines: the four networks of the shipped Hopper pa
 ``nn.Module``\\ s (TD3 actor, twin critics, PPO actor and value with the observation normalisation;
 under ``RANDOM`` the PPO action is sampled) and the same four TensorDict modules called one after
 the other. Variants: ``MultiCALFModule`` eager, ``torch.compile(policy, fullgraph=True)`` (all of
-Dynamo's guards), ``compile_policy(policy)`` (the lean guards of ``policy_guard_filter``),
+Dynamo's guards), ``compile_policy(policy)`` (the lean guards of ``policy_guard_filter`` and inductor's C++ wrapper),
+``compile_policy(policy, options={"cpp_wrapper": False})`` (the same with inductor's default Python wrapper),
 ``export_policy``'s program run through ``ExportedProgram.module()``, and its AOTInductor package.
 Each (mode, batch) cell starts from ``torch._dynamo.reset()``, so each compiled variant holds one
 entry, as in a collector (one batch shape, one exploration type).
@@ -88,8 +89,9 @@ def policy_steps(args, policy, bare, wrapped) -> None:
     from torch._inductor import aoti_load_package
 
     print("\n## Policy step (median us per step; ratios against the bare networks and the TD modules)")
-    header = ["mode", "batch", "bare", "TD mods", "eager", "compiled", "compile_policy", "exported", "AOTI"]
-    header += ["eager/bare", "compiled/bare", "compile_policy/bare", "exported/bare", "AOTI/bare", "eager/TD mods"]
+    header = ["mode", "batch", "bare", "TD mods", "eager", "compiled", "compile_policy", "Python wrapper"]
+    header += ["exported", "AOTI", "eager/bare", "compiled/bare", "compile_policy/bare", "Python wrapper/bare"]
+    header += ["exported/bare", "AOTI/bare", "eager/TD mods"]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     tmp = Path(tempfile.mkdtemp())
@@ -99,6 +101,7 @@ def policy_steps(args, policy, bare, wrapped) -> None:
             torch._dynamo.reset()
             compiled = torch.compile(policy, fullgraph=True)
             lean = compile_policy(policy)
+            lean_py = compile_policy(policy, options={"cpp_wrapper": False})
             td = make_td(batch)
             obs = td["observation"]
             prog_path = export_policy(
@@ -119,6 +122,7 @@ def policy_steps(args, policy, bare, wrapped) -> None:
                 "eager": lambda td=td: policy(td.clone(False)),
                 "compiled": lambda td=td, c=compiled: c(td.clone(False)),
                 "lean": lambda td=td, c=lean: c(td.clone(False)),
+                "lean_py": lambda td=td, c=lean_py: c(td.clone(False)),
                 "exported": lambda inputs=inputs, p=program: p(*inputs),
                 "aoti": lambda inputs=inputs, p=package: p(*inputs),
             }
@@ -132,7 +136,7 @@ def policy_steps(args, policy, bare, wrapped) -> None:
                         times[name].append(time_it(fn, args.iters))
             m = {k: statistics.median(v) * 1e6 for k, v in times.items()}
             row = [mode_name, str(batch)] + [f"{m[k]:.0f}" for k in fns]
-            row += [f"{m[k] / m['bare']:.2f}x" for k in ("eager", "compiled", "lean", "exported", "aoti")]
+            row += [f"{m[k] / m['bare']:.2f}x" for k in ("eager", "compiled", "lean", "lean_py", "exported", "aoti")]
             row += [f"{m['eager'] / m['wrapped']:.2f}x"]
             print("| " + " | ".join(row) + " |", flush=True)
 

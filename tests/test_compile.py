@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 from types import SimpleNamespace
 
 import pytest
@@ -26,7 +27,7 @@ from .modules.test_compile import (
 pytestmark = pytest.mark.usefixtures("eager_random_numbers")
 
 
-def test_filter_keeps_tensors_globals_and_the_exploration_type():
+def test_filter_keeps_tensors_globals_the_exploration_type_and_the_compiled_object():
     entries = [
         SimpleNamespace(guard_type="TENSOR_MATCH", name="tensordict._tensordict['observation']", value=None),
         SimpleNamespace(guard_type="GLOBAL_STATE", name="", value=None),
@@ -36,11 +37,18 @@ def test_filter_keeps_tensors_globals_and_the_exploration_type():
         SimpleNamespace(guard_type="ID_MATCH", name="G['m']._interaction_type._mode", value=None),
         SimpleNamespace(guard_type="CONSTANT_MATCH", name="x", value=InteractionType.RANDOM),
         SimpleNamespace(guard_type="CONSTANT_MATCH", name="self._rule.nu", value=0.01),
+        SimpleNamespace(guard_type="TYPE_MATCH", name="self", value=None),
+        SimpleNamespace(guard_type="EMPTY_NN_MODULE_HOOKS_DICT", name="L['self']._forward_hooks", value=None),
+        SimpleNamespace(guard_type="NOT_PRESENT_IN_GENERIC_DICT", name="tensordict", value=None),
+        SimpleNamespace(guard_type="CLOSURE_MATCH", name="G['TensorDict'].get", value=None),
+        SimpleNamespace(guard_type="CONSTANT_MATCH", name="dict(type(self)._modules)", value=None),
+        SimpleNamespace(guard_type="TYPE_MATCH", name="selfish", value=None),
     ]
-    assert policy_guard_filter(entries) == [True, True, True, False, False, True, True, False]
+    keep = [True, True, True, True, True, True, True, True, True, True, False, False, False, False]
+    assert policy_guard_filter(entries) == keep
 
 
-def test_filter_drops_most_guards_of_the_hopper_pair_and_keeps_every_input():
+def test_filter_keeps_the_policys_own_guards_and_drops_tensordict_and_global_ones_on_the_hopper_pair():
     policy = hopper_policy()
     seen = []
 
@@ -54,13 +62,49 @@ def test_filter_drops_most_guards_of_the_hopper_pair_and_keeps_every_input():
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         compiled(td)
     kept = [e for e, k in seen if k]
-    assert len(kept) < 0.1 * len(seen), (len(kept), len(seen))
+    assert len(kept) < 0.5 * len(seen), (len(kept), len(seen))
+    assert all(k for e, k in seen if e.name == "self" or e.name.startswith(("self.", "self[")))
+    on_the_input = [e for e, k in seen if e.name.startswith("tensordict")]
+    assert on_the_input and all(e.guard_type == "TENSOR_MATCH" for e in on_the_input if e in kept)
+    kept_globals = [
+        e for e in kept if e.name.startswith("G[") and e.guard_type not in ("DUPLICATE_INPUT", "TENSOR_MATCH")
+    ]
+    assert all("interaction_type" in e.name or isinstance(e.value, enum.Enum) for e in kept_globals)
+    assert len(kept_globals) < 20 < len([e for e, _ in seen if e.name.startswith("G[")])
     kept_inputs = {e.name for e in kept if e.guard_type == "TENSOR_MATCH" and e.name.startswith("tensordict")}
     expected = {"tensordict._tensordict['observation']", "tensordict._tensordict['is_init']"} | {
         f"tensordict._tensordict['multicalf']._tensordict['{name}']" for name in STATE_KEYS
     }
     assert kept_inputs == expected
     assert any("interaction_type" in e.name for e in kept)
+
+
+def test_two_compiled_policies_of_one_class_keep_their_own_settings():
+    # same class, same shapes, different schedules: each runs a graph traced with its own settings
+    always = compile_policy(mock_policy(relax=GeometricRelax(1.0, 0.99)))
+    never_policy = mock_policy(relax=GeometricRelax(0.0, 0.5))
+    never = compile_policy(never_policy)
+    env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), never_policy.make_tensordict_primer()))
+    with torch.no_grad():
+        ro_always = env.rollout(6, always, break_when_any_done=False)
+        ro_never = env.rollout(6, never, break_when_any_done=False)
+    assert ro_always["multicalf", "use_base"].any()
+    assert not ro_never["multicalf", "use_base"].any()
+    compare_along_rollout(never_policy, env, ExplorationType.DETERMINISTIC, 6, compiled=never)
+
+
+def test_changing_a_setting_after_compiling_compiles_again():
+    policy = mock_policy()
+    compiled = compile_policy(policy)
+    env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), policy.make_tensordict_primer()))
+    compare_along_rollout(policy, env, ExplorationType.DETERMINISTIC, 6, compiled=compiled)
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    policy.rule.relax = GeometricRelax(0.0, 0.5)  # the base never acts now
+    with torch.no_grad():
+        ro = env.rollout(6, compiled, break_when_any_done=False)
+    assert not ro["multicalf", "use_base"].any()
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] > graphs
+    compare_along_rollout(policy, env, ExplorationType.DETERMINISTIC, 6, compiled=compiled)
 
 
 def _hopper_env(policy, num_envs):

@@ -29,14 +29,24 @@ _GLOBAL_KINDS = frozenset(
 )
 
 
+def _on_the_compiled_object(name: str) -> bool:
+    # Dynamo names a guard by its source; the compiled module (or the bound method's object) is the local ``self``
+    return any(name == root or name.startswith((f"{root}.", f"{root}[")) for root in ("self", "L['self']"))
+
+
 def policy_guard_filter(guard_entries: Sequence[Any]) -> list[bool]:
     r"""A ``guard_filter_fn`` for ``torch.compile`` that keeps the guards a policy step depends on.
 
-    A compiled :class:`~torchrl_multicalf.MultiCALFModule` carries about 2,000 Dynamo guards, most
-    of them on the attributes of its TensorDict modules (``in_keys`` lists, hooks, method
-    lookups), and checking them every call costs more than the compiled graph itself on a CPU at
-    batch 1 (``docs/benchmarks.md``). This filter keeps:
+    A compiled :class:`~torchrl_multicalf.MultiCALFModule` carries about 2,000 Dynamo guards, and
+    checking them every call costs more than the compiled graph itself on a CPU at batch 1
+    (``docs/benchmarks.md``). Most of them are on things that no policy instance owns: the
+    ``TensorDict`` classes and the input ``TensorDict``'s Python internals, module-level globals
+    and class dictionaries (method lookups). This filter keeps:
 
+    - every guard on the compiled object itself (``self``: its Python attributes, sub-modules,
+      their types and hooks): a second policy of the same class, or this one after a change of
+      ``nu``, the relax schedule, the keys, the diagnostics or a sub-module, compiles its own
+      graph instead of running one traced for other settings;
     - every ``TENSOR_MATCH`` (dtype, device, shape and strides of each input entry, parameter and
       buffer), so a new batch shape, dtype or device compiles again;
     - the global state (grad mode, default device, deterministic algorithms, torch-function
@@ -44,12 +54,12 @@ def policy_guard_filter(guard_entries: Sequence[Any]) -> list[bool]:
     - the exploration type (tensordict's interaction type, read by the actors' distributions):
       switching between ``DETERMINISTIC`` and ``RANDOM`` compiles again, as without the filter.
 
-    It drops the guards on Python attributes of the modules and of the ``TensorDict`` classes.
-    What that means for a user: **configure the policy before compiling it**. Changing a Python
-    attribute of a compiled policy (``nu``, the relax schedule, keys, the diagnostics, swapping a
-    sub-module) is not seen by the compiled graph, which keeps the values it was traced with;
-    compile again after such a change. Parameter *values* are read at every call (weight updates
-    such as ``load_state_dict`` or a collector's weight sync are seen).
+    It drops the guards on the ``TensorDict`` classes and on the Python internals of the input
+    ``TensorDict`` (its tensors stay guarded), on module-level globals and on class dictionaries.
+    What that means for a user: patching a class or a module global of the policy's code after
+    the first call is not seen (nothing in this package does that). Parameter *values* are read
+    at every call (weight updates such as ``load_state_dict`` or a collector's weight sync are
+    seen).
 
     Args:
         guard_entries (sequence of torch._dynamo.types.GuardFilterEntry): what ``torch.compile``
@@ -63,14 +73,17 @@ def policy_guard_filter(guard_entries: Sequence[Any]) -> list[bool]:
         >>> policy_guard_filter([
         ...     Entry(guard_type="TENSOR_MATCH", name="tensordict._tensordict['observation']", value=None),
         ...     Entry(guard_type="GRAD_MODE", name="", value=None),
-        ...     Entry(guard_type="EQUALS_MATCH", name="self._bases[0].in_keys", value=None),
+        ...     Entry(guard_type="CONSTANT_MATCH", name="self._modules['rule'].nu", value=0.01),
+        ...     Entry(guard_type="NOT_PRESENT_IN_GENERIC_DICT", name="tensordict", value=None),
+        ...     Entry(guard_type="CLOSURE_MATCH", name="G['TensorDict'].get", value=None),
         ...     Entry(guard_type="ID_MATCH", name="G['probabilistic']._interaction_type._mode", value=None),
         ... ])
-        [True, True, False, True]
+        [True, True, True, False, False, True]
     """
     return [
         entry.guard_type == "TENSOR_MATCH"
         or entry.guard_type in _GLOBAL_KINDS
+        or _on_the_compiled_object(entry.name)
         or "interaction_type" in entry.name
         or isinstance(entry.value, enum.Enum)
         for entry in guard_entries
@@ -87,10 +100,12 @@ def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwa
     compiles again for each new batch shape and exploration type.
 
     With ``lean_guards=True`` (the default) the compiled policy checks only the guards of
-    :func:`policy_guard_filter` on each call: at batch 1 on this project's CPU that takes the
-    compiled Hopper pair from 2.2-2.3x the time of its four bare networks to 1.26-1.43x
-    (``docs/benchmarks.md``). The price: Python attributes of the policy are frozen at compile time
-    (see :func:`policy_guard_filter`). ``lean_guards=False`` is plain ``torch.compile`` with all of
+    :func:`policy_guard_filter` on each call (about 850 of the Hopper pair's 1,970: those on the
+    policy itself, its input tensors and the global state), and inductor launches the graph from
+    C++: at batch 1 on this project's CPU that takes the compiled Hopper pair from 2.2-2.4x the
+    time of its four bare networks to about 1.3x (``docs/benchmarks.md``). What it gives up:
+    patching a class or module global of the policy's code after the first call is not seen (see
+    :func:`policy_guard_filter`). ``lean_guards=False`` is plain ``torch.compile`` with all of
     Dynamo's guards.
 
     The same settings inside a TorchRL collector (each worker of a multi-process collector
@@ -127,8 +142,11 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
 
     Keyword Args:
         lean_guards (bool): add :func:`policy_guard_filter` as ``options["guard_filter_fn"]``, and
-            with the inductor backend its ``size_asserts=False`` (the input sizes and strides are checked
-            once, by the kept tensor guards, instead of twice). Defaults to ``True``.
+            with the inductor backend two inductor options: ``size_asserts=False`` (the input sizes and
+            strides are checked once, by the kept tensor guards, instead of twice) and
+            ``cpp_wrapper=True`` (the graph's kernels are launched from generated C++ instead of
+            generated Python: 20-30 us less per Hopper policy step on this project's CPU, the same
+            outputs; ``docs/benchmarks.md``). Defaults to ``True``.
         **compile_kwargs: more ``torch.compile`` arguments; they override ``fullgraph=True`` and
             ``dynamic=False``, and an ``options`` dict is merged with the guard filter.
 
@@ -136,8 +154,8 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
         >>> settings = compile_settings()
         >>> settings["fullgraph"], settings["dynamic"], settings["options"]["guard_filter_fn"].__name__
         (True, False, 'policy_guard_filter')
-        >>> settings["options"]["size_asserts"]
-        False
+        >>> settings["options"]["size_asserts"], settings["options"]["cpp_wrapper"]
+        (False, True)
         >>> sorted(compile_settings(backend="eager")["options"])  # Dynamo's capture, eager kernels
         ['guard_filter_fn']
         >>> compile_settings(lean_guards=False, mode="max-autotune")
@@ -155,6 +173,8 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
             # inductor re-checks every input's sizes and strides inside the graph; the TENSOR_MATCH guards kept by
             # the filter already check them before the graph runs (an inductor option: other backends get none)
             options.setdefault("size_asserts", False)
+            # the wrapper that launches the graph's kernels in C++, not Python: less per-call overhead on small graphs
+            options.setdefault("cpp_wrapper", True)
     settings: dict[str, Any] = {"fullgraph": True, "dynamic": False, **compile_kwargs}
     if options:
         settings["options"] = options

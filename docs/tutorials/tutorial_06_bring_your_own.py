@@ -93,11 +93,11 @@ print(braking(env.reset())["action"].squeeze(-1).tolist())
 # -----------------
 # For speed, compile the whole policy with :func:`~torchrl_multicalf.compile_policy`: it is
 # ``torch.compile(policy, fullgraph=True, dynamic=False)`` that checks, on each call, only the
-# guards a policy step depends on (input shapes and dtypes, grad mode, the exploration type;
-# :func:`~torchrl_multicalf.policy_guard_filter`). Configure the policy first: Python attributes
-# (``nu``, the schedule, the keys) are frozen at compile time; weights are read at every call. The
-# first call compiles (seconds on a CPU, with gcc), and each new batch shape or exploration type
-# compiles again. Inside a collector, pass the same settings:
+# guards a policy step depends on (the policy's own attributes, input shapes and dtypes, grad
+# mode, the exploration type; :func:`~torchrl_multicalf.policy_guard_filter`) and not the ~1,000
+# on TensorDict internals and module globals. Weights are read at every call; changing a setting
+# (``nu``, the schedule, the keys) compiles again. The first call compiles (seconds on a CPU, with
+# gcc), and each new batch shape or exploration type compiles again. Inside a collector, pass the same settings:
 # ``Collector(..., compile_policy=compile_settings())`` (:func:`~torchrl_multicalf.compile_settings`).
 
 from torchrl_multicalf import compile_policy  # noqa: E402

@@ -42,7 +42,10 @@ def params(loss) -> list[torch.Tensor]:
     return [p.detach().clone() for p in loss.parameters()]
 
 
-def test_compiled_step_follows_eager_with_annealed_lr(eager_random_numbers):
+def test_compiled_step_follows_eager_with_annealed_lr():
+    # the entropy estimate samples: PPOUpdate compiles with fallback_random, so from the same seed both steps draw
+    # the same numbers and leave the global generator in the same state
+    torch._dynamo.reset()
     (eager_loss, _, eager), (comp_loss, _, compiled) = build(False), build(True)
     start = params(eager_loss)
     batch = eager.estimate(rollout_batch(eager_loss))
@@ -50,9 +53,14 @@ def test_compiled_step_follows_eager_with_annealed_lr(eager_random_numbers):
         lr = 3e-4 * (1 - i / 12)
         eager.set_lr(lr)
         compiled.set_lr(lr)
-        out_e, out_c = eager(batch.clone()), compiled(batch.clone())
-        torch.testing.assert_close(out_c["loss_objective"], out_e["loss_objective"], rtol=0, atol=1e-6)
-        torch.testing.assert_close(out_c["loss_critic"], out_e["loss_critic"], rtol=0, atol=1e-6)
+        torch.manual_seed(i)
+        out_e = eager(batch.clone())
+        after_e = torch.rand(3)
+        torch.manual_seed(i)
+        out_c = compiled(batch.clone())
+        assert torch.equal(torch.rand(3), after_e)
+        for key in LOSS_KEYS:
+            torch.testing.assert_close(out_c[key], out_e[key], rtol=0, atol=1e-6, msg=key)
     for p_e, p_c in zip(params(eager_loss), params(comp_loss), strict=True):
         torch.testing.assert_close(p_c, p_e, rtol=0, atol=1e-6)
     assert max((p - p0).abs().max().item() for p, p0 in zip(params(comp_loss), start, strict=True)) > 1e-3
@@ -63,7 +71,7 @@ def test_compiled_step_follows_eager_with_annealed_lr(eager_random_numbers):
     assert compiled.lr == pytest.approx(3e-4 / 12, rel=1e-6) and eager.lr == pytest.approx(3e-4 / 12, rel=1e-15)
 
 
-def test_compiled_step_reads_the_rate_at_every_call(eager_random_numbers):
+def test_compiled_step_reads_the_rate_at_every_call():
     loss, _, step = build(True)
     batch = step.estimate(rollout_batch(loss))
     step(batch.clone())  # compiles at lr=3e-4
@@ -74,6 +82,17 @@ def test_compiled_step_reads_the_rate_at_every_call(eager_random_numbers):
     step.set_lr(1e-2)
     step(batch.clone())
     assert max((p - q).abs().max().item() for p, q in zip(params(loss), before, strict=True)) > 1e-3
+
+
+def test_two_compiled_steps_in_one_process_update_their_own_parameters():
+    # one compiled code object, two instances: each step reads and writes its own loss and optimiser
+    (loss_a, _, step_a), (loss_b, _, step_b) = build(True), build(True, lr=1e-2)
+    batch = step_a.estimate(rollout_batch(loss_a))
+    step_a(batch.clone())
+    a_before, b_before = params(loss_a), params(loss_b)
+    step_b(batch.clone())
+    assert all(torch.equal(p, q) for p, q in zip(params(loss_a), a_before, strict=True))
+    assert max((p - q).abs().max().item() for p, q in zip(params(loss_b), b_before, strict=True)) > 1e-3
 
 
 def test_estimate_is_the_advantage_module():

@@ -113,6 +113,19 @@ def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry, comp
     assert torch._dynamo.utils.counters["frames"]["ok"] == compiled_frames
 
 
+@pytest.mark.parametrize("compile", [True, "dynamo"])
+def test_two_compiled_updates_in_one_process_update_their_own_networks(pytree_registry, compile):
+    first, second = build(compile), build(compile)
+    first.critic_step(td3_batch(0))
+    first.actor_step(td3_batch(0))
+    first_before, second_before = state(first), state(second)
+    second.critic_step(td3_batch(1))
+    second.actor_step(td3_batch(1))
+    assert all(torch.equal(v, first_before[k]) for k, v in state(first).items())
+    moved = {k for k, v in state(second).items() if not torch.equal(v, second_before[k])}
+    assert any(k.startswith("qvalue_network") for k in moved) and any(k.startswith("actor_network") for k in moved)
+
+
 @pytest.mark.parametrize(
     "position, value, message",
     [

@@ -21,14 +21,10 @@ pytestmark = pytest.mark.usefixtures("eager_random_numbers")
 
 
 def mock_policy(**kwargs) -> MultiCALFModule:
+    kwargs.setdefault("relax", GeometricRelax(0.9, 0.9))
+    kwargs.setdefault("seed", 1)
     return MultiCALFModule(
-        ConstantActor([1.0]),
-        LinearValue([1.0, 0.0]),
-        ConstantActor([-1.0]),
-        LinearValue([0.0, 0.0]),
-        relax=GeometricRelax(0.9, 0.9),
-        seed=1,
-        **kwargs,
+        ConstantActor([1.0]), LinearValue([1.0, 0.0]), ConstantActor([-1.0]), LinearValue([0.0, 0.0]), **kwargs
     )
 
 

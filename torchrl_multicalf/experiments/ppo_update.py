@@ -34,10 +34,10 @@ class PPOUpdate:
     The filtered guards freeze the Python attributes of the loss and the optimiser at the first
     call, so a compiled step keeps the learning rate as a 0-d tensor in the optimiser's parameter
     groups and :meth:`set_lr` writes into it: the annealed rate reaches the compiled graph. The
-    coins of the loss (``TanhNormal``'s sampled entropy estimate) come from inductor's generator
-    instead of eager torch's, so a compiled run follows its own random path; with
-    ``entropy_coeff=0`` (our configs) that estimate does not enter the gradient, and the parameters
-    follow the eager step's to float rounding (``tests/experiments/test_ppo_update.py``).
+    step is compiled with inductor's ``fallback_random``: the coins of the loss (``TanhNormal``'s
+    sampled entropy estimate) are drawn by eager torch's generator, the same numbers as an eager
+    step, so the losses, the parameters and the global random state (the minibatch draws that
+    follow) are the eager run's to float rounding (``tests/experiments/test_ppo_update.py``).
 
     Args:
         loss (ClipPPOLoss): the loss; its ``parameters()`` are clipped.
@@ -102,7 +102,10 @@ class PPOUpdate:
             for group in optimizer.param_groups:
                 if not isinstance(group["lr"], torch.Tensor):
                     group["lr"] = torch.tensor(float(group["lr"]))
-            self._step = torch.compile(self._eager_step, **compile_settings(fullgraph=False))
+            # fallback_random: the graph draws eager torch's random numbers (see the docstring)
+            self._step = torch.compile(
+                self._eager_step, **compile_settings(fullgraph=False, options={"fallback_random": True})
+            )
         else:
             self._step = self._eager_step
 

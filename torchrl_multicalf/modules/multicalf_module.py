@@ -87,7 +87,7 @@ class MultiCALFModule(TensorDictModuleBase):
     **Compiling.** The module is ``fullgraph``-compilable. The one-liner is
     :func:`~torchrl_multicalf.compile_policy` (``torch.compile(policy, fullgraph=True,
     dynamic=False)`` that checks only the guards a policy step depends on, see
-    :func:`~torchrl_multicalf.policy_guard_filter`: configure the policy before compiling it);
+    :func:`~torchrl_multicalf.policy_guard_filter`);
     plain ``torch.compile(policy, fullgraph=True)`` and ``Collector(..., compile_policy=...)``
     work too. On a CPU compiling needs a C++ compiler (gcc), costs about 5-25 s on the first call,
     and compiles again for each new batch shape and exploration type; see ``docs/benchmarks.md``
