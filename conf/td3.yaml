@@ -28,7 +28,7 @@ optim:
   buffer_size: 1_000_000       # replay capacity
   num_threads: 1               # torch intra-op threads
   fused: true                  # fused Adam kernel: the same update up to float rounding, 6-16% off an update here
-  compile_update: dynamo       # TD3Update: dynamo (captured, eager kernels: the eager updates bit for bit) | critic | true | false
+  compile_update: critic       # TD3Update: critic (inductor critic step, eager RNG; needs gcc) | dynamo (eager kernels, bit for bit) | true | false
 network:
   hidden_sizes: [256, 256]     # actor and critic MLP widths
   activation: relu             # relu | tanh | elu

@@ -12,6 +12,8 @@ collector:
   total_frames: 20_000         # as the shipped Pendulum TD3 (docs/results/guarantees.md)
   init_random_frames: 2_000    # before the first update (module mode: collected by the guarded policy)
   frames_per_batch: 200        # one episode per batch
+optim:
+  compile_update: dynamo       # the eager updates bit for bit: reproduces docs/results/guarded_training.md (critic: faster)
 logger:
   eval_interval: 4_000         # the TD3 actor alone, deterministic, 5 episodes
   progress_bar: false          # plain logs

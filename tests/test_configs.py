@@ -76,8 +76,8 @@ def test_training_configs_share_vocabulary():
     for group in ("optim", "loss"):
         for key in set(td3[group]) & set(ppo[group]) - {"compile_update"}:
             assert type(td3[group][key]) is type(ppo[group][key]), (group, key)
-    # optim.compile_update: PPO's is a bool; TD3's also takes "critic" and "dynamo" (its default)
-    assert type(ppo.optim.compile_update) is bool and td3.optim.compile_update == "dynamo"
+    # optim.compile_update: PPO's is a bool; TD3's also takes "critic" (its default) and "dynamo"
+    assert type(ppo.optim.compile_update) is bool and td3.optim.compile_update == "critic"
 
 
 def test_every_key_is_commented():

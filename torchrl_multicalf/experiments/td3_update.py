@@ -28,8 +28,10 @@ class TD3Update:
     steps with Dynamo but runs the captured graphs with eager kernels (``backend="eager"``): the
     TensorDict plumbing of ``TD3Loss`` leaves the step, the arithmetic and the random numbers are
     eager torch's, so the updates are the eager ones bit for bit (tested), at 0.79x the eager cycle
-    here. ``compile="critic"`` compiles the critic step with inductor and captures the actor step
-    as ``"dynamo"`` does. Three things come with any of them:
+    here. ``compile="critic"`` (``conf/td3.yaml``'s ``optim.compile_update`` default) compiles the
+    critic step with inductor and captures the actor step as ``"dynamo"`` does; a full Hopper run
+    with it reached the training target (``docs/results/training/summary.md``). Three things come
+    with any of them:
 
     - ``TD3Loss`` evaluates its twin critics through TorchRL's ``_pseudo_vmap``, which takes the
       TensorDict classes out of torch's pytree registry and puts them back on every call; a
@@ -38,8 +40,9 @@ class TD3Update:
       for the rest of the process, as tensordict's own ``CudaGraphModule`` does
       (``EXCLUDE_TD_FROM_PYTREE=1`` is the environment-variable form of the same setting; the
       TensorDict API is unchanged).
-    - The filtered guards freeze Python attributes of the loss and optimisers (learning rate,
-      ``gamma``, the noise settings) at the first call; TD3's configs keep them constant.
+    - The lean guards (:func:`~torchrl_multicalf.policy_guard_filter`) keep those on this object
+      and what it holds (loss, optimisers, target updater): changing a setting such as ``gamma``
+      or a float learning rate compiles again; TD3's configs keep them constant.
     - With inductor (``True``, ``"critic"``) the graphs are compiled with inductor's
       ``fallback_random``: the target-smoothing noise is drawn by eager torch's generator, the
       same numbers as an eager run, and only the fused arithmetic differs (float rounding: after
