@@ -31,9 +31,10 @@ class PPOUpdate:
     17 s, a C++ compiler needed). The estimate stays eager: compiled, GAE's graph breaks write new
     keys into the batch and compile again on every epoch.
 
-    The filtered guards freeze the Python attributes of the loss and the optimiser at the first
-    call, so a compiled step keeps the learning rate as a 0-d tensor in the optimiser's parameter
-    groups and :meth:`set_lr` writes into it: the annealed rate reaches the compiled graph. The
+    A Python float learning rate would be a guarded constant of the graph, so every annealed value
+    would compile again; a compiled step therefore keeps the rate as a 0-d tensor in the
+    optimiser's parameter groups and :meth:`set_lr` writes into it: the annealed rate reaches the
+    compiled graph, which reads it at every call. The
     step is compiled with inductor's ``fallback_random``: the coins of the loss (``TanhNormal``'s
     sampled entropy estimate) are drawn by eager torch's generator, the same numbers as an eager
     step, so the losses, the parameters and the global random state (the minibatch draws that
@@ -98,7 +99,7 @@ class PPOUpdate:
         self.advantage = advantage
         self.max_grad_norm = max_grad_norm or None
         self._params = list(loss.parameters())
-        if compile:  # a Python float would be frozen into the graph; a tensor is read at every call
+        if compile:  # a Python float is a guarded constant (each new value compiles again); a tensor is read
             for group in optimizer.param_groups:
                 if not isinstance(group["lr"], torch.Tensor):
                     group["lr"] = torch.tensor(float(group["lr"]))
