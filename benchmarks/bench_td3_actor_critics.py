@@ -15,11 +15,9 @@ route this package takes (it keeps TorchRL's loss as it is).
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
-from bench_td3_update import ACT, OBS, make_buffer
+from bench_td3_update import ACT, OBS, interleaved_ms, make_buffer
 from torchrl.data import Bounded
 from torchrl.objectives import TD3Loss
 
@@ -60,17 +58,7 @@ def main() -> None:
         "TD3Loss(num_qvalue_nets=2), as TD3 trains": actor_step(buffer, 2),
         "TD3Loss(num_qvalue_nets=1), the first critic only": actor_step(buffer, 1),
     }
-    for fn in variants.values():
-        for _ in range(5):
-            fn()
-    times: dict[str, list[float]] = {k: [] for k in variants}
-    for _ in range(args.rounds):
-        for name, fn in variants.items():
-            t0 = time.perf_counter()
-            for _ in range(args.steps):
-                fn()
-            times[name].append((time.perf_counter() - t0) / args.steps * 1e3)
-    med = {k: statistics.median(v) for k, v in times.items()}
+    med = interleaved_ms(variants, args.steps, args.rounds)
     base = next(iter(med.values()))
     print(f"torch {torch.__version__}, threads={args.threads}, {args.steps} steps x {args.rounds} rounds, batch 256")
     print("\n| actor step (actor_loss, backward, fused Adam) | ms | / two critics |\n|---|---|---|")

@@ -155,6 +155,20 @@ class PlainUpdate:
         self.update(self.buffer.sample(), True)
 
 
+def interleaved_ms(variants: dict, calls: int, rounds: int) -> dict[str, float]:
+    """Median ms per call of each variant, called ``calls`` times per round, the variants interleaved in rounds."""
+    for fn in variants.values():
+        fn()
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    for _ in range(rounds):
+        for name, fn in variants.items():
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            times[name].append((time.perf_counter() - t0) / calls * 1e3)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
 def run_alone(name: str, cycles: int, rounds: int) -> tuple[float, float]:
     """``(median ms per cycle, compile seconds)`` of one variant in this process, nothing else run."""
     buffer = make_buffer()
@@ -197,16 +211,7 @@ def main() -> None:
         "plain PyTorch (default Adam, as SB3)": PlainUpdate(buffer).cycle,
         "plain PyTorch, fused Adam": PlainUpdate(buffer, fused=True).cycle,
     }
-    for fn in variants.values():
-        fn()
-    times: dict[str, list[float]] = {k: [] for k in variants}
-    for _ in range(args.rounds):
-        for name, fn in variants.items():
-            t0 = time.perf_counter()
-            for _ in range(args.cycles):
-                fn()
-            times[name].append((time.perf_counter() - t0) / args.cycles * 1e3)
-    med = {k: statistics.median(v) for k, v in times.items()}
+    med = interleaved_ms(variants, args.cycles, args.rounds)
     print(f"torch {torch.__version__}, threads={args.threads}, {args.cycles} cycles x {args.rounds} rounds")
     print("| variant | ms per cycle (2 critic + 1 actor update) | / ours |\n|---|---|---|")
     for name, ms in med.items():

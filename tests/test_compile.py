@@ -64,8 +64,8 @@ def test_filter_keeps_the_policys_own_guards_and_drops_tensordict_and_global_one
     kept = [e for e, k in seen if k]
     assert len(kept) < 0.5 * len(seen), (len(kept), len(seen))
     assert all(k for e, k in seen if e.name == "self" or e.name.startswith(("self.", "self[")))
-    on_the_input = [e for e, k in seen if e.name.startswith("tensordict")]
-    assert on_the_input and all(e.guard_type == "TENSOR_MATCH" for e in on_the_input if e in kept)
+    on_the_input = [(e, k) for e, k in seen if e.name.startswith("tensordict")]
+    assert on_the_input and all(e.guard_type == "TENSOR_MATCH" for e, k in on_the_input if k)
     kept_globals = [
         e for e in kept if e.name.startswith("G[") and e.guard_type not in ("DUPLICATE_INPUT", "TENSOR_MATCH")
     ]

@@ -30,7 +30,7 @@ TD3_TINY = [
     "env.max_episode_steps=40",
     "network.hidden_sizes=[16,16]",
     "logger.progress_bar=false",
-    # eager (conf/td3.yaml captures the steps with Dynamo, the same updates bit for bit; those runs are
+    # eager (conf/td3.yaml compiles the critic step, td3_guarded.yaml captures both with Dynamo; those runs are
     # tests/scripts/test_train_compiled.py and the guarded-training tests)
     "optim.compile_update=false",
 ]
