@@ -7,20 +7,25 @@ side by side in this process, interleaved in rounds, and the script prints the m
 and the ratios against two baselines: the four networks of the shipped Hopper pair called as plain
 ``nn.Module``\\ s (TD3 actor, twin critics, PPO actor and value with the observation normalisation;
 under ``RANDOM`` the PPO action is sampled) and the same four TensorDict modules called one after
-the other. Variants: ``MultiCALFModule`` eager, ``torch.compile(policy, fullgraph=True)`` (all of
+the other. Variants: ``MultiCALFModule`` eager (with ``seed=0``, the counter-based coins, and with the
+default global-RNG coins), ``torch.compile(policy, fullgraph=True)`` (all of
 Dynamo's guards), ``compile_policy(policy)`` (the lean guards of ``policy_guard_filter`` and inductor's C++ wrapper),
 ``compile_policy(policy, options={"cpp_wrapper": False})`` (the same with inductor's default Python wrapper),
 ``export_policy``'s program run through ``ExportedProgram.module()``, and its AOTInductor package.
-Each (mode, batch) cell starts from ``torch._dynamo.reset()``, so each compiled variant holds one
-entry, as in a collector (one batch shape, one exploration type).
+Each (mode, batch) cell starts from ``torch._dynamo.reset()``, so each compiled variant holds only
+its own entries, as in a collector (one batch shape, one exploration type). Each policy variant is
+called again and again on its own input, which from the second call on holds the entries the policy
+writes (as in a rollout): no copy of the input is timed with the step.
 
-Part 2 (rollout). ``env.rollout`` frames/s on Hopper-v5 of Multi-CALF (eager, compiled and
-``compile_policy``) against the TD3 actor alone, batch 1 and 8, deterministic.
+Part 2 (rollout). ``env.rollout`` frames/s on Hopper-v5 of Multi-CALF (eager, compiled,
+``compile_policy``, and ``compile_policy`` of a module that writes only the ``use_base`` diagnostic)
+against the TD3 actor alone, batch 1 and 8, deterministic.
 """
 
 from __future__ import annotations
 
 import argparse
+import platform
 import statistics
 import tempfile
 import time
@@ -43,6 +48,8 @@ def build():
     base = load_td3(ROOT / "checkpoints/hopper-v5/td3.pt")
     alt = load_ppo(ROOT / "checkpoints/hopper-v5/ppo.pt")
     policy = MultiCALFModule(*base, *alt, seed=0)
+    # the module's default coins (the global RNG) for one more eager column
+    default_coins = MultiCALFModule(*base, *alt)
     td3_mlp = base[0][0].module
     q_mlps = [c.module for c in base[1].qvalue_networks]
     norm = alt[0][0]
@@ -64,7 +71,22 @@ def build():
         a = policy.alt_value(policy.alt_actor(td.select("observation")))
         return b, a
 
-    return policy, bare, wrapped, base[0]
+    return policy, default_coins, bare, wrapped, base[0]
+
+
+def children(policy: MultiCALFModule):
+    """The four modules of a two-policy ``MultiCALFModule``, in the constructor's order."""
+    return policy.base_actor, policy.base_value, policy.alt_actor, policy.alt_value
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
 
 
 def make_td(batch: int) -> TensorDict:
@@ -85,13 +107,13 @@ def time_it(fn, iters: int) -> float:
     return (time.perf_counter() - t0) / iters
 
 
-def policy_steps(args, policy, bare, wrapped) -> None:
+def policy_steps(args, policy, default_coins, bare, wrapped) -> None:
     from torch._inductor import aoti_load_package
 
     print("\n## Policy step (median us per step; ratios against the bare networks and the TD modules)")
-    header = ["mode", "batch", "bare", "TD mods", "eager", "compiled", "compile_policy", "Python wrapper"]
-    header += ["exported", "AOTI", "eager/bare", "compiled/bare", "compile_policy/bare", "Python wrapper/bare"]
-    header += ["exported/bare", "AOTI/bare", "eager/TD mods"]
+    header = ["mode", "batch", "bare", "TD mods", "eager", "eager (global RNG)", "compiled", "compile_policy"]
+    header += ["Python wrapper", "exported", "AOTI", "eager/bare", "compiled/bare", "compile_policy/bare"]
+    header += ["Python wrapper/bare", "exported/bare", "AOTI/bare", "eager/TD mods", "eager (global RNG)/TD mods"]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     tmp = Path(tempfile.mkdtemp())
@@ -116,13 +138,17 @@ def policy_steps(args, policy, bare, wrapped) -> None:
             state = [td["multicalf", k].contiguous() for k in STATE_KEYS]
             inputs = (obs.contiguous(), td["is_init"].contiguous(), torch.rand(batch, 1), *state)
             random = mode is ExplorationType.RANDOM
+            # each variant gets its own input, called again and again: from the second call on it holds the entries
+            # the policy writes, as in a rollout (step_mdp keeps them), so no copy is timed with the step
+            tds = {name: td.clone() for name in ("eager", "eager_rng", "compiled", "lean", "lean_py")}
             fns = {
                 "bare": lambda obs=obs, random=random: bare(obs, random),
                 "wrapped": lambda td=td: wrapped(td),
-                "eager": lambda td=td: policy(td.clone(False)),
-                "compiled": lambda td=td, c=compiled: c(td.clone(False)),
-                "lean": lambda td=td, c=lean: c(td.clone(False)),
-                "lean_py": lambda td=td, c=lean_py: c(td.clone(False)),
+                "eager": lambda td=tds["eager"]: policy(td),
+                "eager_rng": lambda td=tds["eager_rng"]: default_coins(td),
+                "compiled": lambda td=tds["compiled"], c=compiled: c(td),
+                "lean": lambda td=tds["lean"], c=lean: c(td),
+                "lean_py": lambda td=tds["lean_py"], c=lean_py: c(td),
                 "exported": lambda inputs=inputs, p=program: p(*inputs),
                 "aoti": lambda inputs=inputs, p=package: p(*inputs),
             }
@@ -137,23 +163,25 @@ def policy_steps(args, policy, bare, wrapped) -> None:
             m = {k: statistics.median(v) * 1e6 for k, v in times.items()}
             row = [mode_name, str(batch)] + [f"{m[k]:.0f}" for k in fns]
             row += [f"{m[k] / m['bare']:.2f}x" for k in ("eager", "compiled", "lean", "lean_py", "exported", "aoti")]
-            row += [f"{m['eager'] / m['wrapped']:.2f}x"]
+            row += [f"{m['eager'] / m['wrapped']:.2f}x", f"{m['eager_rng'] / m['wrapped']:.2f}x"]
             print("| " + " | ".join(row) + " |", flush=True)
 
 
 def rollouts(args, policy, td3_actor) -> None:
     print("\n## Rollout (env.rollout frames/s on Hopper-v5, deterministic; ratio against the TD3 actor alone)")
     print(
-        "| batch | TD3 actor | Multi-CALF eager | compiled | compile_policy | eager/TD3 | compiled/TD3 "
-        "| compile_policy/TD3 |"
+        "| batch | TD3 actor | Multi-CALF eager | compiled | compile_policy | compile_policy, use_base only "
+        "| eager/TD3 | compiled/TD3 | compile_policy/TD3 | use_base only/TD3 |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for batch in (1, 8):
         torch._dynamo.reset()
         compiled = torch.compile(policy, fullgraph=True)
         lean = compile_policy(policy)
+        # the same policy writing one diagnostic instead of all nine (fewer entries for the env to carry)
+        one = compile_policy(MultiCALFModule(*children(policy), seed=0, diagnostics=("use_base",)))
         env = make_gym_env("Hopper-v5", num_envs=batch, extra_transforms=[policy.make_tensordict_primer()], seed=0)
-        fns = {"td3": td3_actor, "eager": policy, "compiled": compiled, "lean": lean}
+        fns = {"td3": td3_actor, "eager": policy, "compiled": compiled, "lean": lean, "one": one}
         rates: dict[str, list[float]] = {k: [] for k in fns}
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             for fn in fns.values():
@@ -166,8 +194,9 @@ def rollouts(args, policy, td3_actor) -> None:
         env.close()
         r = {k: statistics.median(v) for k, v in rates.items()}
         print(
-            f"| {batch} | {r['td3']:.0f} | {r['eager']:.0f} | {r['compiled']:.0f} | {r['lean']:.0f} | "
-            f"{r['eager'] / r['td3']:.2f}x | {r['compiled'] / r['td3']:.2f}x | {r['lean'] / r['td3']:.2f}x |",
+            f"| {batch} | {r['td3']:.0f} | {r['eager']:.0f} | {r['compiled']:.0f} | {r['lean']:.0f} | {r['one']:.0f} | "
+            f"{r['eager'] / r['td3']:.2f}x | {r['compiled'] / r['td3']:.2f}x | {r['lean'] / r['td3']:.2f}x | "
+            f"{r['one'] / r['td3']:.2f}x |",
             flush=True,
         )
 
@@ -180,9 +209,10 @@ def main() -> None:
     parser.add_argument("--rollout-steps", type=int, default=2000)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    policy, bare, wrapped, td3_actor = build()
+    policy, default_coins, bare, wrapped, td3_actor = build()
     print(f"torch {torch.__version__}, threads={args.threads}, iters={args.iters}, rounds={args.rounds}")
-    policy_steps(args, policy, bare, wrapped)
+    print(f"machine: {platform.processor() or platform.machine()}, {cpu_name()}")
+    policy_steps(args, policy, default_coins, bare, wrapped)
     rollouts(args, policy, td3_actor)
 
 

@@ -107,6 +107,30 @@ def test_changing_a_setting_after_compiling_compiles_again():
     compare_along_rollout(policy, env, ExplorationType.DETERMINISTIC, 6, compiled=compiled)
 
 
+def test_policies_with_different_settings_count_against_one_recompile_limit():
+    # what compile_policy's docstring says: two entries per setting in a rollout with resets (the first step's input
+    # lacks the diagnostics; then the input's entries keep their layout: one more would come from a strided state),
+    # all on MultiCALFModule.forward, counted by Dynamo's recompile_limit; same settings share; a raised limit
+    # compiles them all
+    env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), mock_policy().make_tensordict_primer()))
+
+    def roll(policies):
+        with torch.no_grad():
+            for policy in policies:
+                env.rollout(7, policy, break_when_any_done=False)
+
+    same = [compile_policy(mock_policy(), backend="eager") for _ in range(6)]
+    roll(same)  # one setting: 2 entries for all six
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 2
+    torch._dynamo.reset()
+    varied = [compile_policy(mock_policy(nu=0.01 * (k + 1)), backend="eager") for k in range(5)]
+    with pytest.raises(torch._dynamo.exc.FailOnRecompileLimitHit):
+        roll(varied)  # 5 settings x 2 entries > 8
+    torch._dynamo.reset()
+    with torch._dynamo.config.patch(recompile_limit=16):
+        roll(varied)
+
+
 def _hopper_env(policy, num_envs):
     from torchrl_multicalf.envs import make_gym_env
 

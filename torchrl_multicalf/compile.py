@@ -111,6 +111,15 @@ def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwa
     The same settings inside a TorchRL collector (each worker of a multi-process collector
     compiles its own copy): ``Collector(env, policy, compile_policy=compile_settings())``.
 
+    **Many compiled policies in one process.** Dynamo keeps the graphs of every instance of a class
+    on that class's ``forward``, and its ``recompile_limit`` (8 by default) counts them together:
+    policies with the same settings and shapes share a graph (each reads its own weights), but each
+    different setting (``nu``, the schedule, the diagnostics, ...) adds its own entries, two per
+    policy in a rollout (the first step's input lacks the entries the policy writes). With
+    ``fullgraph=True`` the ninth entry raises ``FailOnRecompileLimitHit``: a sweep over settings in
+    one process (a notebook, Hydra's basic launcher) should raise
+    ``torch._dynamo.config.recompile_limit`` (a process-wide setting, left to the caller).
+
     Args:
         policy (nn.Module): the policy, e.g. a :class:`~torchrl_multicalf.MultiCALFModule`.
 

@@ -61,12 +61,18 @@ def counter_coins(seed: int, episode_key: torch.Tensor, step: torch.Tensor, *, d
         >>> bool((counter_coins(7, key, t) == u).all()), bool((counter_coins(8, key, t) != u).all())
         (True, True)
     """
-    bits = episode_key.to(torch.float32).view(torch.int32).to(torch.int64) & _MASK32
-    # one linear mix of the three counters (each product < 2**59, the sum < 2**61: no int64 overflow), then
-    # one finaliser: a dozen elementwise kernels per step
-    h = (bits * _MIX + (step.to(torch.int64) & _MASK32) * 0x2C1B3C6D + ((int(seed) * 0x297A2D39) & _MASK32)) & _MASK32
-    h = _mix32(h)
-    return ((h >> 8).to(torch.float64) * 2.0**-24).to(dtype)
+    key = episode_key if episode_key.dtype == torch.float32 else episode_key.to(torch.float32)
+    step = step if step.dtype == torch.int64 else step.to(torch.int64)
+    # one linear mix of the three counters, then one finaliser. Only the sum's low 32 bits are kept, and they
+    # depend only on the low 32 bits of each term (two's complement), so the key's sign-extended bits need no
+    # mask first (|bits * _MIX| < 2**58, the step term < 2**62: the sum never overflows int64)
+    bits = key.view(torch.int32).to(torch.int64)
+    h = torch.add((step & _MASK32) * 0x2C1B3C6D, bits, alpha=_MIX).add_((int(seed) * 0x297A2D39) & _MASK32)
+    h = h & _MASK32
+    h = _mix32(h) >> 8  # 24 bits: exact in float32, so scaling by 2**-24 there is exact too
+    if dtype in (torch.float32, torch.float64):
+        return h.to(dtype) * 2.0**-24
+    return (h.to(torch.float64) * 2.0**-24).to(dtype)
 
 
 def _seeded_coins(seed: int, dtype: torch.dtype, step: torch.Tensor, value_base_init: torch.Tensor) -> torch.Tensor:
