@@ -209,6 +209,9 @@ def main() -> None:
     parser.add_argument("--rollout-steps", type=int, default=2000)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    # up to seven compiled variants of one class per cell share MultiCALFModule.forward's entries (compile_policy's
+    # docstring): more than Dynamo's default limit of 8
+    torch._dynamo.config.recompile_limit = 32
     policy, default_coins, bare, wrapped, td3_actor = build()
     print(f"torch {torch.__version__}, threads={args.threads}, iters={args.iters}, rounds={args.rounds}")
     print(f"machine: {platform.processor() or platform.machine()}, {cpu_name()}")
