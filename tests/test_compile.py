@@ -120,8 +120,9 @@ def test_policies_with_different_settings_count_against_one_recompile_limit():
                 env.rollout(7, policy, break_when_any_done=False)
 
     same = [compile_policy(mock_policy(), backend="eager") for _ in range(6)]
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]  # a process-wide count
     roll(same)  # one setting: 2 entries for all six
-    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 2
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] - graphs == 2
     torch._dynamo.reset()
     varied = [compile_policy(mock_policy(nu=0.01 * (k + 1)), backend="eager") for k in range(5)]
     with pytest.raises(torch._dynamo.exc.FailOnRecompileLimitHit):

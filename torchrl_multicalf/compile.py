@@ -102,8 +102,9 @@ def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwa
     With ``lean_guards=True`` (the default) the compiled policy checks only the guards of
     :func:`policy_guard_filter` on each call (about 850 of the Hopper pair's 1,970: those on the
     policy itself, its input tensors and the global state), and inductor launches the graph from
-    C++: at batch 1 on this project's CPU that takes the compiled Hopper pair from 2.2-2.4x the
-    time of its four bare networks to about 1.3x (``docs/benchmarks.md``). What it gives up:
+    C++: at batch 1 that takes the compiled Hopper pair from 2.2-2.4x the time of its four bare
+    eager networks to about 1.3x on an Intel Xeon and 0.84-0.90x on an AMD EPYC, where eager calls
+    cost more (``docs/benchmarks.md``). What it gives up:
     patching a class or module global of the policy's code after the first call is not seen (see
     :func:`policy_guard_filter`). ``lean_guards=False`` is plain ``torch.compile`` with all of
     Dynamo's guards.

@@ -82,7 +82,10 @@ class MultiCALFModule(TensorDictModuleBase):
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
         diagnostics (sequence of str, optional): which of
-            :data:`~torchrl_multicalf.keys.DIAGNOSTIC_KEYS` to write. Defaults to all of them.
+            :data:`~torchrl_multicalf.keys.DIAGNOSTIC_KEYS` to write. Defaults to all of them. Each
+            one is an entry that the env's transforms, ``step_mdp`` and a rollout's final stack carry
+            every step: a compiled Hopper rollout at batch 1 ran at 0.77x the TD3 actor's frames/s
+            with all nine and 0.89x with ``("use_base",)`` (``docs/benchmarks.md``).
 
     **Compiling.** The module is ``fullgraph``-compilable. The one-liner is
     :func:`~torchrl_multicalf.compile_policy` (``torch.compile(policy, fullgraph=True,
