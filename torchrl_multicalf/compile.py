@@ -97,7 +97,9 @@ def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwa
     modules) for collection. ``fullgraph=True`` makes a graph break an error instead of a silent
     slowdown; ``dynamic=False`` compiles one static graph per batch shape (a collector's batch
     shape is fixed). On a CPU it needs a C++ compiler (gcc), costs 5-25 s on the first call, and
-    compiles again for each new batch shape and exploration type.
+    compiles again for each new batch shape and exploration type. In a rollout the second call
+    traces once more (the first step's input lacks the diagnostics the policy writes; 2.3 s for the
+    Hopper pair here, inductor's graph cache serving the same kernels), and every later call runs.
 
     With ``lean_guards=True`` (the default) the compiled policy checks only the guards of
     :func:`policy_guard_filter` on each call (about 850 of the Hopper pair's 1,970: those on the
