@@ -48,8 +48,10 @@ def build():
     base = load_td3(ROOT / "checkpoints/hopper-v5/td3.pt")
     alt = load_ppo(ROOT / "checkpoints/hopper-v5/ppo.pt")
     policy = MultiCALFModule(*base, *alt, seed=0)
-    # the module's default coins (the global RNG) for one more eager column
+    # the module's default coins (the global RNG) for one more eager column, and a policy writing one diagnostic
+    # instead of all nine (fewer entries for the env to carry) for one more rollout column
     default_coins = MultiCALFModule(*base, *alt)
+    use_base_only = MultiCALFModule(*base, *alt, seed=0, diagnostics=("use_base",))
     td3_mlp = base[0][0].module
     q_mlps = [c.module for c in base[1].qvalue_networks]
     norm = alt[0][0]
@@ -71,12 +73,7 @@ def build():
         a = policy.alt_value(policy.alt_actor(td.select("observation")))
         return b, a
 
-    return policy, default_coins, bare, wrapped, base[0]
-
-
-def children(policy: MultiCALFModule):
-    """The four modules of a two-policy ``MultiCALFModule``, in the constructor's order."""
-    return policy.base_actor, policy.base_value, policy.alt_actor, policy.alt_value
+    return policy, default_coins, use_base_only, bare, wrapped, base[0]
 
 
 def cpu_name() -> str:
@@ -167,7 +164,7 @@ def policy_steps(args, policy, default_coins, bare, wrapped) -> None:
             print("| " + " | ".join(row) + " |", flush=True)
 
 
-def rollouts(args, policy, td3_actor) -> None:
+def rollouts(args, policy, use_base_only, td3_actor) -> None:
     print("\n## Rollout (env.rollout frames/s on Hopper-v5, deterministic; ratio against the TD3 actor alone)")
     print(
         "| batch | TD3 actor | Multi-CALF eager | compiled | compile_policy | compile_policy, use_base only "
@@ -178,8 +175,7 @@ def rollouts(args, policy, td3_actor) -> None:
         torch._dynamo.reset()
         compiled = torch.compile(policy, fullgraph=True)
         lean = compile_policy(policy)
-        # the same policy writing one diagnostic instead of all nine (fewer entries for the env to carry)
-        one = compile_policy(MultiCALFModule(*children(policy), seed=0, diagnostics=("use_base",)))
+        one = compile_policy(use_base_only)
         env = make_gym_env("Hopper-v5", num_envs=batch, extra_transforms=[policy.make_tensordict_primer()], seed=0)
         fns = {"td3": td3_actor, "eager": policy, "compiled": compiled, "lean": lean, "one": one}
         rates: dict[str, list[float]] = {k: [] for k in fns}
@@ -209,14 +205,14 @@ def main() -> None:
     parser.add_argument("--rollout-steps", type=int, default=2000)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    # up to seven compiled variants of one class per cell share MultiCALFModule.forward's entries (compile_policy's
-    # docstring): more than Dynamo's default limit of 8
+    # a cell's three compiled variants share MultiCALFModule.forward's entries, two each in a rollout
+    # (compile_policy's docstring): a margin above Dynamo's default limit of 8
     torch._dynamo.config.recompile_limit = 32
-    policy, default_coins, bare, wrapped, td3_actor = build()
+    policy, default_coins, use_base_only, bare, wrapped, td3_actor = build()
     print(f"torch {torch.__version__}, threads={args.threads}, iters={args.iters}, rounds={args.rounds}")
     print(f"machine: {platform.processor() or platform.machine()}, {cpu_name()}")
     policy_steps(args, policy, default_coins, bare, wrapped)
-    rollouts(args, policy, td3_actor)
+    rollouts(args, policy, use_base_only, td3_actor)
 
 
 if __name__ == "__main__":

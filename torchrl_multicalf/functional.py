@@ -289,25 +289,6 @@ def multicalf_step(
         _check_nu(nu)
         _check_improvement(improvement)
         _check_comparator(comparator)
-    if num_bases == 1 and comparator in IMPROVEMENTS:  # the paper's two-policy rule, as printed
-        return _two_policy_step(
-            action_base,
-            action_alt,
-            value_base,
-            value_alt,
-            is_init,
-            step,
-            base_count,
-            v_dagger_base,
-            v_dagger_alt,
-            value_base_init,
-            rho_fn,
-            uniform,
-            nu,
-            comparator,
-            monotone_guard,
-            eps,
-        )
     finite_base, finite_alt = _finite(value_base), _finite(value_alt)
     step = torch.where(is_init, 0, step)
     base_count = torch.where(is_init, 0, base_count)
@@ -315,30 +296,52 @@ def multicalf_step(
     v_dagger_alt = torch.where(is_init, _safe_reference(value_alt, finite_alt), v_dagger_alt)
     value_base_init = torch.where(is_init, value_base, value_base_init)
     if callable(uniform):  # coins keyed by the post-reset counters (see MultiCALFRule's seed=)
-        uniform = uniform(step, value_base_init[..., :1])
-    rho = _rho(rho_fn, step, value_base.dtype)
-    margin = _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps)
-    eligible = finite_base
-    if monotone_guard:
-        eligible = eligible & (value_base >= value_base_init)
-    best, use_base, eligible_best = _choose(margin, eligible, rho, uniform, finite_alt)
-    if monotone_guard:
-        rho = torch.where(eligible_best, rho, 0.0)
-    new_vdb = _updated_reference(value_base, v_dagger_base, value_base - v_dagger_base, finite_base, nu)
-    new_vda = _updated_reference(value_alt, v_dagger_alt, value_alt - v_dagger_alt, finite_alt, nu)
-    choice = torch.where(use_base, best, num_bases)
+        uniform = uniform(step, value_base_init if num_bases == 1 else value_base_init[..., :1])
+    rho = rho_fn(step)
+    if rho.dtype != value_base.dtype:
+        rho = rho.to(value_base.dtype)
+    if num_bases == 1 and comparator in IMPROVEMENTS:  # the paper's two-policy rule, as printed
+        if monotone_guard:
+            rho = torch.where(value_base < value_base_init, 0.0, rho)
+        use_base, new_vdb, new_vda = _select(
+            value_base,
+            value_alt,
+            v_dagger_base,
+            v_dagger_alt,
+            rho,
+            uniform,
+            finite_base,
+            finite_alt,
+            nu,
+            comparator,
+            eps,
+        )
+        choice = torch.where(use_base, 0, 1)
+    else:
+        margin = _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps)
+        eligible = finite_base
+        if monotone_guard:
+            eligible = eligible & (value_base >= value_base_init)
+        best, use_base, eligible_best = _choose(margin, eligible, rho, uniform, finite_alt)
+        if monotone_guard:
+            rho = torch.where(eligible_best, rho, 0.0)
+        new_vdb = _updated_reference(value_base, v_dagger_base, value_base - v_dagger_base, finite_base, nu)
+        new_vda = _updated_reference(value_alt, v_dagger_alt, value_alt - v_dagger_alt, finite_alt, nu)
+        choice = torch.where(use_base, best, num_bases)
+    nonfinite = ~(finite_base.all(-1, keepdim=True) & finite_alt) if num_bases > 1 else ~(finite_base & finite_alt)
     if num_bases > 1:  # the chosen candidate's action: gather along the candidate dimension
-        nonfinite = ~(finite_base.all(-1, keepdim=True) & finite_alt)
         dim = value_base.dim() - 1
         index = best.reshape(best.shape + (1,) * (action_base.dim() - dim - 1)).expand(
             *action_base.shape[:dim], 1, *action_base.shape[dim + 1 :]
         )
         action_base_chosen = action_base.gather(dim, index).squeeze(dim)
     else:
-        nonfinite = ~(finite_base & finite_alt)
         action_base_chosen = action_base
+    extra = max(action_base_chosen.dim() - use_base.dim(), -1)
+    mask = use_base if extra == 0 else use_base.reshape(use_base.shape[:-1] + (1,) * (extra + 1))
+    action = torch.where(mask, action_base_chosen, action_alt)
     return MultiCALFStep(
-        action=_act(use_base, action_base_chosen, action_alt),
+        action=action,
         use_base=use_base,
         nonfinite=nonfinite,
         rho=rho,
@@ -349,84 +352,4 @@ def multicalf_step(
         value_base_init=value_base_init,
         uniform=uniform,
         choice=choice,
-    )
-
-
-def _rho(rho_fn, step: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    rho = rho_fn(step)
-    return rho if rho.dtype == dtype else rho.to(dtype)
-
-
-def _act(use_base: torch.Tensor, action_base: torch.Tensor, action_alt: torch.Tensor) -> torch.Tensor:
-    """``action_base`` where ``use_base`` (``[*B, 1]``), else ``action_alt`` (``[*B, *A]``)."""
-    extra = max(action_base.dim() - use_base.dim(), -1)
-    mask = use_base if extra == 0 else use_base.reshape(use_base.shape[:-1] + (1,) * (extra + 1))
-    return torch.where(mask, action_base, action_alt)
-
-
-def _two_policy_step(
-    action_base,
-    action_alt,
-    value_base,
-    value_alt,
-    is_init,
-    step,
-    base_count,
-    v_dagger_base,
-    v_dagger_alt,
-    value_base_init,
-    rho_fn,
-    uniform,
-    nu,
-    improvement,
-    monotone_guard,
-    eps,
-) -> MultiCALFStep:
-    """:func:`multicalf_step` for one base candidate and an improvement comparator.
-
-    Both critics' values and best-seen values sit side by side in ``[*B, 2]`` tensors, so each
-    elementwise kernel of Algorithm 1 (finite check, episode-start reset, improvement ratio, nu
-    rule) serves both critics: the same IEEE operations on the same numbers as one critic at a
-    time, in about half the kernels.
-    """
-    if not value_base.shape == value_alt.shape == v_dagger_base.shape == v_dagger_alt.shape:
-        value_base, value_alt, v_dagger_base, v_dagger_alt = torch.broadcast_tensors(
-            value_base, value_alt, v_dagger_base, v_dagger_alt
-        )
-    value = torch.cat([value_base, value_alt], -1)
-    finite = _finite(value)
-    v_dagger = torch.where(is_init, _safe_reference(value, finite), torch.cat([v_dagger_base, v_dagger_alt], -1))
-    step = torch.where(is_init, 0, step)
-    base_count = torch.where(is_init, 0, base_count)
-    value_base_init = torch.where(is_init, value_base, value_base_init)
-    if callable(uniform):  # coins keyed by the post-reset counters (see MultiCALFRule's seed=)
-        uniform = uniform(step, value_base_init)
-    rho = _rho(rho_fn, step, value_base.dtype)
-    if monotone_guard:
-        rho = torch.where(value_base < value_base_init, 0.0, rho)
-    delta = value - v_dagger
-    ratio = _ratio(delta, v_dagger, improvement, eps)
-    finite_both = finite.all(-1, keepdim=True)
-    use_base = (uniform < rho) & (ratio[..., :1] > ratio[..., 1:]) & finite_both
-    # the nu rule; one where per critic, so that each next best-seen value is a dense tensor of its own (a
-    # strided view of a [*B, 2] tensor would change the input strides of the next step, and a compiled policy
-    # would compile again for it)
-    update = (delta >= nu) & finite
-    new_vdb = torch.where(update[..., :1], value_base, v_dagger[..., :1])
-    new_vda = torch.where(update[..., 1:], value_alt, v_dagger[..., 1:])
-    if use_base.shape != new_vdb.shape:  # inputs that only broadcast: one common shape, as multicalf_select
-        shape = torch.broadcast_shapes(use_base.shape, new_vdb.shape)
-        use_base, new_vdb, new_vda = use_base.expand(shape), new_vdb.expand(shape), new_vda.expand(shape)
-    return MultiCALFStep(
-        action=_act(use_base, action_base, action_alt),
-        use_base=use_base,
-        nonfinite=~finite_both,
-        rho=rho,
-        next_step=step + 1,
-        next_base_count=base_count + use_base,  # bool promotes to the counter's integer dtype
-        next_v_dagger_base=new_vdb,
-        next_v_dagger_alt=new_vda,
-        value_base_init=value_base_init,
-        uniform=uniform,
-        choice=torch.where(use_base, 0, 1),
     )
