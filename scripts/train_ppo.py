@@ -50,10 +50,12 @@ from torchrl_multicalf.experiments.ppo_update import LOSS_KEYS, PPOUpdate
 from torchrl_multicalf.experiments.training import (
     StopRequest,
     check_env_id,
+    check_resumable,
     config_to_dict,
     episode_std,
     eval_metrics,
     evaluate_episodes,
+    ignore_interrupts,
     log_metrics,
     make_adam,
     open_logger,
@@ -123,7 +125,10 @@ def make_collector(cfg: DictConfig, train_env, policy, *, total_frames: int, see
         collector = Collector(train_env, policy, auto_register_policy_transforms=False, **common)
     else:
         make_one = functools.partial(make_train_env, cfg, seed=None, num_envs=1)
-        collector = MultiSyncCollector([make_one] * cfg.collector.workers, policy, cat_results="stack", **common)
+        # the workers ignore Ctrl-C (sent to the whole process group): the trainer stops them after its checkpoint
+        collector = MultiSyncCollector(
+            [make_one] * cfg.collector.workers, policy, cat_results="stack", init_fn=ignore_interrupts, **common
+        )
     collector.set_seed(seed)
     return collector
 
@@ -173,9 +178,7 @@ def main(cfg: DictConfig) -> None:
         path = resolve_path(cfg.checkpoint.resume, get_original_cwd())
         resume = read_checkpoint(path, algo="ppo")
         check_env_id(resume, cfg.env.name, path)
-        ts = resume.get("train_state") or {}
-        if not ts:
-            raise CheckpointError(f"checkpoint {str(path)!r} holds no train_state (a weights-only snapshot?).")
+        ts = dict(check_resumable(resume, path))
         run_dir = path.resolve().parent  # logs, checkpoints and snapshots continue in the run's own folder
         frames, updates = resume["frames"], ts["updates"]
         eval_history = list(ts.get("eval_history", []))

@@ -67,6 +67,7 @@ from torchrl_multicalf.experiments.td3_update import TD3Update
 from torchrl_multicalf.experiments.training import (
     StopRequest,
     check_env_id,
+    check_resumable,
     config_to_dict,
     episode_std,
     eval_metrics,
@@ -240,10 +241,15 @@ def checkpoint_payload(cfg, actor, loss, opts, obs_dim, action_spec, frames, upd
 
 
 def replay_state(replay_buffer: TensorDictReplayBuffer) -> dict:
-    """The filled part of the replay buffer and its writer's cursor, as plain tensors (``weights_only``-safe)."""
+    """The filled part of the replay buffer and its writer's cursor, as plain tensors (``weights_only``-safe).
+
+    The rows are copied out of the storage: a slice is a view that ``torch.save`` writes with the whole
+    preallocated storage behind it (``optim.buffer_size`` rows, 142 MB for a Hopper checkpoint of 4,000 frames).
+    TorchRL's own ``state_dict()`` holds the whole storage too, and ``dumps`` writes pickles to a folder.
+    """
     n = len(replay_buffer)
-    data = replay_buffer.storage[:n].to_dict() if n else {}
-    return {"len": n, "data": data, "writer": replay_buffer._writer.state_dict()}
+    data = replay_buffer.storage[:n].clone().to_dict() if n else {}
+    return {"len": n, "data": data, "writer": replay_buffer.writer.state_dict()}
 
 
 def restore_replay(replay_buffer: TensorDictReplayBuffer, state: dict, *, bookkeeping: bool, path: str) -> None:
@@ -259,15 +265,13 @@ def restore_replay(replay_buffer: TensorDictReplayBuffer, state: dict, *, bookke
         if not bookkeeping and stored:  # the entries only the transforms wrote; TD3Loss reads none of them
             data = data.exclude(*BOOKKEEPING_KEYS, *(("next", key) for key in BOOKKEEPING_KEYS))
         replay_buffer.extend(data)
-    replay_buffer._writer.load_state_dict(state["writer"])
+    replay_buffer.writer.load_state_dict(state["writer"])
 
 
 def resume_state(path: str) -> tuple[dict, Path]:
     """The checkpoint to continue from and its run folder (logs, checkpoints and snapshots continue there)."""
     resume = read_checkpoint(path, algo="td3")
-    ts = resume.get("train_state")
-    if not ts:
-        raise CheckpointError(f"checkpoint {path!r} holds no train_state (a weights-only snapshot?): it cannot resume.")
+    ts = check_resumable(resume, path)
     if "buffer_dir" in ts:
         raise CheckpointError(
             f"checkpoint {path!r} points at a replay-buffer folder ({ts['buffer_dir']!r}); this version does not "

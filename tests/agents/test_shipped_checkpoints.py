@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -15,6 +16,9 @@ from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "hopper-v5"
 PENDULUM_TD3 = SHIPPED.parent / "pendulum-v1" / "td3.pt"
+EVERY_SHIPPED = sorted(SHIPPED.parent.rglob("*.pt"))
+# a POSIX or Windows absolute path, a home folder, or a machine's usual work folders anywhere in a string
+MACHINE_PATH = re.compile(r"^(/|~|[A-Za-z]:[\\/])|/(home|root|Users|work|tmp|runs)/")
 OBS = torch.tensor([[1.25, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0]])
 
 
@@ -26,6 +30,51 @@ def deterministic(module):
 @pytest.mark.parametrize("name", ["td3.pt", "ppo.pt"])
 def test_hash_listed_and_matching(name):
     assert verify_sha256(SHIPPED / name) is True
+
+
+def strings(obj, where=""):
+    """Every string in a checkpoint payload (keys and values), with where it sits."""
+    if isinstance(obj, str):
+        yield where, obj
+    elif isinstance(obj, dict):
+        for key, value in obj.items():
+            if isinstance(key, str):
+                yield f"{where}[key]", key
+            yield from strings(value, f"{where}.{key}")
+    elif isinstance(obj, (list, tuple)):
+        for i, value in enumerate(obj):
+            yield from strings(value, f"{where}.{i}")
+
+
+def test_every_shipped_checkpoint_is_checked():
+    assert len(EVERY_SHIPPED) == 50  # hopper-v5: td3, ppo and 46 ladder rungs; pendulum-v1: td3 and energy_value
+    assert {p.relative_to(SHIPPED.parent).as_posix() for p in EVERY_SHIPPED if "ladder" not in p.parts} == {
+        "hopper-v5/td3.pt",
+        "hopper-v5/ppo.pt",
+        "pendulum-v1/td3.pt",
+        "pendulum-v1/energy_value.pt",
+    }
+
+
+@pytest.mark.parametrize("path", EVERY_SHIPPED, ids=lambda p: p.relative_to(SHIPPED.parent).as_posix())
+def test_no_machine_paths(path):
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    found = [(where, text) for where, text in strings(payload) if MACHINE_PATH.search(text)]
+    assert found == []
+    assert verify_sha256(path) is True
+
+
+def test_machine_path_pattern():
+    hits = ["/work/ladder/outputs/ladder/td3_s2/td3.pt", "C:\\Users\\me\\td3.pt", "~/td3.pt", "x/runs/td3.buffer"]
+    misses = ["outputs/ladder/td3_s2/td3.pt", "td3.pt", "Hopper-v5", "relu", "snapshots"]
+    assert [bool(MACHINE_PATH.search(s)) for s in hits + misses] == [True] * 4 + [False] * 5
+
+
+def test_shipped_hopper_td3_is_weights_only():
+    # its train_state named a replay-buffer folder on the build machine; a release checkpoint is weights only
+    payload = read_checkpoint(SHIPPED / "td3.pt", algo="td3")
+    assert "train_state" not in payload
+    assert sorted(payload["weights"]) == ["actor", "qvalue"]
 
 
 def test_td3_shapes_and_action():

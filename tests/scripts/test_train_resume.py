@@ -11,17 +11,18 @@ import time
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from torchrl_multicalf.agents.checkpoint import read_checkpoint, save_checkpoint
 from torchrl_multicalf.experiments.training import _read_scalar_csv
 
 from .conftest import ROOT
-from .test_train_scripts import PPO_SINGLE, TD3_TINY
+from .test_train_scripts import PPO_SINGLE, PPO_TINY, TD3_TINY
 
 pytestmark = pytest.mark.mujoco
 
 
-def launch(script, *overrides):
+def launch(script, *overrides, new_session=False):
     env = {**os.environ, "RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "1"}
     return subprocess.Popen(
         [sys.executable, str(ROOT / "scripts" / script), *overrides],
@@ -30,6 +31,7 @@ def launch(script, *overrides):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=new_session,  # its own process group, as a terminal's foreground job has
     )
 
 
@@ -41,14 +43,49 @@ def run(script, *overrides, check=True):
     return proc.returncode, out, err
 
 
-def interrupt_when_logging(proc, csv, sig):
+def interrupt_when_logging(proc, csv, sig, *, group=False):
+    """Send ``sig`` once ``csv`` exists: to ``proc`` alone, or (``group``) to its whole process group, as a
+    terminal's Ctrl-C does (the collector's worker processes receive it too)."""
     deadline = time.time() + 300
     while not csv.is_file():
         assert proc.poll() is None, proc.communicate()
         assert time.time() < deadline, "training never logged"
         time.sleep(0.2)
-    proc.send_signal(sig)
+    if group:
+        os.killpg(os.getpgid(proc.pid), sig)
+    else:
+        proc.send_signal(sig)
     return proc.communicate(timeout=300)
+
+
+@pytest.mark.parametrize(
+    ("script", "overrides", "per_batch"),
+    [
+        # conf/ppo.yaml's default collection: a MultiSyncCollector of 2 worker processes
+        ("train_ppo.py", [*PPO_TINY, "env.normalizer=policy", "collector.workers=2"], 128),
+        ("train_td3.py", TD3_TINY, 100),
+    ],
+    ids=["ppo_workers", "td3"],
+)
+def test_ctrl_c_to_the_process_group_saves_a_checkpoint(tmp_path, script, overrides, per_batch):
+    run_dir = tmp_path / "run"
+    algo = script.removeprefix("train_").removesuffix(".py")
+    proc = launch(
+        script,
+        *overrides,
+        "collector.total_frames=100000",
+        "checkpoint.interval=0",
+        f"hydra.run.dir={run_dir}",
+        new_session=True,
+    )
+    csv = run_dir / f"{algo}_Hopper-v5" / "scalars" / "time" / "fps.csv"
+    out, err = interrupt_when_logging(proc, csv, signal.SIGINT, group=True)
+    assert proc.returncode == 0, err[-3000:]
+    assert "Traceback" not in err and "At least one process failed" not in err
+    assert "SIGINT: stopped at" in out
+    frames = read_checkpoint(run_dir / f"{algo}.pt")["frames"]
+    assert 0 < frames < 100000 and frames % per_batch == 0
+    assert (run_dir / "learning_curve.png").is_file()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
@@ -130,6 +167,45 @@ def test_checkpoint_pointing_at_a_buffer_folder_is_refused_and_runs_nothing(tmp_
     assert code != 0
     assert "points at a replay-buffer folder" in err and "does not load buffers from paths" in err
     assert not marker.exists()
+
+
+def test_td3_checkpoint_holds_the_collected_rows_not_the_capacity(tmp_path):
+    # a 1M-row replay storage (conf/td3.yaml's optim.buffer_size) with 200 frames in it: the checkpoint stores 200 rows
+    run(
+        "train_td3.py",
+        *TD3_TINY,
+        "optim.buffer_size=1000000",
+        "collector.total_frames=200",
+        f"hydra.run.dir={tmp_path}",
+    )
+    replay = torch.load(tmp_path / "td3.pt", weights_only=True)["train_state"]["replay"]
+    assert replay["len"] == 200
+    flat = TensorDict(replay["data"]).flatten_keys()
+    assert {"observation", "next.observation", "action"} <= set(flat.keys())
+    for key, tensor in flat.items():
+        assert tensor.shape[0] == 200, key
+        # what torch.save wrote behind the tensor: its own rows, not the 1M-row storage it was sliced from
+        assert tensor.untyped_storage().nbytes() == tensor.numel() * tensor.element_size(), key
+    assert flat["observation"].untyped_storage().nbytes() == 200 * 11 * 4
+    assert (tmp_path / "td3.pt").stat().st_size < 2**20  # 142 MB before (observations alone 44,000,000 bytes)
+
+
+@pytest.mark.parametrize("script", ["train_td3.py", "train_ppo.py"])
+def test_resuming_a_shipped_weights_only_checkpoint_says_so(tmp_path, script):
+    algo = script.removeprefix("train_").removesuffix(".py")
+    shipped = "checkpoints/hopper-v5/td3.pt" if algo == "td3" else "checkpoints/hopper-v5/ladder/ppo_s1_00100352.pt"
+    code, _, err = run(
+        script,
+        *(TD3_TINY if algo == "td3" else PPO_SINGLE),
+        "collector.total_frames=2000000",
+        f"checkpoint.resume={shipped}",
+        f"hydra.run.dir={tmp_path / 'run'}",
+        check=False,
+    )
+    assert code != 0
+    assert f"checkpoint '{ROOT / shipped}' is a weights-only checkpoint (a release checkpoint from checkpoints/" in err
+    assert "Load it for evaluation (load_td3/load_ppo, scripts/evaluate.py)" in err
+    assert "td3_hopper_resume" not in err  # the build machine's buffer folder the shipped td3.pt used to name
 
 
 def test_resume_on_another_env_is_refused_with_both_names(tmp_path, td3_checkpoint):

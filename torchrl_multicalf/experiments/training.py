@@ -19,10 +19,12 @@ from torchrl_multicalf.experiments.evaluation import first_episode_stats
 __all__ = [
     "StopRequest",
     "check_env_id",
+    "check_resumable",
     "config_to_dict",
     "episode_std",
     "eval_metrics",
     "evaluate_episodes",
+    "ignore_interrupts",
     "log_metrics",
     "make_adam",
     "open_logger",
@@ -133,6 +135,26 @@ class StopRequest:
         )
 
 
+def ignore_interrupts() -> None:
+    """A collector worker's ``init_fn``: ignore SIGINT, so that a terminal's Ctrl-C stops only the trainer.
+
+    A terminal sends Ctrl-C to the whole process group. Without this, each worker process ends on its
+    ``KeyboardInterrupt`` before the trainer has written its final checkpoint, and the trainer's next
+    batch fails (``At least one process failed: worker 0 (exit code 0)``). With it, the trainer's
+    :class:`StopRequest` finishes the batch, writes the checkpoint and shuts the workers down itself.
+    SIGTERM is left as it is: it is sent to one process, and the trainer's shutdown stops the workers.
+
+    Examples:
+        >>> import signal
+        >>> previous = signal.getsignal(signal.SIGINT)
+        >>> ignore_interrupts()
+        >>> signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        True
+        >>> _ = signal.signal(signal.SIGINT, previous)
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def check_env_id(payload: Mapping[str, Any], env_id: str, path: str | os.PathLike) -> None:
     """``CheckpointError`` unless the checkpoint was trained on ``env_id``.
 
@@ -149,6 +171,34 @@ def check_env_id(payload: Mapping[str, Any], env_id: str, path: str | os.PathLik
             f"checkpoint {str(path)!r} was trained on {payload.get('env_id')!r}; this run is on {env_id!r}. "
             "Resume it with env.name set to its env, or start a new run."
         )
+
+
+def check_resumable(payload: Mapping[str, Any], path: str | os.PathLike) -> Mapping[str, Any]:
+    """The checkpoint's ``train_state``; ``CheckpointError`` naming the file when it has none (weights only).
+
+    The shipped release checkpoints under ``checkpoints/`` (except ``checkpoints/hopper-v5/ppo.pt`` and
+    ``checkpoints/pendulum-v1/td3.pt``), the checkpoint ladder and the snapshots hold weights only: they
+    load for evaluation but cannot continue training.
+
+    Examples:
+        >>> check_resumable({"train_state": {"updates": 3}}, "td3.pt")
+        {'updates': 3}
+        >>> check_resumable({"algo": "td3"}, "checkpoints/hopper-v5/td3.pt")
+        Traceback (most recent call last):
+        ...
+        torchrl_multicalf.agents.checkpoint.CheckpointError: checkpoint '...td3.pt' is a weights-only checkpoint ...
+    """
+    from torchrl_multicalf.agents.checkpoint import CheckpointError
+
+    ts = payload.get("train_state")
+    if not ts:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is a weights-only checkpoint (a release checkpoint from checkpoints/, a "
+            "ladder rung or a snapshot): it holds the networks but no train_state (optimisers, RNG, replay buffer), "
+            "so training cannot continue from it. Load it for evaluation (load_td3/load_ppo, scripts/evaluate.py), "
+            "or resume from the checkpoint a run of your own wrote in its run folder (e.g. outputs/td3/<date>/td3.pt)."
+        )
+    return ts
 
 
 def episode_std(returns: torch.Tensor) -> float:
