@@ -129,12 +129,14 @@ def run_policy(cfg: DictConfig, policy, primer=None):
 
 
 def episode_results(rollout) -> dict[str, list]:
-    """Per-episode ``returns``, ``lengths`` and ``falls`` (terminated) of each env's first episode."""
-    returns, lengths, _ = first_episode_stats(rollout)
+    """Per-episode ``returns``, ``lengths``, ``falls`` (terminated) and ``finished`` (ended within the rollout) of
+    each env's first episode. An unfinished episode's return is a partial sum: the tables leave it out and count it."""
+    returns, lengths, finished = first_episode_stats(rollout)
     return {
         "returns": returns.reshape(-1).tolist(),
         "lengths": lengths.reshape(-1).tolist(),
         "falls": first_episode_falls(rollout).reshape(-1).tolist(),
+        "finished": finished.reshape(-1).tolist(),
     }
 
 
@@ -159,8 +161,10 @@ def single_policy_results(cfg: DictConfig, policy, checkpoint: Path | None) -> d
         return episode_results(run_policy(cfg, policy))
     path = cache_file(cfg, checkpoint)
     if path.is_file():
-        log.info("single-policy episodes of %s read from %s", checkpoint, path)
-        return json.loads(path.read_text())["episodes"]
+        cached = json.loads(path.read_text())["episodes"]
+        if "finished" in cached:  # a cache written before the flag was kept is run again
+            log.info("single-policy episodes of %s read from %s", checkpoint, path)
+            return cached
     episodes = episode_results(run_policy(cfg, policy))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
@@ -170,33 +174,50 @@ def single_policy_results(cfg: DictConfig, policy, checkpoint: Path | None) -> d
     return episodes
 
 
+def finished_mask(episodes: dict[str, list]) -> torch.Tensor:
+    """Which episodes ended within the rollout (all of them for results written before the flag was kept)."""
+    return torch.tensor(episodes.get("finished", [True] * len(episodes["returns"])), dtype=torch.bool)
+
+
 def summarize(name: str, episodes: dict[str, list], cfg: DictConfig) -> dict:
-    returns = torch.tensor(episodes["returns"])
+    """One table row over the episodes that ended within the rollout; ``unfinished`` counts the others."""
+    done = finished_mask(episodes)
+    if not done.any():
+        raise ValueError(
+            f"no episode of {name} ended within env.max_episode_steps={cfg.env.max_episode_steps} steps: there is "
+            "no return to average; raise env.max_episode_steps."
+        )
+    returns = torch.tensor(episodes["returns"])[done]
     lo, hi = bootstrap_ci(returns, level=cfg.stats.level, resamples=cfg.stats.bootstrap_resamples, seed=cfg.stats.seed)
     return {
         "policy": name,
         "episodes": int(returns.numel()),
+        "unfinished": int((~done).sum()),
         "mean_return": float(returns.mean()),
         "std_return": float(returns.std()) if returns.numel() > 1 else 0.0,
         "ci_low": lo,
         "ci_high": hi,
-        "mean_length": float(torch.tensor(episodes["lengths"], dtype=torch.float64).mean()),
-        "fall_rate": float(torch.tensor(episodes["falls"], dtype=torch.float64).mean()),
+        "mean_length": float(torch.tensor(episodes["lengths"], dtype=torch.float64)[done].mean()),
+        "fall_rate": float(torch.tensor(episodes["falls"], dtype=torch.float64)[done].mean()),
         "returns": [float(r) for r in returns],
     }
 
 
-def compare(mc: torch.Tensor, other: torch.Tensor, against: str, cfg: DictConfig) -> dict:
-    """Multi-CALF minus one component, paired by episode: mean, bootstrap CI, sign-flip p and the verdict."""
-    diff = mc - other
+def compare(mc: dict[str, list], other: dict[str, list], against: str, cfg: DictConfig) -> dict:
+    """Multi-CALF minus one component, paired by episode over the pairs where both episodes ended: mean, bootstrap
+    CI, sign-flip p and the verdict (``unfinished_pairs`` counts the pairs left out)."""
+    both = finished_mask(mc) & finished_mask(other)
+    mc_returns, other_returns = torch.tensor(mc["returns"])[both], torch.tensor(other["returns"])[both]
+    diff = mc_returns - other_returns
     lo, hi = bootstrap_ci(diff, level=cfg.stats.level, resamples=cfg.stats.bootstrap_resamples, seed=cfg.stats.seed)
     return {
         "against": against,
         "pairs": int(diff.numel()),
+        "unfinished_pairs": int((~both).sum()),
         "mean_difference": float(diff.mean()),
         "ci_low": lo,
         "ci_high": hi,
-        "p_value": paired_sign_flip_test(mc, other),
+        "p_value": paired_sign_flip_test(mc_returns, other_returns),
         "verdict": verdict(lo, hi),
     }
 
@@ -213,6 +234,13 @@ def write_tables(out: Path, rows: list[dict], comparisons: list[dict], extra: di
             f"[{r['ci_low']:.1f}, {r['ci_high']:.1f}] | {r['mean_length']:.1f} | {r['fall_rate']:.0%} | "
             f"{r['episodes']} |"
         )
+    unfinished = [f"{r['policy']} {r['unfinished']}" for r in rows if r.get("unfinished")]
+    if unfinished:
+        lines += [
+            "",
+            f"Unfinished episodes (not ended within the rollout of {extra['max_episode_steps']} steps; left out of the "
+            f"means above and of the paired comparisons below): {', '.join(unfinished)}.",
+        ]
     lines.append("")
     for c in comparisons:
         lines.append(
@@ -351,23 +379,23 @@ def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
         raise ValueError(
             f"policies must be a subset of [base, alt, multicalf] that includes multicalf; got {list(cfg.policies)}."
         )
-    rows, returns = [], {}
+    rows, episodes_of = [], {}
     for key, agent in (("base", base), ("alt", alt)):
         if key in cfg.policies:
-            episodes = single_policy_results(cfg, agent[0], files[key])
-            rows.append(summarize(names[key], episodes, cfg))
-            returns[names[key]] = torch.tensor(episodes["returns"])
+            episodes_of[names[key]] = single_policy_results(cfg, agent[0], files[key])
+            rows.append(summarize(names[key], episodes_of[names[key]], cfg))
     mc_rollout = run_policy(cfg, multicalf, multicalf.make_tensordict_primer())
-    rows.append(summarize("Multi-CALF", episode_results(mc_rollout), cfg))
-    mc_returns = torch.tensor(rows[-1]["returns"])
+    mc_episodes = episode_results(mc_rollout)
+    rows.append(summarize("Multi-CALF", mc_episodes, cfg))
 
     singles = sorted(rows[:-1], key=lambda r: -r["mean_return"])  # the better component first
-    comparisons = [compare(mc_returns, returns[r["policy"]], r["policy"], cfg) for r in singles]
+    comparisons = [compare(mc_episodes, episodes_of[r["policy"]], r["policy"], cfg) for r in singles]
     alive = first_episode_mask(mc_rollout["next", "done"]).squeeze(-1).reshape(-1, mc_rollout.shape[-1])
     use_base = mc_rollout["multicalf", "use_base"].squeeze(-1).reshape(-1, mc_rollout.shape[-1])
     counts = (use_base & alive).sum(-1)
     extra = {
         "level": cfg.stats.level,
+        "max_episode_steps": cfg.env.max_episode_steps,
         "base_count_mean": float(counts.float().mean()),
         "base_count_max": int(counts.max()),
         "base_count_per_episode": counts.tolist(),

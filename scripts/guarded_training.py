@@ -111,7 +111,13 @@ def alternative_alone(cfg: DictConfig) -> dict:
     returns, worst, ends, bound = [], [], [], []
     for seed in SEEDS:
         env = task_env(cfg, num_envs=5, seed=seed + 10_000)
-        returns.append(evaluate_episodes(env, policy, max_steps=steps)[0])
+        episode_returns, _, finished = evaluate_episodes(env, policy, max_steps=steps)
+        if not finished.all():
+            raise ValueError(
+                f"{int((~finished).sum())} of the alternative's evaluation episodes did not end within "
+                f"env.max_episode_steps={steps} steps; their returns would be partial sums."
+            )
+        returns.append(episode_returns)
         env.close()
         env = task_env(cfg, num_envs=ALONE_EPISODES, seed=seed)
         env.append_transform(EpisodeMax("goal_distance"))

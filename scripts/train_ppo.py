@@ -52,7 +52,6 @@ from torchrl_multicalf.experiments.training import (
     check_env_id,
     check_resumable,
     config_to_dict,
-    episode_std,
     eval_metrics,
     evaluate_episodes,
     ignore_interrupts,
@@ -329,10 +328,10 @@ def main(cfg: DictConfig) -> None:
             if due.evaluate:
                 # the collection policy already carries its normaliser (evaluation does not update it)
                 policy = collect_policy if normalizer is not None else eval_policy(actor, frozen_norm(cfg, vecnorm))
-                returns, lengths = evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps)
-                last_eval = returns.mean().item()
-                eval_history.append([frames, last_eval, episode_std(returns)])
-                metrics.update(eval_metrics(returns, lengths))
+                evaluation = eval_metrics(*evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps))
+                last_eval = evaluation["eval/reward"]
+                eval_history.append([frames, last_eval, evaluation["eval/reward_std"]])
+                metrics.update(evaluation)
             metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
             metrics["time/collect"] = t_collected - t_wait  # waiting for the collector's batch
             metrics["time/train"] = t_trained - t_train  # the batch's gradient steps

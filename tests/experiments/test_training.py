@@ -66,3 +66,19 @@ def test_a_restored_state_continues_with_the_kernel_asked_for():
 def test_fused_must_be_a_bool():
     with pytest.raises(TypeError, match="optim.fused must be true or false; got 'yes'"):
         make_adam([torch.nn.Parameter(torch.ones(1))], lr=0.1, eps=1e-8, fused="yes")
+
+
+def test_unfinished_evaluation_episodes_are_counted_not_averaged():
+    from torchrl_multicalf.experiments.training import eval_metrics, evaluate_episodes
+    from torchrl_multicalf.testing import ConstantActor, MockEnv
+
+    # MockEnv's reward is the action (0.5); the 6-step episode has not ended after 4 steps
+    returns, lengths, finished = evaluate_episodes(MockEnv([2, 6, 3]), ConstantActor([0.5]), max_steps=4)
+    assert (returns.tolist(), lengths.tolist(), finished.tolist()) == ([1.0, 2.0, 1.5], [2, 4, 3], [True, False, True])
+    metrics = eval_metrics(returns, lengths, finished)
+    assert metrics == {
+        "eval/reward": 1.25,
+        "eval/reward_std": pytest.approx(0.3535533905932738),
+        "eval/episode_length": 2.5,
+        "eval/unfinished": 1.0,
+    }

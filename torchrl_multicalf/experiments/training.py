@@ -211,17 +211,33 @@ def episode_std(returns: torch.Tensor) -> float:
     return returns.std().item() if returns.numel() > 1 else 0.0
 
 
-def eval_metrics(returns: torch.Tensor, lengths: torch.Tensor) -> dict[str, float]:
-    """The ``eval/*`` scalars of one evaluation.
+def eval_metrics(
+    returns: torch.Tensor, lengths: torch.Tensor, finished: torch.Tensor | None = None
+) -> dict[str, float]:
+    """The ``eval/*`` scalars of one evaluation, over the episodes that ended within the rollout.
+
+    An episode that had not ended when the rollout stopped has a partial return: it is left out of
+    the means and counted in ``eval/unfinished`` (NaN means when no episode ended).
+
+    Args:
+        returns (torch.Tensor): one return per episode.
+        lengths (torch.Tensor): one length per episode.
+        finished (torch.Tensor, optional): which episodes ended. Defaults to ``None`` (all).
 
     Examples:
         >>> eval_metrics(torch.tensor([2.0]), torch.tensor([5]))
-        {'eval/reward': 2.0, 'eval/reward_std': 0.0, 'eval/episode_length': 5.0}
+        {'eval/reward': 2.0, 'eval/reward_std': 0.0, 'eval/episode_length': 5.0, 'eval/unfinished': 0.0}
+        >>> eval_metrics(torch.tensor([2.0, 4.0, 9.0]), torch.tensor([5, 7, 9]), torch.tensor([True, True, False]))
+        {'eval/reward': 3.0, 'eval/reward_std': 1.4142135381698608, 'eval/episode_length': 6.0, 'eval/unfinished': 1.0}
     """
+    if finished is None:
+        finished = torch.ones(returns.shape, dtype=torch.bool)
+    returns, lengths = returns[finished], lengths[finished]
     return {
         "eval/reward": returns.mean().item(),
         "eval/reward_std": episode_std(returns),
         "eval/episode_length": lengths.float().mean().item(),
+        "eval/unfinished": float((~finished).sum()),
     }
 
 
@@ -271,23 +287,32 @@ def make_adam(
 
 
 @torch.no_grad()
-def evaluate_episodes(env: EnvBase, policy, *, max_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Deterministic returns and lengths of one episode per sub-env of ``env``.
+def evaluate_episodes(env: EnvBase, policy, *, max_steps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Deterministic returns, lengths and completion flags of one episode per sub-env of ``env``.
 
     Args:
-        env (EnvBase): a (batched) env whose episodes end within ``max_steps``.
+        env (EnvBase): a (batched) env whose episodes should end within ``max_steps``.
         policy: the actor.
 
     Keyword Args:
-        max_steps (int): rollout length; every sub-env's first episode must end by then.
+        max_steps (int): rollout length.
 
     Returns:
-        ``(returns, lengths)``, one entry per sub-env.
+        ``(returns, lengths, finished)``, one entry per sub-env: ``finished`` is False where the
+        episode had not ended after ``max_steps`` steps (its return is a partial sum; :func:`eval_metrics`
+        leaves it out and counts it).
+
+    Examples:
+        >>> from torchrl_multicalf.testing import ConstantActor, MockEnv
+        >>> env = MockEnv([2, 5])
+        >>> returns, lengths, finished = evaluate_episodes(env, ConstantActor([0.5]), max_steps=3)
+        >>> lengths.tolist(), finished.tolist()
+        ([2, 3], [True, False])
     """
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(max_steps, policy, break_when_any_done=False)
-    returns, lengths, _ = first_episode_stats(rollout)
-    return returns.reshape(-1), lengths.reshape(-1)
+    returns, lengths, finished = first_episode_stats(rollout)
+    return returns.reshape(-1), lengths.reshape(-1), finished.reshape(-1)
 
 
 def _read_scalar_csv(path: Path) -> tuple[list[float], list[float]]:
