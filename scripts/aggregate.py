@@ -40,6 +40,7 @@ from typing import Any
 
 import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_multicalf.experiments.pair_map import PAIR_KEYS, write_pair_map
@@ -79,19 +80,21 @@ def resolved(config: Any, key: str, fallback: str | None) -> Any:
     return value
 
 
-def expected_jobs(root: Path) -> list[list[str]] | None:
-    """The overrides of every job of the sweep, from ``multirun.yaml``; ``None`` if they cannot be known.
+def expected_jobs(root: Path) -> tuple[list[list[str]] | None, str]:
+    """The overrides of every job of the sweep, from ``multirun.yaml``, or ``None`` and why they cannot be known.
 
-    Only for Hydra's basic sweeper, whose job ``i`` gets the ``i``-th combination of the sweep.
+    Only for Hydra's basic sweeper, whose job ``i`` gets the ``i``-th combination of the sweep. The reason is
+    printed with the tables: without the list, a job that never started cannot be named.
     """
     path = root / "multirun.yaml"
     if not path.is_file():
-        return None
+        return None, "no multirun.yaml"
     hydra = OmegaConf.select(OmegaConf.load(path), "hydra", default=None)
     if hydra is None:
-        return None
-    if not str(OmegaConf.select(hydra, "sweeper._target_", default="")).endswith("BasicSweeper"):
-        return None
+        return None, "multirun.yaml has no hydra section"
+    sweeper = str(OmegaConf.select(hydra, "sweeper._target_", default=""))
+    if not sweeper.endswith("BasicSweeper"):
+        return None, f"the sweeper {sweeper or '(unknown)'} does not enumerate its jobs in multirun.yaml"
     params = OmegaConf.select(hydra, "sweeper.params", default=None) or {}
     arguments = [f"{k}={v}" for k, v in params.items()]
     arguments += list(OmegaConf.select(hydra, "overrides.task", default=None) or [])
@@ -104,9 +107,9 @@ def expected_jobs(root: Path) -> list[list[str]] | None:
                 axes[key] = [f"{key}={v}" for v in o.sweep_string_iterator()]
             else:
                 axes[key] = [f"{key}={o.get_value_element_as_str()}"]
-    except Exception:  # e.g. a glob over config groups, which needs the app's config loader
-        return None
-    return [list(combo) for combo in itertools.product(*axes.values())]
+    except HydraException as err:  # e.g. a glob over config groups (needs the app's config loader), an interval
+        return None, f"the sweep's overrides cannot be enumerated here ({err})"
+    return [list(combo) for combo in itertools.product(*axes.values())], ""
 
 
 def unstarted_config(root: Path, overrides: Sequence[str]) -> Any:
@@ -138,9 +141,16 @@ def read_job(job: Path) -> dict[str, Any]:
         "_config": config,
     }
     results, error = job / "results.json", job / "error.txt"
+    data, mc = None, None
     if results.is_file():
-        data = json.loads(results.read_text())
-        mc = next(r for r in data["rows"] if r["policy"] == "Multi-CALF")
+        try:
+            data = json.loads(results.read_text())
+            mc = next(r for r in data["rows"] if r["policy"] == "Multi-CALF")
+        except (ValueError, KeyError, TypeError, StopIteration) as err:  # a truncated or foreign file
+            reason = "no Multi-CALF row" if isinstance(err, StopIteration) else f"{type(err).__name__}: {err}"
+            row.update(status="failed", error=f"results.json unreadable ({reason})")
+            return row
+    if data is not None and mc is not None:
         row.update(
             status="ok",
             mean_return=mc["mean_return"],
@@ -194,6 +204,7 @@ class Sweep:
     columns: list[str]
     replicate_keys: list[str]
     fixed: dict[str, Any] = field(default_factory=dict)
+    unlisted: str = ""  # why the jobs of the sweep could not be enumerated (unstarted jobs then go unnamed)
 
     @property
     def problems(self) -> list[dict[str, Any]]:
@@ -203,7 +214,7 @@ class Sweep:
 def collect(root: Path, replicate_keys: Sequence[str] = ()) -> Sweep:
     """Reads every job under ``root`` and groups them by setting (all swept keys but the replicates)."""
     jobs = [read_job(job) for job in job_dirs(root)]
-    expected = expected_jobs(root)
+    expected, unlisted = expected_jobs(root)
     if expected is not None:
         seen = {j["num"] for j in jobs}
         for num, overrides in enumerate(expected):
@@ -241,6 +252,7 @@ def collect(root: Path, replicate_keys: Sequence[str] = ()) -> Sweep:
         columns=columns,
         replicate_keys=replicates,
         fixed=fixed,
+        unlisted=unlisted,
     )
 
 
@@ -312,6 +324,8 @@ def write_markdown(sweep: Sweep, path: Path) -> None:
         lines += ["Same in every job: " + ", ".join(f"`{k}={_value(v)}`" for k, v in sweep.fixed.items()) + ".", ""]
     n, bad = len(sweep.jobs), len(sweep.problems)
     lines.append(f"{n - bad} of {n} jobs finished; {bad} failed or left no result.")
+    if sweep.unlisted:
+        lines.append(f"Jobs that never started cannot be listed: {sweep.unlisted}.")
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -422,6 +436,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for j in sweep.problems:
             name = f"job {j['job']}" if j["job"] else f"job #{j['num']}"
             lines.append(f"  {name} ({j['overrides']}): {j['status']}: {j['error']}")
+        if sweep.unlisted:
+            lines.append(f"  jobs that never started cannot be listed: {sweep.unlisted}")
         print("\n".join(lines), file=sys.stderr)
         return 1
     return 0

@@ -267,6 +267,43 @@ class TestAggregate:
         assert "job 1 (multicalf.decay=0.9): failed: ValueError: bad" in proc.stderr
         assert "1 of 2 jobs finished; 1 failed or left no result." in proc.stdout
 
+    def test_unreadable_results_are_a_failed_job(self, tmp_path, capsys):
+        # a truncated results.json (a job killed while writing it) stopped the whole aggregation with a traceback
+        fake_job(tmp_path, 0, ["multicalf.decay=0.5"], mean_return=1.0)
+        fake_job(tmp_path, 1, ["multicalf.decay=0.9"], mean_return=2.0)
+        (tmp_path / "1" / "results.json").write_text('{"rows": [')
+        fake_job(tmp_path, 2, ["multicalf.decay=0.95"], mean_return=3.0)
+        results = json.loads((tmp_path / "2" / "results.json").read_text())
+        results["rows"][0]["policy"] = "TD3"
+        (tmp_path / "2" / "results.json").write_text(json.dumps(results))
+        aggregate = load_aggregate()
+        assert aggregate.main([str(tmp_path)]) == 1
+        err = capsys.readouterr().err.splitlines()
+        assert err[:3] == [
+            "error: 2 of 3 jobs failed or left no result:",
+            "  job 1 (multicalf.decay=0.9): failed: results.json unreadable "
+            "(JSONDecodeError: Expecting value: line 1 column 11 (char 10))",
+            "  job 2 (multicalf.decay=0.95): failed: results.json unreadable (no Multi-CALF row)",
+        ]
+        result = aggregate.collect(tmp_path)
+        assert [(j["multicalf.decay"], j["status"]) for j in result.jobs] == [
+            (0.5, "ok"),
+            (0.9, "failed"),
+            (0.95, "failed"),
+        ]
+
+    def test_a_sweep_whose_jobs_cannot_be_enumerated_says_so(self, tmp_path, capsys):
+        # an interval sweep (or a glob over config groups): the unstarted jobs cannot be named, and the tables say so
+        fake_multirun_yaml(tmp_path, ["multicalf.decay=interval(0.5,0.9)"])
+        fake_job(tmp_path, 0, ["multicalf.decay=0.5"], error="RuntimeError: the env crashed")
+        assert load_aggregate().main([str(tmp_path)]) == 1
+        reason = (
+            "the sweep's overrides cannot be enumerated here (Can only enumerate CHOICE and RANGE sweeps, "
+            "type is ValueType.INTERVAL_SWEEP)"
+        )
+        assert f"Jobs that never started cannot be listed: {reason}." in (tmp_path / "sweep.md").read_text()
+        assert capsys.readouterr().err.splitlines()[-1] == f"  jobs that never started cannot be listed: {reason}"
+
     def test_no_jobs(self, tmp_path):
         with pytest.raises(ValueError, match="no Hydra job folders"):
             load_aggregate().aggregate(tmp_path)
