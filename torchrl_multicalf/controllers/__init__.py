@@ -4,9 +4,17 @@ Each is a ``TensorDictModuleBase`` that plugs into :class:`~torchrl_multicalf.Mu
 alternative's actor or critic.
 """
 
+from torchrl_multicalf.controllers.cartpole_swing_up import CartPoleSwingUpController
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
 from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
 from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
 
-__all__ = ["EnergySwingUpController", "LQRCertificate", "LQRController", "QuadraticValue", "lqr_gain"]
+__all__ = [
+    "CartPoleSwingUpController",
+    "EnergySwingUpController",
+    "LQRCertificate",
+    "LQRController",
+    "QuadraticValue",
+    "lqr_gain",
+]
