@@ -1,0 +1,132 @@
+"""The published fallbacks per trial: Pendulum bit for bit, the cart-pole to float32 precision where not chaotic."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_multicalf.controllers import CartPoleSwingUpController, EnergySwingUpController
+from torchrl_multicalf.experiments.control_tasks import TASKS
+from torchrl_multicalf.experiments.control_trials import TrialResults, run_trials
+
+DATA = Path(__file__).parent / "data"
+PUBLISHED_MEAN = {"pendulum": -373.282558083171, "cartpole": -762.5787818908691}  # main_results.csv, 100 trials
+
+#: The published cart-pole trials that ours misses by more than 7e-4, with the measured miss rounded up.
+#: The first three are chaotic under this controller: a 1e-7 relative change of the start state changes
+#: their return by 0.17 to 11, so a float32-level difference anywhere in the published arithmetic
+#: (which we could not pin down: see docs/results/control_tasks.md) shows there. The other eight
+#: differ by a few float32 ulps of a return of 600 to 2200.
+CARTPOLE_KNOWN_MISSES = {
+    20260816: 2.34,
+    20260844: 0.86,
+    20260845: 0.15,
+    20260827: 0.0097,
+    20260853: 0.0018,
+    20260818: 0.0018,
+    20260811: 0.0015,
+    20260839: 0.0015,
+    20260820: 0.0014,
+    20260826: 0.0013,
+    20260830: 0.0010,
+}
+
+
+def published_pendulum() -> np.ndarray:
+    return np.array((DATA / "pendulum_fallback_trials.txt").read_text().split(), dtype=np.float32)
+
+
+def published_cartpole() -> tuple[np.ndarray, np.ndarray]:
+    rows = [line.split() for line in (DATA / "cartpole_fallback_trials.txt").read_text().splitlines()]
+    return np.array([int(s) for s, _ in rows]), np.array([float(r) for _, r in rows], dtype=np.float32)
+
+
+class TestPublishedFallbacks:
+    def test_pendulum_bit_for_bit(self):
+        out = run_trials(TASKS["pendulum"], EnergySwingUpController())
+        assert np.array_equal(out.returns, published_pendulum())
+        assert out.mean_return == PUBLISHED_MEAN["pendulum"]
+        assert out.goal.all()  # published goal rate: 100%
+
+    def test_pendulum_never_meets_sign_zero(self):
+        # EnergySwingUpController kicks with +gain where theta_dot * E == 0 outside the catch; sign() would give 0.
+        # On the published trials that never happens, so their numbers cannot tell the two apart.
+        ctrl = EnergySwingUpController()
+        ties = []
+
+        def policy(obs: torch.Tensor) -> torch.Tensor:
+            catch = (obs[:, :1] > ctrl.cos_catch) & (obs[:, 2:3].abs() <= ctrl.catch_speed)
+            ties.append(int(((obs[:, 2:3] * ctrl.energy(obs) == 0) & ~catch).sum()))
+            return ctrl.torque(obs)
+
+        run_trials(TASKS["pendulum"], policy)
+        assert len(ties) == 200 and sum(ties) == 0
+
+    def test_cartpole_per_trial(self):
+        seeds, published = published_cartpole()
+        out = run_trials(TASKS["cartpole"], CartPoleSwingUpController())
+        assert np.array_equal(out.seeds[:64], seeds)
+        miss = np.abs(out.returns[:64].astype(np.float64) - published.astype(np.float64))
+        misses = {int(s): float(d) for s, d in zip(seeds, miss, strict=True) if d > 7e-4}
+        assert misses.keys() == CARTPOLE_KNOWN_MISSES.keys()
+        assert all(misses[s] <= bound for s, bound in CARTPOLE_KNOWN_MISSES.items()), misses
+        assert int((miss == 0).sum()) >= 7 and float(np.median(miss)) <= 1e-4
+        assert out.mean_return == pytest.approx(PUBLISHED_MEAN["cartpole"], abs=0.023)  # measured 0.0225
+        assert out.goal.all()  # published goal rate: 100%
+
+    def test_cartpole_batch_is_the_env(self):
+        # run_trials steps all trials on one [N, 4] state; each must be its gym.make env's own episode
+        seeds = [20260816, 20260801, 20260844]  # two chaotic trials: any difference would grow
+        ctrl = CartPoleSwingUpController()
+        batched = run_trials(TASKS["cartpole"], ctrl, seeds=seeds)
+        for i, seed in enumerate(seeds):
+            env = gym.make(TASKS["cartpole"].env_id)
+            obs, _ = env.reset(seed=seed)
+            ret, truncated = np.float32(0.0), False
+            while not truncated:
+                action = ctrl(TensorDict(observation=torch.from_numpy(obs)))["action"].numpy()
+                obs, reward, _, truncated, _ = env.step(action)
+                ret = np.float32(ret + np.float32(reward))
+            assert ret == batched.returns[i] and np.array_equal(obs, batched.final_observation[i])
+
+
+class TestRunTrials:
+    def test_results(self):
+        out = run_trials(TASKS["pendulum"], EnergySwingUpController(), seeds=[20260801, 20260806])
+        assert isinstance(out, TrialResults)
+        assert out.seeds.tolist() == [20260801, 20260806]
+        assert out.returns.dtype == np.float32 and out.final_observation.shape == (2, 3)
+        assert out.returns.tolist() == published_pendulum()[[0, 5]].tolist()
+        assert out.mean_return == float(out.returns.mean(dtype=np.float64))
+
+    def test_goal_box(self):
+        # a policy that does nothing: hanging cart-poles never reach the goal
+        out = run_trials(TASKS["cartpole"], lambda obs: torch.zeros(obs.shape[0], 1), seeds=[1, 2])
+        assert out.goal.tolist() == [False, False]
+
+    def test_empty_seeds(self):
+        with pytest.raises(ValueError, match="seeds must hold at least one trial's seed"):
+            run_trials(TASKS["pendulum"], EnergySwingUpController(), seeds=[])
+
+    def test_not_a_policy(self):
+        with pytest.raises(TypeError, match="policy must be a TensorDictModuleBase .* got int"):
+            run_trials(TASKS["pendulum"], 3)  # type: ignore[arg-type]
+
+
+class TestControlTasks:
+    def test_published_settings(self):
+        pendulum, cartpole = TASKS["pendulum"], TASKS["cartpole"]
+        assert pendulum.seeds == tuple(range(20260801, 20260831)) + tuple(range(20260831, 20260901))
+        assert cartpole.seeds == tuple(range(20260801, 20260901))
+        assert (pendulum.horizon, cartpole.horizon) == (200, gym.spec(cartpole.env_id).max_episode_steps)
+        assert (pendulum.train_seed, pendulum.total_timesteps, pendulum.final_learning_rate) == (6, 102_000, None)
+        assert (cartpole.train_seed, cartpole.total_timesteps, cartpole.final_learning_rate) == (45, 600_000, 1e-5)
+        assert pendulum.stage_returns == {"Low": -1096.0, "Mid": -703.0, "High": -341.0}
+        assert cartpole.stage_returns == {"Low": -1156.0, "Mid": -884.0, "High": -625.0}
+        assert pendulum.stage_frames == {"Low": 9_000, "Mid": 33_000, "High": 96_000}
+        assert cartpole.stage_frames == {"Low": 159_000, "Mid": 285_000, "High": 390_000}

@@ -1,0 +1,137 @@
+"""The CALF line's control tasks as published: envs, trial seeds, base-policy training and stages."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+from torchrl_multicalf.envs import CARTPOLE_SWING_UP_ID
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    import gymnasium as gym
+
+__all__ = ["TASKS", "ControlTask", "linear_schedule", "make_base_ppo"]
+
+TaskName = Literal["pendulum", "cartpole"]
+Stage = Literal["Low", "Mid", "High"]
+
+
+@dataclass(frozen=True)
+class ControlTask:
+    """One published control task: its env, evaluation seeds, the base's PPO run and the stages taken from it.
+
+    Args:
+        name (str): ``"pendulum"`` or ``"cartpole"``.
+        env_id (str): the Gymnasium id.
+        horizon (int): steps per trial (the env's registered limit).
+        seed_blocks (tuple of (int, int)): ``(first seed, count)`` blocks; trial ``i`` of a block is
+            ``env.reset(seed=first + i)``.
+        train_seed (int): the PPO run's seed.
+        total_timesteps (int): the PPO run's length.
+        final_learning_rate (float or None): with a value, the learning rate falls linearly from
+            ``1e-3`` to it over the run; ``None`` keeps ``1e-3``.
+        stage_returns (dict): the published 100-trial mean base return of each stage.
+        stage_frames (dict): the published frame count of each stage's snapshot.
+        goal_center, goal_half_widths (tuple of float): the goal box on the observation (a trial
+            reaches the goal when its final observation lies inside).
+
+    Examples:
+        >>> TASKS["pendulum"].seeds[:2], TASKS["pendulum"].seeds[30], len(TASKS["pendulum"].seeds)
+        ((20260801, 20260802), 20260831, 100)
+        >>> TASKS["cartpole"].env_id, TASKS["cartpole"].stage_frames["Mid"]
+        ('torchrl_multicalf/CartPoleSwingUp-v0', 285000)
+    """
+
+    name: TaskName
+    env_id: str
+    horizon: int
+    seed_blocks: tuple[tuple[int, int], ...]
+    train_seed: int
+    total_timesteps: int
+    final_learning_rate: float | None
+    stage_returns: dict[Stage, float]
+    stage_frames: dict[Stage, int]
+    goal_center: tuple[float, ...]
+    goal_half_widths: tuple[float, ...]
+    ppo_kwargs: dict[str, Any] = field(
+        default_factory=lambda: {"use_sde": True, "sde_sample_freq": 4, "gamma": 0.98, "n_steps": 2048}
+    )
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        """The reset seed of every trial, in trial order."""
+        return tuple(first + i for first, count in self.seed_blocks for i in range(count))
+
+
+#: The published settings (aidagroup/calf-wrapper's table and trial files; see ``docs/results/control_tasks.md``).
+TASKS: dict[str, ControlTask] = {
+    "pendulum": ControlTask(
+        name="pendulum",
+        env_id="Pendulum-v1",
+        horizon=200,
+        seed_blocks=((20260801, 30), (20260831, 70)),
+        train_seed=6,
+        total_timesteps=102_000,
+        final_learning_rate=None,
+        stage_returns={"Low": -1096.0, "Mid": -703.0, "High": -341.0},
+        stage_frames={"Low": 9_000, "Mid": 33_000, "High": 96_000},
+        goal_center=(1.0, 0.0, 0.0),
+        goal_half_widths=(0.05, 0.05, 0.3),
+    ),
+    "cartpole": ControlTask(
+        name="cartpole",
+        env_id=CARTPOLE_SWING_UP_ID,
+        horizon=1000,
+        seed_blocks=((20260801, 100),),
+        train_seed=45,
+        total_timesteps=600_000,
+        final_learning_rate=1e-5,
+        stage_returns={"Low": -1156.0, "Mid": -884.0, "High": -625.0},
+        stage_frames={"Low": 159_000, "Mid": 285_000, "High": 390_000},
+        goal_center=(0.0, 0.0, 1.0, 0.0, 0.0),
+        goal_half_widths=(0.3, 0.3, 0.05, 0.05, 0.05),
+    ),
+}
+
+
+def linear_schedule(start: float, end: float) -> Callable[[float], float]:
+    """SB3 learning-rate schedule from ``start`` (progress remaining 1) to ``end`` (progress remaining 0).
+
+    Examples:
+        >>> lr = linear_schedule(1e-3, 1e-5)
+        >>> lr(1.0), lr(0.0), round(lr(0.5), 9)
+        (0.001, 1e-05, 0.000505)
+    """
+
+    def schedule(progress_remaining: float) -> float:
+        return end + progress_remaining * (start - end)
+
+    return schedule
+
+
+def make_base_ppo(task: ControlTask, env: gym.Env, **kwargs: Any) -> Any:
+    """Stable-Baselines3 PPO configured as the published base: ``MlpPolicy``, gSDE, gamma 0.98, one env.
+
+    Args:
+        task (ControlTask): the task (seed, learning-rate schedule).
+        env (gymnasium.Env): the training env.
+
+    Keyword Args:
+        **kwargs: passed on to ``PPO`` (e.g. ``verbose``, ``device``).
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> model = make_base_ppo(TASKS["cartpole"], gym.make(TASKS["cartpole"].env_id), device="cpu")
+        >>> model.n_steps, model.gamma, model.use_sde, model.sde_sample_freq, model.seed
+        (2048, 0.98, True, 4, 45)
+        >>> model.lr_schedule(1.0), model.lr_schedule(0.0)
+        (0.001, 1e-05)
+    """
+    from stable_baselines3 import PPO
+
+    lr: float | Callable[[float], float] = 1e-3
+    if task.final_learning_rate is not None:
+        lr = linear_schedule(1e-3, task.final_learning_rate)
+    return PPO("MlpPolicy", env, learning_rate=lr, seed=task.train_seed, **task.ppo_kwargs, **kwargs)
