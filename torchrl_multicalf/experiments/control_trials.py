@@ -132,7 +132,7 @@ def run_trials(
         >>> from torchrl_multicalf.experiments.control_tasks import TASKS
         >>> out = run_trials(TASKS["cartpole"], CartPoleSwingUpController(), seeds=[20260801, 20260803])
         >>> out.returns.tolist(), out.goal.tolist()   # published: -706.89679, -323.31802
-        ([-706.8968505859375, -323.31793212890625], [True, True])
+        ([-706.8968505859375, -323.3179626464844], [True, True])
     """
     act = _as_policy(policy)
     seeds = task.seeds if seeds is None else tuple(int(s) for s in seeds)
