@@ -8,11 +8,9 @@ from typing import TYPE_CHECKING, Any, Literal
 from torchrl_multicalf.envs import CARTPOLE_SWING_UP_ID
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
-
     import gymnasium as gym
 
-__all__ = ["TASKS", "ControlTask", "linear_schedule", "make_base_ppo"]
+__all__ = ["TASKS", "ControlTask", "LinearSchedule", "make_base_ppo"]
 
 TaskName = Literal["pendulum", "cartpole"]
 Stage = Literal["Low", "Mid", "High"]
@@ -96,19 +94,24 @@ TASKS: dict[str, ControlTask] = {
 }
 
 
-def linear_schedule(start: float, end: float) -> Callable[[float], float]:
+@dataclass(frozen=True)
+class LinearSchedule:
     """SB3 learning-rate schedule from ``start`` (progress remaining 1) to ``end`` (progress remaining 0).
 
+    A module-level class, so a saved model pickles it by reference (a closure would be pickled by
+    value, with the path of the file that defined it).
+
     Examples:
-        >>> lr = linear_schedule(1e-3, 1e-5)
+        >>> lr = LinearSchedule(1e-3, 1e-5)
         >>> lr(1.0), lr(0.0), round(lr(0.5), 9)
         (0.001, 1e-05, 0.000505)
     """
 
-    def schedule(progress_remaining: float) -> float:
-        return end + progress_remaining * (start - end)
+    start: float
+    end: float
 
-    return schedule
+    def __call__(self, progress_remaining: float) -> float:
+        return self.end + progress_remaining * (self.start - self.end)
 
 
 def make_base_ppo(task: ControlTask, env: gym.Env, **kwargs: Any) -> Any:
@@ -131,7 +134,7 @@ def make_base_ppo(task: ControlTask, env: gym.Env, **kwargs: Any) -> Any:
     """
     from stable_baselines3 import PPO
 
-    lr: float | Callable[[float], float] = 1e-3
+    lr: float | LinearSchedule = 1e-3
     if task.final_learning_rate is not None:
-        lr = linear_schedule(1e-3, task.final_learning_rate)
+        lr = LinearSchedule(1e-3, task.final_learning_rate)
     return PPO("MlpPolicy", env, learning_rate=lr, seed=task.train_seed, **task.ppo_kwargs, **kwargs)
