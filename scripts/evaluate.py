@@ -44,6 +44,7 @@ from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents.checkpoint import sha256_of
 from torchrl_multicalf.agents.loaders import agent_algo, load_agent
 from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.experiments.cli import config_key, report_errors
 from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_mask, first_episode_stats
 from torchrl_multicalf.experiments.pair_map import verdict
 from torchrl_multicalf.experiments.stats import bootstrap_ci, format_p, paired_sign_flip_test
@@ -86,7 +87,8 @@ def make_agents(cfg: DictConfig):
         base = (ConstantActor([0.5]), LinearValue([0.0, 1.0, 1.0], in_keys=["observation", "action"]))
         alt = (ConstantActor([0.2]), LinearValue([0.1, 0.0], bias=1.0))
         return base, alt
-    return tuple(load_agent(p, reduce=cfg.agents.base_reduce, env_id=cfg.env.name) for p in agent_paths(cfg))
+    with config_key("agents.base_reduce", "reduce"):
+        return tuple(load_agent(p, reduce=cfg.agents.base_reduce, env_id=cfg.env.name) for p in agent_paths(cfg))
 
 
 def policy_names(cfg: DictConfig) -> dict[str, str]:
@@ -352,6 +354,7 @@ def write_figures(
 
 
 @hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
+@report_errors("evaluation")
 def main(cfg: DictConfig) -> dict:
     hydra_cfg = HydraConfig.get()
     out = Path(cfg.output.dir) if cfg.output.dir else Path(hydra_cfg.runtime.output_dir)
@@ -359,9 +362,8 @@ def main(cfg: DictConfig) -> dict:
     overrides = " ".join(hydra_cfg.overrides.task) or "(none)"
     try:
         return evaluate(cfg, out, overrides=overrides)
-    except Exception as err:  # recorded for scripts/aggregate.py and the job's log, then re-raised
+    except Exception as err:  # recorded for scripts/aggregate.py; report_errors logs it
         (out / "error.txt").write_text(f"{type(err).__name__}: {err}\n")
-        log.error("evaluation failed (overrides: %s): %s: %s", overrides, type(err).__name__, err)
         raise
 
 

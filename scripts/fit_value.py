@@ -20,6 +20,7 @@ from torchrl_multicalf.agents import make_ppo_value
 from torchrl_multicalf.agents.checkpoint import library_versions, save_checkpoint
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.experiments.cli import report_errors
 from torchrl_multicalf.experiments.training import config_to_dict
 
 
@@ -34,6 +35,7 @@ def discounted_returns(reward: torch.Tensor, gamma: float) -> torch.Tensor:
 
 
 @hydra.main(config_path="../conf", config_name="fit_value", version_base="1.3")
+@report_errors("fitting")
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.optim.num_threads)
     torch.manual_seed(cfg.env.seed)

@@ -45,6 +45,7 @@ from torchrl_multicalf.agents.observation_normalizer import ObservationNormalize
 from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
+from torchrl_multicalf.experiments.cli import report_errors
 from torchrl_multicalf.experiments.episode_tracker import EpisodeTracker
 from torchrl_multicalf.experiments.ppo_update import LOSS_KEYS, PPOUpdate
 from torchrl_multicalf.experiments.training import (
@@ -165,6 +166,7 @@ def eval_policy(actor, norm: dict | None):
 
 
 @hydra.main(config_path="../conf", config_name="ppo", version_base="1.3")
+@report_errors("training")
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.optim.num_threads)
     run_dir = Path(HydraConfig.get().runtime.output_dir)

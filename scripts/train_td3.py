@@ -58,6 +58,7 @@ from torchrl_multicalf.agents.checkpoint import (
 )
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs.gym_factory import BOOKKEEPING_KEYS, make_gym_env
+from torchrl_multicalf.experiments.cli import config_key, report_errors
 from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.experiments.episode_max import EpisodeMax
 from torchrl_multicalf.experiments.episode_tracker import EpisodeTracker
@@ -165,7 +166,8 @@ def make_guard(cfg: DictConfig, explore, loss, train_env) -> tuple:
     if m.mode not in ("module", "transform"):
         raise ValueError(f"multicalf.mode must be 'module' or 'transform'; got {m.mode!r}.")
     alt = lqr_alternative(cfg) if m.alternative == "lqr" else energy_alternative(m)
-    value = TwinQValue.from_td3_loss(loss, reduce=m.base_reduce, live=True)
+    with config_key("multicalf.base_reduce", "reduce"):
+        value = TwinQValue.from_td3_loss(loss, reduce=m.base_reduce, live=True)
     relax = GeometricRelax(p_relax=m.p_relax, decay=m.decay)
     rule = {"relax": relax, "nu": m.nu, "seed": m.seed}
     if m.mode == "module":
@@ -281,6 +283,7 @@ def resume_state(path: str) -> tuple[dict, Path]:
 
 
 @hydra.main(config_path="../conf", config_name="td3", version_base="1.3")
+@report_errors("training")
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.optim.num_threads)
     run_dir = Path(HydraConfig.get().runtime.output_dir)

@@ -34,6 +34,7 @@ from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents.loaders import load_td3, load_value
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.experiments.cli import config_key, report_errors
 from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.guarantees import reaching_times
@@ -228,7 +229,8 @@ def pendulum_bases(cfg: DictConfig, root: Path) -> dict:
     bases = {}
     for name in pc.bases:
         if name == "td3":
-            bases["TD3"] = load_td3(root / pc.td3, reduce=pc.td3_reduce)
+            with config_key("pendulum.td3_reduce", "reduce"):
+                bases["TD3"] = load_td3(root / pc.td3, reduce=pc.td3_reduce)
         elif name == "bad":
             bases["bad"] = (_AntiSwing(gain=pc.base_gain), _Negated(load_value(root / pc.value)))
         else:
@@ -301,6 +303,7 @@ def pendulum(cfg: DictConfig, out: Path) -> dict:
 
 
 @hydra.main(config_path="../conf", config_name="verify_guarantees", version_base="1.3")
+@report_errors("verification")
 def main(cfg: DictConfig) -> dict:
     out = Path(cfg.output.dir) if cfg.output.dir else Path(HydraConfig.get().runtime.output_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,7 @@
 """The experiment kit that reproduces our results: not needed to combine policies.
 
-Training helpers (:mod:`~torchrl_multicalf.experiments.training`,
+Training helpers (:mod:`~torchrl_multicalf.experiments.training`, the scripts' error reporting
+:mod:`~torchrl_multicalf.experiments.cli`,
 :class:`~torchrl_multicalf.experiments.training_schedule.TrainingSchedule`, the update steps
 :class:`~torchrl_multicalf.experiments.ppo_update.PPOUpdate` and
 :class:`~torchrl_multicalf.experiments.td3_update.TD3Update`, the episode counts of a lean training env
