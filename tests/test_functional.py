@@ -81,26 +81,22 @@ class TestMulticalfSelect:
         assert nb == [1.5, 1.0, 1.0]
         assert na == [2.0, 1.5, 1.5]
 
-    def test_nu_zero_updates_on_ties(self):
-        _, nb, _ = select([1.0], [1.0], [1.0], [1.0], nu=0.0)
-        assert nb == [1.0]
+    def test_nu_zero_is_refused(self):
+        # Theorem 1's argument needs nu > 0 (each update of v† raises it by at least nu)
+        with pytest.raises(ValueError, match=r"nu must be a finite float > 0 .*Theorem 1 needs nu > 0\); got 0.0"):
+            select([1.0], [1.0], [1.0], [1.0], nu=0.0)
 
-    def test_broadcasting(self):
-        use, nb, na = multicalf_select(
-            torch.full((2, 3, 1), 2.0),
-            torch.ones(1),
-            torch.ones(1),
-            torch.ones(1),
-            torch.ones(1),
-            torch.zeros(2, 3, 1),
-            nu=0.1,
-        )
-        assert use.shape == nb.shape == na.shape == (2, 3, 1)
-        assert bool(use.all())
+    def test_no_broadcasting(self):
+        # a [3] value against [3, 1] ones would return [3, 3]: every env compared with every other
+        one = torch.ones(3, 1)
+        with pytest.raises(ValueError, match=r"value_alt has shape \[3, 1\]; expected \[3\]"):
+            multicalf_select(torch.full((3,), 2.0), one, one, one, rho=one, uniform=0 * one, nu=0.1)
+        with pytest.raises(ValueError, match=r"uniform has shape \[1\]; expected \[3, 1\]"):
+            multicalf_select(2 * one, one, one, one, rho=one, uniform=torch.zeros(1), nu=0.1)
 
-    @pytest.mark.parametrize("nu", [-0.1, NAN, INF, "0.1", True])
+    @pytest.mark.parametrize("nu", [-0.1, 0.0, NAN, INF, "0.1", True])
     def test_invalid_nu(self, nu):
-        with pytest.raises(ValueError, match="nu must be a finite float >= 0"):
+        with pytest.raises(ValueError, match="nu must be a finite float > 0"):
             select([1.0], [1.0], [1.0], [1.0], nu=nu)
 
     def test_invalid_improvement(self):
@@ -182,6 +178,51 @@ class TestMulticalfStep:
         # the guard is strict: V_b == V_b(S0) keeps rho
         out = self._step(monotone_guard=True, step=torch.tensor([[0], [0]]), value_base_init=torch.full((2, 1), 2.0))
         assert out.rho.flatten().tolist() == [1.0, 1.0]
+
+    def test_refuses_broadcasting(self):
+        with pytest.raises(ValueError, match=r"value_alt has shape \[2\]; expected \[2, 1\]"):
+            self._step(value_alt=torch.ones(2))
+        with pytest.raises(ValueError, match=r"v_dagger_base has shape \[1, 1\]; expected \[2, 1\]"):
+            self._step(v_dagger_base=torch.ones(1, 1))
+
+    @pytest.mark.parametrize("monotone_guard", [False, True])
+    def test_one_candidate_equals_a_duplicated_one(self, monotone_guard):
+        # one decision for K = 1 and K = 2: a duplicated candidate gives every output of the single one, the
+        # rho diagnostic included (they differed with monotone_guard and a NaN value before one implementation)
+        value_base = torch.tensor([[2.0], [NAN], [0.5], [INF]])
+        kw = dict(
+            value_alt=torch.ones(4, 1),
+            is_init=torch.zeros(4, 1, dtype=torch.bool),
+            step=torch.zeros(4, 1, dtype=torch.int64),
+            base_count=torch.zeros(4, 1, dtype=torch.int64),
+            v_dagger_alt=torch.ones(4, 1),
+            action_alt=-torch.ones(4, 1),
+            rho_fn=lambda t: 0.5 ** t.double(),
+            uniform=torch.full((4, 1), 0.2),
+            nu=0.01,
+            monotone_guard=monotone_guard,
+        )
+        one = multicalf_step(
+            action_base=torch.ones(4, 1),
+            value_base=value_base,
+            v_dagger_base=torch.ones(4, 1),
+            value_base_init=torch.ones(4, 1),
+            **kw,
+        )
+        two = multicalf_step(
+            action_base=torch.ones(4, 2, 1),
+            value_base=value_base.expand(4, 2),
+            v_dagger_base=torch.ones(4, 2),
+            value_base_init=torch.ones(4, 2),
+            **kw,
+        )
+        for name in ("action", "use_base", "nonfinite", "rho", "next_step", "next_base_count", "next_v_dagger_alt"):
+            assert torch.equal(getattr(one, name), getattr(two, name)), name
+        assert torch.equal(one.next_v_dagger_base.expand(4, 2), two.next_v_dagger_base)
+        assert one.choice.flatten().tolist() == [0, 1, 1, 1]
+        assert two.choice.flatten().tolist() == [0, 2, 2, 2]
+        expected_rho = [1.0, 0.0, 0.0, 0.0] if monotone_guard else [1.0, 1.0, 1.0, 1.0]
+        assert one.rho.flatten().tolist() == expected_rho
 
     def test_action_shapes_must_match(self):
         with pytest.raises(ValueError, match=r"same shape; got \(2, 1\) \(base\) and \(2, 3\)"):

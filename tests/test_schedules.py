@@ -141,3 +141,33 @@ class TestBudgetAndHorizon:
     def test_horizon_eps_checked(self):
         with pytest.raises(ValueError, match=r"eps must be in \(0, 1\]; got 0.0"):
             GeometricRelax().horizon(0.0)
+
+
+class TestRhoPrecision:
+    """rho_t is float64: the authors' code keeps a running float64 product ``rho *= lambda``."""
+
+    def test_geometric_rho_matches_the_running_product(self):
+        rho = GeometricRelax(p_relax=1.0, decay=0.999)(torch.tensor([1000]))
+        assert rho.dtype == torch.float64
+        running = 1.0
+        for _ in range(1000):
+            running *= 0.999
+        # within 1e-15 relative here (6e-16 measured); a float32 rho is 1.3e-5 off, 79 coin spacings (2**-24)
+        assert abs(float(rho) - running) / running < 1e-15
+        float32 = float(torch.pow(torch.tensor(0.999), torch.tensor(1000.0)))
+        assert abs(float32 - running) * 2**24 > 50
+
+    def test_a_coin_between_float32_and_float64_rho_decides_as_float64(self):
+        from torchrl_multicalf.functional import multicalf_select
+
+        rho = GeometricRelax(p_relax=1.0, decay=0.999)(torch.tensor([[1000]]))
+        coin = torch.tensor([[0.3677]])  # above the exact 0.367695..., below float32's 0.367700...
+        one = torch.ones(1, 1)
+        use, _, _ = multicalf_select(2 * one, one, one, one, rho=rho, uniform=coin, nu=0.01)
+        assert use.tolist() == [[False]]
+        rho32 = torch.pow(torch.tensor(0.999), torch.tensor([[1000.0]]))  # the float32 schedule of earlier versions
+        use32, _, _ = multicalf_select(2 * one, one, one, one, rho=rho32, uniform=coin, nu=0.01)
+        assert use32.tolist() == [[True]]
+
+    def test_polynomial_rho_is_float64(self):
+        assert PolynomialRelax(p_relax=1.0, power=2.0)(torch.tensor([2])).dtype == torch.float64

@@ -61,14 +61,10 @@ class MultiCALFStepFunction(nn.Module):
             )
         self.policy = policy
         self.observation_key = observation_key
-        rule = policy.rule
+        # the policy's own options object (not a copy of its fields), writing only use_base
         self.rule = MultiCALFRule(
-            relax=rule.relax,
-            nu=rule.nu,
-            improvement=rule.improvement,
-            monotone_guard=rule.monotone_guard,
-            comparator=rule.comparator,
-            num_bases=rule.num_bases,
+            policy.rule.options,
+            num_bases=policy.rule.num_bases,
             diagnostics=("use_base",),
             owner="MultiCALFStepFunction",
         )

@@ -32,10 +32,23 @@ Comparator = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], 
 
 
 def _check_nu(nu: float) -> None:
-    if not isinstance(nu, (int, float)) or isinstance(nu, bool) or not nu >= 0 or nu == float("inf"):
+    if not isinstance(nu, (int, float)) or isinstance(nu, bool) or not nu > 0 or nu == float("inf"):
         raise ValueError(
-            f"nu must be a finite float >= 0 (the threshold for updating the best-seen values v†); got {nu!r}."
+            "nu must be a finite float > 0 (the threshold for updating the best-seen values v†; Theorem 1 needs "
+            f"nu > 0); got {nu!r}."
         )
+
+
+def _check_shapes(expected: torch.Size | tuple[int, ...] | list[int], **tensors: torch.Tensor) -> None:
+    """``ValueError`` naming the argument unless each tensor has exactly the ``expected`` shape (no broadcasting)."""
+    expected = list(expected)
+    for name, tensor in tensors.items():
+        if list(tensor.shape) != expected:
+            raise ValueError(
+                f"{name} has shape {list(tensor.shape)}; expected {expected}, the shape of value_base ([*batch, 1] "
+                "for one base, [*batch, K] for K candidates). The rule does not broadcast: a [B] tensor against a "
+                "[B, 1] one would compare every env with every other."
+            )
 
 
 def _check_improvement(improvement: str) -> None:
@@ -113,8 +126,22 @@ def multicalf_select(
     """
     _check_nu(nu)
     _check_improvement(improvement)
-    finite = (_finite(value_base), _finite(value_alt))
-    return _select(value_base, value_alt, v_dagger_base, v_dagger_alt, rho, uniform, *finite, nu, improvement, eps)
+    _check_shapes(
+        value_base.shape,
+        value_alt=value_alt,
+        v_dagger_base=v_dagger_base,
+        v_dagger_alt=v_dagger_alt,
+        rho=rho,
+        uniform=uniform,
+    )
+    finite_base, finite_alt = _finite(value_base), _finite(value_alt)
+    margin = _margin(improvement, value_base, value_alt, v_dagger_base, v_dagger_alt, None, eps)
+    _, use_base, _ = _choose(margin, finite_base, rho, uniform, finite_alt)
+    return (
+        use_base,
+        _updated_reference(value_base, v_dagger_base, finite_base, nu),
+        _updated_reference(value_alt, v_dagger_alt, finite_alt, nu),
+    )
 
 
 def _finite(value: torch.Tensor) -> torch.Tensor:
@@ -123,27 +150,9 @@ def _finite(value: torch.Tensor) -> torch.Tensor:
     return (value - value) == 0
 
 
-def _select(
-    value_base, value_alt, v_dagger_base, v_dagger_alt, rho, uniform, finite_base, finite_alt, nu, improvement, eps
-):
-    """:func:`multicalf_select` without validation, with the finite masks given."""
-    delta_base = value_base - v_dagger_base
-    delta_alt = value_alt - v_dagger_alt
-    r_base = _ratio(delta_base, v_dagger_base, improvement, eps)
-    r_alt = _ratio(delta_alt, v_dagger_alt, improvement, eps)
-    use_base = (uniform < rho) & (r_base > r_alt) & (finite_base & finite_alt)
-    new_v_dagger_base = _updated_reference(value_base, v_dagger_base, delta_base, finite_base, nu)
-    new_v_dagger_alt = _updated_reference(value_alt, v_dagger_alt, delta_alt, finite_alt, nu)
-    shapes = {use_base.shape, new_v_dagger_base.shape, new_v_dagger_alt.shape}
-    if len(shapes) == 1:
-        return use_base, new_v_dagger_base, new_v_dagger_alt
-    shape = torch.broadcast_shapes(*shapes)
-    return use_base.expand(shape), new_v_dagger_base.expand(shape), new_v_dagger_alt.expand(shape)
-
-
-def _updated_reference(value, v_dagger, delta, finite, nu):
-    """The nu rule: ``v†`` becomes the (finite) value where it improved on ``v†`` by ``delta >= nu``."""
-    return torch.where((delta >= nu) & finite, value, v_dagger)
+def _updated_reference(value, v_dagger, finite, nu):
+    """The nu rule: ``v†`` becomes the (finite) value where it improved on ``v†`` by at least ``nu``."""
+    return torch.where((value - v_dagger >= nu) & finite, value, v_dagger)
 
 
 def safe_reference(value: torch.Tensor) -> torch.Tensor:
@@ -202,7 +211,15 @@ def _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, valu
 
 
 def _choose(margin, eligible, rho, uniform, finite_alt):
-    """The best eligible candidate (ties: the lower index) and whether it is accepted."""
+    """The best eligible candidate (ties: the lower index), whether it is accepted, and whether it was eligible.
+
+    The one decision of the rule, for K >= 1 candidates (``margin`` and ``eligible`` ``[*B, K]``; the rest
+    ``[*B, 1]``). ``uniform < rho`` is compared in the wider of the two dtypes (``rho`` is float64 for this
+    package's schedules). With K = 1 the argmax is skipped (``best`` is ``None``): the same decision, fewer
+    kernels on the per-step path.
+    """
+    if margin.shape[-1] == 1:  # NaN margins are never > 0, so no masking is needed either
+        return None, (uniform < rho) & (margin > 0) & eligible & finite_alt, eligible
     margin = torch.where(eligible & (margin == margin), margin, float("-inf"))
     best = margin.argmax(-1, keepdim=True)
     eligible_best = eligible.gather(-1, best)
@@ -286,6 +303,13 @@ def multicalf_step(
                 f"{tuple(action_base.shape)} (base) and {tuple(action_alt.shape)} (alternative); with K > 1 "
                 "candidates the base's has a candidate dimension after the batch."
             )
+        _check_shapes(value_base.shape, v_dagger_base=v_dagger_base, value_base_init=value_base_init)
+        per_env = {"value_alt": value_alt, "is_init": is_init, "step": step, "base_count": base_count}
+        if isinstance(uniform, torch.Tensor):
+            per_env["uniform"] = uniform
+        _check_shapes((*value_base.shape[:-1], 1), v_dagger_alt=v_dagger_alt, **per_env)
+        if value_base_at_alt is not None:
+            _check_shapes(value_base.shape, value_base_at_alt=value_base_at_alt)
         _check_nu(nu)
         _check_improvement(improvement)
         _check_comparator(comparator)
@@ -297,39 +321,20 @@ def multicalf_step(
     value_base_init = torch.where(is_init, value_base, value_base_init)
     if callable(uniform):  # coins keyed by the post-reset counters (see MultiCALFRule's seed=)
         uniform = uniform(step, value_base_init if num_bases == 1 else value_base_init[..., :1])
-    rho = rho_fn(step)
+    rho = rho_fn(step)  # float64 for this package's schedules: compared with the coin in float64
+    margin = _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps)
+    eligible = finite_base & (value_base >= value_base_init) if monotone_guard else finite_base
+    best, use_base, eligible_best = _choose(margin, eligible, rho, uniform, finite_alt)
+    if monotone_guard:  # Theorem 2: no acceptance probability where the (chosen) candidate fell below V(S_0)
+        rho = torch.where(eligible_best, rho, 0.0)
     if rho.dtype != value_base.dtype:
         rho = rho.to(value_base.dtype)
-    if num_bases == 1 and comparator in IMPROVEMENTS:  # the paper's two-policy rule, as printed
-        if monotone_guard:
-            rho = torch.where(value_base < value_base_init, 0.0, rho)
-        use_base, new_vdb, new_vda = _select(
-            value_base,
-            value_alt,
-            v_dagger_base,
-            v_dagger_alt,
-            rho,
-            uniform,
-            finite_base,
-            finite_alt,
-            nu,
-            comparator,
-            eps,
-        )
-        choice = torch.where(use_base, 0, 1)
-    else:
-        margin = _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps)
-        eligible = finite_base
-        if monotone_guard:
-            eligible = eligible & (value_base >= value_base_init)
-        best, use_base, eligible_best = _choose(margin, eligible, rho, uniform, finite_alt)
-        if monotone_guard:
-            rho = torch.where(eligible_best, rho, 0.0)
-        new_vdb = _updated_reference(value_base, v_dagger_base, value_base - v_dagger_base, finite_base, nu)
-        new_vda = _updated_reference(value_alt, v_dagger_alt, value_alt - v_dagger_alt, finite_alt, nu)
-        choice = torch.where(use_base, best, num_bases)
+    new_vdb = _updated_reference(value_base, v_dagger_base, finite_base, nu)
+    new_vda = _updated_reference(value_alt, v_dagger_alt, finite_alt, nu)
+    choice = torch.where(use_base, 0 if best is None else best, num_bases)
     nonfinite = ~(finite_base.all(-1, keepdim=True) & finite_alt) if num_bases > 1 else ~(finite_base & finite_alt)
     if num_bases > 1:  # the chosen candidate's action: gather along the candidate dimension
+        assert best is not None
         dim = value_base.dim() - 1
         index = best.reshape(best.shape + (1,) * (action_base.dim() - dim - 1)).expand(
             *action_base.shape[:dim], 1, *action_base.shape[dim + 1 :]

@@ -41,7 +41,9 @@ def state_shape(name: str, num_bases: int = 1) -> tuple[int]:
     return (num_bases,) if name in PER_CANDIDATE_STATE else (1,)
 
 
-def state_specs(device: torch.device | str | None = None, *, num_bases: int = 1) -> dict[str, Unbounded]:
+def state_specs(
+    device: torch.device | str | None = None, *, num_bases: int = 1, dtype: torch.dtype = torch.float32
+) -> dict[str, Unbounded]:
     """Unbatched specs of the state entries (``step``/``base_count`` int64; see :func:`state_shape`).
 
     Examples:
@@ -53,7 +55,7 @@ def state_specs(device: torch.device | str | None = None, *, num_bases: int = 1)
     return {
         name: Unbounded(
             shape=state_shape(name, num_bases),
-            dtype=torch.int64 if name in _INT_STATE else torch.float32,
+            dtype=torch.int64 if name in _INT_STATE else dtype,
             device=device,
         )
         for name in STATE_KEYS
@@ -66,6 +68,7 @@ def make_state_primer(
     extra_specs: dict | None = None,
     device: torch.device | str | None = None,
     num_bases: int = 1,
+    dtype: torch.dtype = torch.float32,
 ) -> TensorDictPrimer:
     """A ``TensorDictPrimer`` registering Multi-CALF's state under ``state_key`` (zeros at reset).
 
@@ -77,13 +80,14 @@ def make_state_primer(
             Defaults to ``None``.
         device (torch.device, optional): spec device. Defaults to ``None``.
         num_bases (int): the number of base candidates. Defaults to ``1``.
+        dtype (torch.dtype): the float entries' dtype (the critics'). Defaults to ``torch.float32``.
 
     Examples:
         >>> primer = make_state_primer()
         >>> sorted(primer.primers["multicalf"].keys())
         ['base_count', 'step', 'v_dagger_alt', 'v_dagger_base', 'value_base_init']
     """
-    specs = state_specs(device, num_bases=num_bases)
+    specs = state_specs(device, num_bases=num_bases, dtype=dtype)
     if extra_specs:
         specs.update(extra_specs)
     return TensorDictPrimer(

@@ -29,7 +29,8 @@ def _check_p_relax(p_relax: float) -> float:
 class RelaxSchedule(ABC):
     r"""Base class of summable acceptance probabilities :math:`\rho_t`.
 
-    Subclasses implement :meth:`rho` (elementwise on an int64 step tensor, values in ``[0, 1]``)
+    Subclasses implement :meth:`rho` (elementwise on an int64 step tensor, values in ``[0, 1]``; float64
+    keeps the comparison with the coin exact, as this package's schedules do)
     and :meth:`total` (:math:`\sum_{t \ge 0} \rho_t`, finite).
 
     Examples:
@@ -115,7 +116,7 @@ class GeometricRelax(RelaxSchedule):
     Examples:
         >>> relax = GeometricRelax(p_relax=0.8, decay=0.5)
         >>> relax(torch.tensor([0, 1, 2])).tolist()
-        [0.800000011920929, 0.4000000059604645, 0.20000000298023224]
+        [0.8, 0.4, 0.2]
         >>> relax.total()
         1.6
         >>> GeometricRelax(decay=1.0)
@@ -133,8 +134,9 @@ class GeometricRelax(RelaxSchedule):
         self.decay = float(decay)
 
     def rho(self, step: torch.Tensor) -> torch.Tensor:
-        # the float base is cast to the exponent's dtype: the same as pow(tensor(decay), step), without the tensor
-        return self.p_relax * torch.pow(self.decay, step.to(torch.get_default_dtype()))
+        # float64: at t = 1000 (p = 1, lambda = 0.999) a float32 rho is off by ~1e-5 relative, enough for a coin to
+        # fall between it and the exact value; in float64 it is within ~1e-13 of the authors' running product
+        return self.p_relax * torch.pow(self.decay, step.to(torch.float64))
 
     def total(self) -> float:
         return self.p_relax / (1.0 - self.decay)
@@ -234,8 +236,7 @@ class PolynomialRelax(RelaxSchedule):
         self.power = float(power)
 
     def rho(self, step: torch.Tensor) -> torch.Tensor:
-        dtype = torch.get_default_dtype()
-        return self.p_relax * (step.to(dtype) + 1.0).pow(-self.power)
+        return self.p_relax * (step.to(torch.float64) + 1.0).pow(-self.power)
 
     @classmethod
     def for_budget(cls, base_actions: float, *, p_relax: float = 0.8) -> PolynomialRelax:

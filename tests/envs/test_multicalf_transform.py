@@ -163,7 +163,7 @@ class TestMultiCALFTransform:
             env.rollout(2, policy)
 
     def test_invalid_hyperparameters(self):
-        with pytest.raises(ValueError, match="nu must be a finite float >= 0"):
+        with pytest.raises(ValueError, match="nu must be a finite float > 0"):
             MultiCALFTransform(ConstantActor([1.0]), LinearValue(**Q_BASE), LinearValue(**V_ALT), nu=-1.0)
 
     def test_invalid_generator(self):

@@ -102,7 +102,7 @@ class TestFunctional:
             value_base_init=torch.ones(1, 3),
             rho_fn=lambda t: torch.ones(t.shape),
             uniform=0 * one,
-            nu=0.0,
+            nu=1e-6,
         )
         assert (int(out.choice), float(out.action)) == (1, 2.0)
 
@@ -121,7 +121,7 @@ class TestFunctional:
             value_base_init=torch.tensor([[6.0, 2.0]]),  # candidate 0 fell below its V(S0)
             rho_fn=lambda t: torch.ones(t.shape),
             uniform=0 * one,
-            nu=0.0,
+            nu=1e-6,
         )
         assert int(multicalf_step(**kwargs).choice) == 0
         guarded = multicalf_step(**kwargs, monotone_guard=True)
@@ -319,7 +319,7 @@ class TestGuarantee:
         bases = [(ConstantActor([1.0 + k]), q_critic([10.0, 0.0, 1.0], bias=1.0)) for k in range(num_bases)]
         # drawn coins: counter coins keyed by V(S_0) would repeat across the identical MockEnv episodes
         gen = torch.Generator().manual_seed(11)
-        return MultiCALFModule.from_policies(bases, alt, relax=relax, nu=0.0, comparator=comparator, generator=gen)
+        return MultiCALFModule.from_policies(bases, alt, relax=relax, nu=1e-6, comparator=comparator, generator=gen)
 
     def test_base_count_below_total(self, comparator, num_bases):
         relax = GeometricRelax(0.8, 0.9)

@@ -42,7 +42,7 @@ def always_better_base(relax, seed):
         ConstantActor([-1.0]),
         LinearValue([0.0, 0.0], bias=1.0),
         relax=relax,
-        nu=0.0,
+        nu=1e-6,
         generator=torch.Generator().manual_seed(seed),
     )
 
@@ -244,7 +244,7 @@ class TestMultiCALFModule:
     @pytest.mark.parametrize(
         "kwargs, err, match",
         [
-            ({"nu": -1.0}, ValueError, "nu must be a finite float >= 0"),
+            ({"nu": -1.0}, ValueError, "nu must be a finite float > 0"),
             ({"improvement": "abs"}, ValueError, "improvement must be one of"),
             (
                 {"relax": 0.9},

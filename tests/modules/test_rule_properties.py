@@ -6,15 +6,17 @@ same way), so the decisions and the best-seen values can be compared bit for bit
 
 * at an episode start (``is_init``): ``v_dagger := V`` for both critics (``-inf`` for a non-finite
   ``V``), ``step := 0``, ``base_count := 0``, ``V_b(S_0) := V_b``;
-* ``rho_t = p_relax * decay**step`` (``0`` with ``monotone_guard`` where ``V_b < V_b(S_0)``);
+* ``rho_t = p_relax * decay**step`` in float64 (``0`` with ``monotone_guard`` unless ``V_b`` is finite and
+  ``V_b >= V_b(S_0)``: the base is not eligible there);
 * ``r = (V - v_dagger) / (|v_dagger| + 1e-8)`` ("relative") or ``(V - v_dagger) / v_dagger`` ("paper");
 * ``use_base = (U < rho) and (r_base > r_alt)`` and both values finite;
 * ``v_dagger := V`` where ``V - v_dagger >= nu`` and ``V`` is finite;
 * ``base_count += use_base``; ``step += 1`` on every call.
 
-The acceptance probability is the one float32 ``pow``, whose last bit may differ between libm
-implementations: the rule's ``rho`` is checked against ``p_relax * decay**step`` to float32 precision,
-and the coin comparison then uses the rule's own float32 ``rho``.
+The acceptance probability is computed in float64 and compared with the float32 coin in float64; its last
+bit may differ between libm implementations of ``pow``, so the rule's float64 ``rho`` is checked against
+``p_relax * decay**step`` to float64 precision, and the coin comparison then uses that float64 value. The
+``rho`` diagnostic is the float32 cast of it.
 """
 
 from __future__ import annotations
@@ -75,17 +77,17 @@ class Reference:
             self.value_base_init = vb
 
     def rho(self, value_base) -> float:
-        if self.monotone_guard and F32(value_base) < self.value_base_init:
+        if self.monotone_guard and not (finite(F32(value_base)) and F32(value_base) >= self.value_base_init):
             return 0.0
         return self.p_relax * self.decay**self.step
 
     def decide(self, value_base, value_alt, uniform, rho) -> bool:
-        """One decision with the coin ``uniform`` and the float32 acceptance probability ``rho``."""
+        """One decision with the coin ``uniform`` and the float64 acceptance probability ``rho``."""
         vb, va, u = F32(value_base), F32(value_alt), F32(uniform)
         delta_base, delta_alt = F32(vb - self.v_dagger_base), F32(va - self.v_dagger_alt)
         r_base = ratio(delta_base, self.v_dagger_base, self.improvement)
         r_alt = ratio(delta_alt, self.v_dagger_alt, self.improvement)
-        use_base = bool(u < F32(rho)) and bool(r_base > r_alt) and finite(vb) and finite(va)
+        use_base = bool(float(u) < rho) and bool(r_base > r_alt) and finite(vb) and finite(va)
         if delta_base >= self.nu and finite(vb):
             self.v_dagger_base = vb
         if delta_alt >= self.nu and finite(va):
@@ -106,7 +108,7 @@ def bits(x: torch.Tensor) -> list[int]:
     steps=st.integers(1, 12),
     p_relax=st.one_of(st.sampled_from([0.0, 0.5, 0.8, 1.0]), st.floats(0.0, 1.0)),
     decay=st.one_of(st.sampled_from([0.0, 0.5, 0.9, 0.99]), st.floats(0.0, 1.0, exclude_max=True)),
-    nu=st.one_of(st.sampled_from([0.0, 0.01, 0.5, 1.0]), st.floats(0.0, 100.0)),
+    nu=st.one_of(st.sampled_from([1e-6, 0.01, 0.5, 1.0]), st.floats(1e-6, 100.0)),
     improvement=st.sampled_from(["relative", "paper"]),
     monotone_guard=st.booleans(),
 )
@@ -144,9 +146,9 @@ def test_rule_matches_reference_loop(data, batch, steps, p_relax, decay, nu, imp
             for e, ref in enumerate(refs):
                 ref.start(value_base[t][e], value_alt[t][e], is_init[t][e])
                 expected_rho.append(ref.rho(value_base[t][e]))
-                expected_use.append(ref.decide(value_base[t][e], value_alt[t][e], uniform[t][e], rho[e]))
+                expected_use.append(ref.decide(value_base[t][e], value_alt[t][e], uniform[t][e], expected_rho[-1]))
             where = f"step {t} of {steps}, batch {batch}"
-            assert rho == pytest.approx(expected_rho, rel=1e-5, abs=1e-37), where
+            assert rho == pytest.approx(expected_rho, rel=1e-6, abs=1e-44), where
             assert diag["use_base"].flatten().tolist() == expected_use, where
             assert state["step"].flatten().tolist() == [ref.step for ref in refs], where
             assert state["base_count"].flatten().tolist() == [ref.base_count for ref in refs], where

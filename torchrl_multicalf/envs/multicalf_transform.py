@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -12,16 +12,16 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 
-from torchrl_multicalf.functional import Comparator
 from torchrl_multicalf.keys import STATE_KEYS, state_specs
 from torchrl_multicalf.modules.branch import TensorDictBranch, check_module
+from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.modules.rule import MultiCALFRule
-from torchrl_multicalf.schedules import RelaxSchedule
 
-__all__ = ["MultiCALFTransform"]
+__all__ = ["STALE_KEYS", "MultiCALFTransform"]
 
-_STASH = "_multicalf_next"
 _ACTION_DIAGNOSTICS = ("action_base", "action_alt")
+#: What a ``ProbabilisticActor`` writes about its own action (TorchRL's default key names).
+STALE_KEYS: tuple[str, ...] = ("action_log_prob", "sample_log_prob", "loc", "scale")
 
 
 class MultiCALFTransform(TensorDictPrimer):
@@ -74,24 +74,31 @@ class MultiCALFTransform(TensorDictPrimer):
             the alternative's action.
 
     Keyword Args:
-        relax (RelaxSchedule): :math:`\rho_t`. Defaults to ``GeometricRelax(0.8, 0.99)``.
-        nu (float): threshold for updating :math:`v^\dagger`. Defaults to ``0.01``.
-        improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
-        monotone_guard (bool): Theorem 2's condition (see ``MultiCALFModule``). Defaults to ``False``.
-        comparator (str or callable, optional): when a base candidate beats the alternative (see
-            :class:`~torchrl_multicalf.MultiCALFModule`); ``"same_critic"`` evaluates ``base_value`` on the
-            alternative's action too. Defaults to ``None``: ``improvement``.
+        options (MultiCALFOptions, optional): the rule's options (see
+            :class:`~torchrl_multicalf.modules.options.MultiCALFOptions`), held by the transform's rule.
+            Defaults to ``None``: built from ``**option_fields``. ``comparator="same_critic"`` evaluates
+            ``base_value`` on the alternative's action too.
         more_bases (sequence): ``(actor, value)`` pairs, the base candidates 1..K-1 besides the proposal
             (candidate 0), each an actor and its critic, as in
             :meth:`~torchrl_multicalf.MultiCALFModule.from_policies`. Defaults to ``()``.
-        seed (int, optional): counter-based coins (see :class:`~torchrl_multicalf.MultiCALFModule`).
-            Defaults to ``None``.
-        generator (torch.Generator, optional): source of the coins (single process only).
-            Defaults to ``None``.
+        stale_keys (sequence of NestedKey): entries the policy wrote about *its* action (a
+            ``ProbabilisticActor``'s log-probability and distribution parameters). Where the executed
+            action is not the proposal, each present one is set to NaN, so that no on-policy loss (PPO)
+            reads the log-probability of an action that was not executed without noticing; where the
+            proposal was executed they are untouched. Defaults to ``("action_log_prob", "sample_log_prob",
+            "loc", "scale")``. For PPO under a guard prefer :class:`~torchrl_multicalf.MultiCALFModule`
+            (the combined policy is the policy), or weight the loss with ``("next", state_key, "use_base")``.
         action_key (NestedKey): the action entry. Defaults to ``"action"``.
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
         diagnostics (sequence of str, optional): which diagnostics to write. Defaults to all.
+        **option_fields: the options one by one (``relax``, ``nu``, ``seed``, ...), when ``options`` is
+            not given.
+
+    **Nested guards.** Several transforms may guard one env (e.g. a learned alternative guarded again
+    by a controller), each with its own ``state_key``: inverse transforms run last to first, so the
+    transform appended last sees the policy's proposal and the one before it sees that transform's
+    executed action. Two transforms with one ``state_key`` are refused.
 
     Examples:
         >>> from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -117,18 +124,14 @@ class MultiCALFTransform(TensorDictPrimer):
         base_value: TensorDictModuleBase,
         alt_value: TensorDictModuleBase,
         *,
-        relax: RelaxSchedule | None = None,
-        nu: float = 0.01,
-        improvement: Literal["relative", "paper"] = "relative",
-        monotone_guard: bool = False,
-        comparator: str | Comparator | None = None,
+        options: MultiCALFOptions | None = None,
         more_bases: Sequence[tuple[TensorDictModuleBase, TensorDictModuleBase]] = (),
-        seed: int | None = None,
-        generator: torch.Generator | None = None,
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         state_key: NestedKey = "multicalf",
         diagnostics: Sequence[str] | None = None,
+        stale_keys: Sequence[NestedKey] = STALE_KEYS,
+        **option_fields: Any,
     ) -> None:
         for module, name in (
             (alt_actor, "alt_actor"),
@@ -143,26 +146,23 @@ class MultiCALFTransform(TensorDictPrimer):
             check_module(pair[0], f"more_bases[{k - 1}] actor")
             check_module(pair[1], f"more_bases[{k - 1}] value")
         num_bases = 1 + len(more_bases)
+        written = MultiCALFRule(diagnostics=diagnostics).diagnostics if diagnostics is not None else None
+        stale_keys = [unravel_key(k) for k in stale_keys]
+        # the rule computes the choice whenever stale entries may need it, and the transform writes the chosen ones
+        computed = None if written is None else (*written, *(("choice",) if stale_keys else ()))
         rule = MultiCALFRule(
-            relax=relax,
-            nu=nu,
-            improvement=improvement,
-            monotone_guard=monotone_guard,
-            comparator=comparator,
-            num_bases=num_bases,
-            seed=seed,
-            generator=generator,
-            diagnostics=diagnostics,
-            owner="MultiCALFTransform",
+            options, num_bases=num_bases, diagnostics=computed, owner="MultiCALFTransform", **option_fields
         )
+        self_diagnostics = rule.diagnostics if written is None else written
         specs = dict(state_specs(num_bases=num_bases))
         scalar_dtype = {"use_base": torch.bool, "nonfinite": torch.bool, "choice": torch.int64}
-        for name in rule.diagnostics:
+        for name in self_diagnostics:
             if name not in _ACTION_DIAGNOSTICS:
                 shape = (num_bases,) if name == "value_base" else (1,)
                 specs[name] = Unbounded(shape=shape, dtype=scalar_dtype.get(name, torch.float32))
         super().__init__(Composite({state_key: Composite(specs)}), default_value=0, expand_specs=True)
         self.rule = rule
+        self.diagnostics: tuple[str, ...] = tuple(self_diagnostics)
         self.alt_actor = alt_actor
         self.base_value = base_value
         self.alt_value = alt_value
@@ -170,6 +170,9 @@ class MultiCALFTransform(TensorDictPrimer):
         self.is_init_key = unravel_key(is_init_key)
         self.state_key = state_key
         self._prefix = state_key if isinstance(state_key, tuple) else (state_key,)
+        # the decision travels from the inverse pass to _step under a key of this transform's own
+        self._stash = ("_multicalf_next", *self._prefix)
+        self.stale_keys = stale_keys
         self.more_bases = torch.nn.ModuleList([torch.nn.ModuleList(pair) for pair in more_bases])
         self._base = TensorDictBranch("base", base_value, action_key=action_key, extra_inputs=[action_key])
         self._more = [
@@ -183,6 +186,7 @@ class MultiCALFTransform(TensorDictPrimer):
         names = ["base_value", *(f"more_bases[{k}] value" for k in range(len(more_bases)))]
         self._at_alt = rule.critic_branches(critics, self.action_key, names)
 
+    options = property(lambda self: self.rule.options)
     relax = property(lambda self: self.rule.relax)
     nu = property(lambda self: self.rule.nu)
     improvement = property(lambda self: self.rule.improvement)
@@ -202,10 +206,16 @@ class MultiCALFTransform(TensorDictPrimer):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         # the action diagnostics take the action's shape, known once the transform has a parent
         parent = self._require_parent()
+        if self.state_key in observation_spec.keys(True):
+            raise ValueError(
+                f"MultiCALFTransform: the env already has an entry {self.state_key!r} (another MultiCALFTransform or "
+                "a primer with this state_key); give each guard its own state_key, e.g. MultiCALFTransform(..., "
+                "state_key='guard2')."
+            )
         state = self.primers[self.state_key]
         action = parent.full_action_spec_unbatched[self.action_key]
         for name in _ACTION_DIAGNOSTICS:
-            if name in self.rule.diagnostics and name not in state.keys():
+            if name in self.diagnostics and name not in state.keys():
                 candidates = (self.rule.num_bases,) if name == "action_base" and self.rule.num_bases > 1 else ()
                 state[name] = Unbounded(
                     shape=(*state.shape, *candidates, *action.shape), dtype=action.dtype, device=state.device
@@ -265,13 +275,26 @@ class MultiCALFTransform(TensorDictPrimer):
                     f"{self.action_key!r} tensor in place, and that failed ({err}). Make the policy "
                     "return a fresh, writable tensor (e.g. .clone() an expanded constant)."
                 ) from err
-        for name, value in diagnostics.items():
-            next_state.set(name, value)
-        tensordict.set(_STASH, next_state)
+            if self.stale_keys:
+                self._invalidate_stale(tensordict, diagnostics["choice"])
+        for name in self.diagnostics:
+            next_state.set(name, diagnostics[name])
+        tensordict.set(self._stash, next_state)
         return tensordict
 
+    def _invalidate_stale(self, tensordict: TensorDictBase, choice: torch.Tensor) -> None:
+        """NaN in the policy's entries about its proposal where another action was executed (``stale_keys``)."""
+        executed_proposal = choice == 0  # candidate 0 is the proposal
+        batch_dims = choice.dim() - 1
+        for key in self.stale_keys:
+            entry = tensordict.get(key, None)
+            if entry is None or not entry.is_floating_point():
+                continue
+            mask = executed_proposal.reshape(executed_proposal.shape[:-1] + (1,) * (entry.dim() - batch_dims))
+            tensordict.set(key, torch.where(mask, entry, torch.nan))
+
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        stash = tensordict.get(_STASH, None)
+        stash = tensordict.get(self._stash, None)
         if stash is None:
             raise RuntimeError(
                 "MultiCALFTransform._step ran without its inverse pass; call env.step on the "

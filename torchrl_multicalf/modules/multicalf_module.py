@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -11,11 +11,10 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.envs import TensorDictPrimer
 
-from torchrl_multicalf.functional import Comparator
 from torchrl_multicalf.keys import STATE_KEYS, make_state_primer
 from torchrl_multicalf.modules.branch import TensorDictBranch, check_module
+from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.modules.rule import MultiCALFRule
-from torchrl_multicalf.schedules import RelaxSchedule
 
 __all__ = ["MultiCALFModule"]
 
@@ -61,23 +60,15 @@ class MultiCALFModule(TensorDictModuleBase):
         alt_value (TensorDictModuleBase): its critic (one out_key), e.g. PPO's ``ValueOperator``.
 
     Keyword Args:
-        relax (RelaxSchedule): :math:`\rho_t`. Defaults to ``GeometricRelax(0.8, 0.99)``.
-        nu (float): threshold for updating :math:`v^\dagger`. Defaults to ``0.01``.
-        improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
-        monotone_guard (bool): set :math:`\rho_t = 0` where :math:`V_b(s) < V_b(S_0)`
-            (Theorem 2's condition). Defaults to ``False``.
-        comparator (str or callable, optional): when a base candidate beats the alternative:
-            ``"relative"`` / ``"paper"`` (the improvement ratios, as ``improvement``), ``"same_critic"``
-            (the candidate's critic scores its action above the alternative's, :math:`Q_b(s, a_b) > Q_b(s, a_a)`:
-            both actions on one scale; needs base critics that read the action, e.g.
-            :class:`~torchrl_multicalf.TwinQValue`) or a callable ``(value_base, value_alt, v_dagger_base,
-            v_dagger_alt) -> margin`` with the margin ``[*batch, K]`` positive where the candidate wins.
-            Defaults to ``None``: ``improvement``.
-        seed (int, optional): counter-based coins (:func:`~torchrl_multicalf.modules.rule.counter_coins`):
-            the same decisions for the same seed whatever the process layout, and nothing to share
-            between collector workers. Defaults to ``None``.
-        generator (torch.Generator, optional): draw the coins from this generator (single process
-            only). Defaults to ``None``: the global RNG unless ``seed`` is given.
+        options (MultiCALFOptions, optional): the rule's options
+            (:class:`~torchrl_multicalf.modules.options.MultiCALFOptions`: ``relax``, ``nu``,
+            ``improvement``, ``monotone_guard``, ``comparator``, ``seed``, ``generator``, ``coin_key``),
+            held by the module's rule. Defaults to ``None``: built from ``**option_fields``.
+        **option_fields: those options one by one (e.g. ``relax=GeometricRelax(0.8, 0.99), nu=0.01,
+            seed=0``), when ``options`` is not given. ``seed`` gives counter-based coins
+            (:func:`~torchrl_multicalf.modules.rule.counter_coins`): the same decisions for the same seed
+            whatever the process layout or compile mode; ``generator`` draws them from a
+            ``torch.Generator`` (single process, eager only); neither: the global RNG.
         action_key (NestedKey): action entry of both actors and of the output. Defaults to ``"action"``.
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
@@ -127,17 +118,12 @@ class MultiCALFModule(TensorDictModuleBase):
         alt_actor: TensorDictModuleBase,
         alt_value: TensorDictModuleBase,
         *,
-        relax: RelaxSchedule | None = None,
-        nu: float = 0.01,
-        improvement: Literal["relative", "paper"] = "relative",
-        monotone_guard: bool = False,
-        comparator: str | Comparator | None = None,
-        seed: int | None = None,
-        generator: torch.Generator | None = None,
+        options: MultiCALFOptions | None = None,
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         state_key: NestedKey = "multicalf",
         diagnostics: Sequence[str] | None = None,
+        **option_fields: Any,
     ) -> None:
         super().__init__()
         base_actors = list(base_actor) if isinstance(base_actor, Sequence) else [base_actor]
@@ -154,16 +140,7 @@ class MultiCALFModule(TensorDictModuleBase):
         check_module(alt_actor, "alt_actor")
         check_module(alt_value, "alt_value")
         self.rule = MultiCALFRule(
-            relax=relax,
-            nu=nu,
-            improvement=improvement,
-            monotone_guard=monotone_guard,
-            comparator=comparator,
-            num_bases=len(base_actors),
-            seed=seed,
-            generator=generator,
-            diagnostics=diagnostics,
-            owner="MultiCALFModule",
+            options, num_bases=len(base_actors), diagnostics=diagnostics, owner="MultiCALFModule", **option_fields
         )
         self.action_key = unravel_key(action_key)
         self.base_actor = base_actors[0]
@@ -237,7 +214,8 @@ class MultiCALFModule(TensorDictModuleBase):
         """The number of base candidates K."""
         return self.rule.num_bases
 
-    # the rule's options, readable on the module as before
+    # the rule's options, readable on the module
+    options = property(lambda self: self.rule.options)
     relax = property(lambda self: self.rule.relax)
     nu = property(lambda self: self.rule.nu)
     improvement = property(lambda self: self.rule.improvement)
@@ -247,13 +225,17 @@ class MultiCALFModule(TensorDictModuleBase):
         prefix = self.state_key if isinstance(self.state_key, tuple) else (self.state_key,)
         return (*prefix, name)
 
-    def make_tensordict_primer(self) -> TensorDictPrimer:
+    def make_tensordict_primer(self, *, dtype: torch.dtype = torch.float32) -> TensorDictPrimer:
         """The ``TensorDictPrimer`` that registers and resets this module's per-env state.
 
         Append it to the env together with :class:`~torchrl.envs.InitTracker`.
         ``torchrl.modules.utils.get_primers_from_module`` finds it too.
+
+        Keyword Args:
+            dtype (torch.dtype): the float state's dtype, the critics' (a mismatch is refused at the first
+                step). Defaults to ``torch.float32``.
         """
-        return make_state_primer(self.state_key, num_bases=self.num_bases)
+        return make_state_primer(self.state_key, num_bases=self.num_bases, dtype=dtype)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         is_init = tensordict.get(self.is_init_key, None)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Sequence
-from typing import Literal
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -12,17 +12,10 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import unravel_key
 from torch import nn
 
-from torchrl_multicalf.functional import (
-    IMPROVEMENTS,
-    Comparator,
-    _check_comparator,
-    _check_improvement,
-    _check_nu,
-    multicalf_step,
-)
+from torchrl_multicalf.functional import multicalf_step
 from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, STATE_KEYS, state_shape
 from torchrl_multicalf.modules.branch import TensorDictBranch
-from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
+from torchrl_multicalf.modules.options import MultiCALFOptions
 
 __all__ = ["MultiCALFRule", "counter_coins"]
 
@@ -37,7 +30,14 @@ def _mix32(x: torch.Tensor) -> torch.Tensor:
     return (x >> 16) ^ x
 
 
-def counter_coins(seed: int, episode_key: torch.Tensor, step: torch.Tensor, *, dtype=torch.float32) -> torch.Tensor:
+def counter_coins(
+    seed: int,
+    episode_key: torch.Tensor,
+    step: torch.Tensor,
+    *,
+    stream: torch.Tensor | None = None,
+    dtype=torch.float32,
+) -> torch.Tensor:
     r"""Coins :math:`U_t \in [0, 1)` computed from ``(seed, episode_key, step)``, not drawn from an RNG.
 
     A counter-based generator: the same seed, episode and step give the same coin in any process,
@@ -51,6 +51,8 @@ def counter_coins(seed: int, episode_key: torch.Tensor, step: torch.Tensor, *, d
         step (torch.Tensor): int64 step index in the episode, same shape.
 
     Keyword Args:
+        stream (torch.Tensor, optional): int64 stream index mixed into the key (e.g. each env's position in
+            the batch, ``coin_key="state_and_index"``), same shape. Defaults to ``None``.
         dtype (torch.dtype): output dtype. Defaults to ``torch.float32``.
 
     Examples:
@@ -60,6 +62,9 @@ def counter_coins(seed: int, episode_key: torch.Tensor, step: torch.Tensor, *, d
         (True, True, True)
         >>> bool((counter_coins(7, key, t) == u).all()), bool((counter_coins(8, key, t) != u).all())
         (True, True)
+        >>> v = counter_coins(7, key, t, stream=torch.tensor([[0], [1], [2]]))
+        >>> bool(v[0] != v[1])  # the same state, another stream: another coin
+        True
     """
     key = episode_key if episode_key.dtype == torch.float32 else episode_key.to(torch.float32)
     step = step if step.dtype == torch.int64 else step.to(torch.int64)
@@ -69,14 +74,23 @@ def counter_coins(seed: int, episode_key: torch.Tensor, step: torch.Tensor, *, d
     bits = key.view(torch.int32).to(torch.int64)
     h = torch.add((step & _MASK32) * 0x2C1B3C6D, bits, alpha=_MIX).add_((int(seed) * 0x297A2D39) & _MASK32)
     h = h & _MASK32
+    if stream is not None:  # a second round keyed by the stream, so stream 0 differs from no stream
+        h = _mix32(h).add_((stream.to(torch.int64) & _MASK32) * 0x1B873593 + 0x3C6EF372) & _MASK32
     h = _mix32(h) >> 8  # 24 bits: exact in float32, so scaling by 2**-24 there is exact too
     if dtype in (torch.float32, torch.float64):
         return h.to(dtype) * 2.0**-24
     return (h.to(torch.float64) * 2.0**-24).to(dtype)
 
 
-def _seeded_coins(seed: int, dtype: torch.dtype, step: torch.Tensor, value_base_init: torch.Tensor) -> torch.Tensor:
-    return counter_coins(seed, value_base_init, step, dtype=dtype)
+def _seeded_coins(
+    seed: int, dtype: torch.dtype, stream: torch.Tensor | None, step: torch.Tensor, value_base_init: torch.Tensor
+) -> torch.Tensor:
+    return counter_coins(seed, value_base_init, step, stream=stream, dtype=dtype)
+
+
+def _batch_index(like: torch.Tensor) -> torch.Tensor:
+    """Each env's flat position in the batch, shape of ``like`` (``[*batch, 1]``)."""
+    return torch.arange(like.numel(), device=like.device).reshape(like.shape)
 
 
 def _shape(t: torch.Tensor) -> list[int]:
@@ -93,31 +107,21 @@ class MultiCALFRule(nn.Module):
     the per-step diagnostics and the next state (see
     :func:`~torchrl_multicalf.functional.multicalf_step`).
 
+    Args:
+        options (MultiCALFOptions, optional): the rule's options, held (not copied): export and the
+            module/transform pairs share one object. Defaults to ``None``: built from ``**option_fields``.
+
     Keyword Args:
-        relax (RelaxSchedule): :math:`\rho_t`. Defaults to ``GeometricRelax(0.8, 0.99)``.
-        nu (float): threshold for updating :math:`v^\dagger`. Defaults to ``0.01``.
-        improvement (str): ``"relative"`` or ``"paper"``. Defaults to ``"relative"``.
-        monotone_guard (bool): :math:`\rho_t = 0` where :math:`V_b(s) < V_b(S_0)` (Theorem 2's
-            condition). Defaults to ``False``.
-        comparator (str or callable, optional): when a base candidate beats the alternative:
-            ``"relative"`` / ``"paper"`` (the improvement ratios; giving one sets ``improvement``),
-            ``"same_critic"`` (the candidate's own critic on both actions, :math:`Q_k(s, a_k) > Q_k(s, a_a)`)
-            or a callable ``(value_base, value_alt, v_dagger_base, v_dagger_alt) -> margin`` (see
-            :func:`~torchrl_multicalf.functional.multicalf_step`). Defaults to ``None``: ``improvement``.
         num_bases (int): the number of base candidates K. Defaults to ``1``.
-        seed (int, optional): counter-based coins (:func:`counter_coins`): the same decisions for
-            the same seed whatever the process layout, batch position or compile mode. Defaults to
-            ``None``.
-        generator (torch.Generator, optional): draw the coins from this generator. Sent to another
-            process (multi-process collectors, ``ParallelEnv`` workers) each copy continues from the
-            generator's state at that time, so workers draw the same stream: the decisions then depend
-            on the process layout. Use ``seed`` for coins that do not. Defaults to ``None``: the
-            global RNG when ``seed`` is ``None`` too.
         diagnostics (sequence of str, optional): which of
             :data:`~torchrl_multicalf.keys.DIAGNOSTIC_KEYS` to write. Defaults to all of them.
         owner (str): the name used in error messages. Defaults to ``"MultiCALFRule"``.
+        **option_fields: the fields of :class:`~torchrl_multicalf.modules.options.MultiCALFOptions`
+            (``relax``, ``nu``, ``improvement``, ``monotone_guard``, ``comparator``, ``seed``,
+            ``generator``, ``coin_key``), when ``options`` is not given.
 
     Examples:
+        >>> from torchrl_multicalf import GeometricRelax
         >>> rule = MultiCALFRule(relax=GeometricRelax(1.0, 0.5), seed=0, diagnostics=("use_base",))
         >>> state = rule.zero_state(torch.Size([2]))
         >>> action, diag, nxt = rule(
@@ -125,80 +129,48 @@ class MultiCALFRule(nn.Module):
         ...     torch.ones(2, 1, dtype=torch.bool), state)
         >>> sorted(diag), nxt["step"].flatten().tolist()
         (['use_base'], [1, 1])
+        >>> MultiCALFRule(rule.options, num_bases=2).options is rule.options
+        True
     """
 
     def __init__(
         self,
+        options: MultiCALFOptions | None = None,
         *,
-        relax: RelaxSchedule | None = None,
-        nu: float = 0.01,
-        improvement: Literal["relative", "paper"] = "relative",
-        monotone_guard: bool = False,
-        comparator: str | Comparator | None = None,
         num_bases: int = 1,
-        seed: int | None = None,
-        generator: torch.Generator | None = None,
         diagnostics: Sequence[str] | None = None,
         owner: str = "MultiCALFRule",
+        **option_fields: Any,
     ) -> None:
         super().__init__()
-        if comparator is not None:
-            _check_comparator(comparator)
-            if comparator in IMPROVEMENTS:
-                if improvement != "relative" and improvement != comparator:
-                    raise ValueError(
-                        f"comparator={comparator!r} and improvement={improvement!r} disagree; give one of them."
-                    )
-                improvement = comparator  # type: ignore[assignment]
+        if options is None:
+            options = MultiCALFOptions(**option_fields)
+        elif not isinstance(options, MultiCALFOptions):
+            raise TypeError(f"options must be a MultiCALFOptions or None; got {type(options).__name__}.")
+        elif option_fields:
+            raise ValueError(
+                f"{owner}: give options= or the individual options ({sorted(option_fields)}), not both; "
+                "options.replace(...) makes a changed copy."
+            )
         if isinstance(num_bases, bool) or not isinstance(num_bases, int) or num_bases < 1:
             raise ValueError(f"num_bases must be an int >= 1 (the number of base candidates); got {num_bases!r}.")
-        relax = GeometricRelax() if relax is None else relax
-        if not isinstance(relax, RelaxSchedule):
-            raise TypeError(
-                "relax must be a torchrl_multicalf.schedules.RelaxSchedule (e.g. GeometricRelax()); "
-                f"got {type(relax).__name__}."
-            )
-        _check_nu(nu)
-        _check_improvement(improvement)
-        if generator is not None and not isinstance(generator, torch.Generator):
-            raise TypeError(f"generator must be a torch.Generator or None; got {type(generator).__name__}.")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-            raise TypeError(f"seed must be an int or None; got {seed!r}.")
-        if seed is not None and generator is not None:
-            raise ValueError("give seed (counter-based coins) or generator (drawn coins), not both.")
         diagnostics = DIAGNOSTIC_KEYS if diagnostics is None else tuple(diagnostics)
         unknown = [d for d in diagnostics if d not in DIAGNOSTIC_KEYS]
         if unknown:
             raise ValueError(f"diagnostics must be a subset of {DIAGNOSTIC_KEYS}; got unknown names {unknown}.")
-        self.relax = relax
-        self.nu = float(nu)
-        self.improvement = improvement
-        self.monotone_guard = bool(monotone_guard)
-        self.comparator: str | Comparator = improvement if comparator is None else comparator
+        self.options = options
         self.num_bases = num_bases
-        self.seed = seed
-        self.generator = generator
         self.diagnostics: tuple[str, ...] = tuple(d for d in DIAGNOSTIC_KEYS if d in diagnostics)
         self.owner = owner
 
-    def __getstate__(self):
-        # A torch.Generator does not survive the pickling of multi-process collectors (spawned workers
-        # crashed with "unable to resize file"): send its device and state, and rebuild it on arrival.
-        state = super().__getstate__()
-        generator = state.get("generator")
-        if generator is not None:
-            state = dict(state)
-            state["generator"] = ("torch.Generator", str(generator.device), generator.get_state().tolist())
-        return state
-
-    def __setstate__(self, state):
-        generator = state.get("generator")
-        if isinstance(generator, tuple):
-            _, device, rng_state = generator
-            rebuilt = torch.Generator(device=device)
-            rebuilt.set_state(torch.tensor(rng_state, dtype=torch.uint8))
-            state = {**state, "generator": rebuilt}
-        super().__setstate__(state)
+    # the options, readable on the rule (and on the module and transform that hold it)
+    relax = property(lambda self: self.options.relax)
+    nu = property(lambda self: self.options.nu)
+    improvement = property(lambda self: self.options.improvement)
+    monotone_guard = property(lambda self: self.options.monotone_guard)
+    comparator = property(lambda self: self.options.comparator)
+    seed = property(lambda self: self.options.seed)
+    generator = property(lambda self: self.options.generator)
 
     # ------------------------------------------------------------------ checks
     def check_inputs(
@@ -305,11 +277,25 @@ class MultiCALFRule(nn.Module):
 
     def coins(self, is_init: torch.Tensor, state: TensorDictBase, value_base: torch.Tensor) -> torch.Tensor:
         """This step's coins :math:`U_t`, shape of ``is_init``."""
-        if self.seed is not None:
+        options = self.options
+        if options.seed is not None:
             key = torch.where(is_init, value_base[..., :1], state.get("value_base_init")[..., :1])
             step = torch.where(is_init, 0, state.get("step"))
-            return counter_coins(self.seed, key, step, dtype=value_base.dtype)
-        return torch.rand(is_init.shape, generator=self.generator, device=value_base.device, dtype=value_base.dtype)
+            return counter_coins(options.seed, key, step, stream=self._stream(is_init), dtype=value_base.dtype)
+        if options.generator is not None:
+            if torch.compiler.is_compiling():
+                raise RuntimeError(
+                    f"{self.owner}: coins from a torch.Generator (generator=) cannot be compiled (Dynamo cannot "
+                    "trace a Generator argument); use seed= (counter-based coins, the same decisions compiled or "
+                    "not) or the global RNG."
+                )
+            generator = options.generator
+            return torch.rand(is_init.shape, generator=generator, device=value_base.device, dtype=value_base.dtype)
+        # rand_like, not rand(shape): a symbolic batch size (a second batch shape under torch.compile) traces
+        return torch.rand_like(value_base[..., :1])
+
+    def _stream(self, like: torch.Tensor) -> torch.Tensor | None:
+        return _batch_index(like) if self.options.coin_key == "state_and_index" else None
 
     def forward(
         self,
@@ -329,12 +315,14 @@ class MultiCALFRule(nn.Module):
         With K candidates, ``value_base`` is ``[*batch, K]`` and ``action_base`` ``[*batch, K, *action]``;
         ``value_base_at_alt`` (same shape as ``value_base``) is needed by the ``"same_critic"`` comparator.
         """
+        options = self.options
+        self._check_dtypes(value_base, value_alt, state)
         coins: torch.Tensor | Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
         if uniform is not None:
             coins = uniform
-        elif self.seed is not None:
+        elif self.options.seed is not None:
             # keyed by the counters multicalf_step resets, so the reset is not computed twice
-            coins = functools.partial(_seeded_coins, self.seed, value_base.dtype)
+            coins = functools.partial(_seeded_coins, self.options.seed, value_base.dtype, self._stream(is_init))
         else:
             coins = self.coins(is_init, state, value_base)
         out = multicalf_step(
@@ -348,13 +336,13 @@ class MultiCALFRule(nn.Module):
             v_dagger_base=state.get("v_dagger_base"),
             v_dagger_alt=state.get("v_dagger_alt"),
             value_base_init=state.get("value_base_init"),
-            rho_fn=self.relax,
+            rho_fn=options.relax,
             uniform=coins,
-            nu=self.nu,
-            improvement=self.improvement,
-            monotone_guard=self.monotone_guard,
+            nu=options.nu,
+            improvement=options.improvement,
+            monotone_guard=options.monotone_guard,
             validate=False,
-            comparator=self.comparator,
+            comparator=options.comparator,
             value_base_at_alt=value_base_at_alt,
         )
         available = {
@@ -382,12 +370,15 @@ class MultiCALFRule(nn.Module):
         )
         return out.action, diagnostics, next_state
 
+    def _check_dtypes(self, value_base: torch.Tensor, value_alt: torch.Tensor, state: TensorDictBase) -> None:
+        v_dagger = state.get("v_dagger_base")
+        if value_base.dtype != value_alt.dtype or value_base.dtype != v_dagger.dtype:
+            raise TypeError(
+                f"{self.owner}: the critics' values are {value_base.dtype} (base) and {value_alt.dtype} "
+                f"(alternative) and the state is {v_dagger.dtype}; they must be one dtype (the state would "
+                "otherwise be written in another dtype than its specs). Cast the critics, or build the primer "
+                "for their dtype: policy.make_tensordict_primer(dtype=torch.float64)."
+            )
+
     def extra_repr(self) -> str:
-        coins = f"seed={self.seed}" if self.seed is not None else ("generator" if self.generator else "global RNG")
-        comparator = (
-            self.comparator if isinstance(self.comparator, str) else getattr(self.comparator, "__name__", "callable")
-        )
-        return (
-            f"relax={self.relax!r}, nu={self.nu}, improvement={self.improvement!r}, comparator={comparator!r}, "
-            f"num_bases={self.num_bases}, monotone_guard={self.monotone_guard}, coins={coins}"
-        )
+        return f"{self.options!r}, num_bases={self.num_bases}"
