@@ -51,6 +51,7 @@ def main() -> None:
     )
     parser.add_argument("--num-threads", type=int, default=1, help="torch threads")
     parser.add_argument("--total-timesteps", type=int, default=None, help="override the published run length")
+    parser.add_argument("--snapshot-every", type=int, default=SNAPSHOT_EVERY, help="steps between snapshots")
     args = parser.parse_args()
 
     torch.set_num_threads(args.num_threads)
@@ -59,7 +60,9 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     model = make_base_ppo(task, gym.make(task.env_id), device="cpu", verbose=0)
     model.set_logger(configure(str(args.out), ["csv"]))
-    snapshots = CheckpointCallback(save_freq=SNAPSHOT_EVERY, save_path=str(args.out / "snapshots"), name_prefix="ppo")
+    snapshots = CheckpointCallback(
+        save_freq=args.snapshot_every, save_path=str(args.out / "snapshots"), name_prefix="ppo"
+    )
     start = time.perf_counter()
     model.learn(total_timesteps=total, callback=snapshots)
     wall = time.perf_counter() - start
@@ -72,7 +75,7 @@ def main() -> None:
         "num_timesteps": model.num_timesteps,
         "final_learning_rate": task.final_learning_rate,
         "ppo_kwargs": task.ppo_kwargs,
-        "snapshot_every": SNAPSHOT_EVERY,
+        "snapshot_every": args.snapshot_every,
         "wall_s": round(wall, 1),
         "num_threads": args.num_threads,
         "versions": {**library_versions(), "stable_baselines3": stable_baselines3.__version__},

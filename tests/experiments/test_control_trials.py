@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -10,11 +11,15 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from torchrl_multicalf.agents import from_sb3
+from torchrl_multicalf.agents.checkpoint import verify_sha256
 from torchrl_multicalf.controllers import CartPoleSwingUpController, EnergySwingUpController
 from torchrl_multicalf.experiments.control_tasks import TASKS
 from torchrl_multicalf.experiments.control_trials import TrialResults, run_trials
 
 DATA = Path(__file__).parent / "data"
+SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "control_tasks"
+SHIPPED_TASKS = ["pendulum"]
 PUBLISHED_MEAN = {"pendulum": -373.282558083171, "cartpole": -762.5787818908691}  # main_results.csv, 100 trials
 
 #: The published cart-pole trials that ours misses by more than 7e-4, with the measured miss rounded up.
@@ -130,3 +135,23 @@ class TestControlTasks:
         assert cartpole.stage_returns == {"Low": -1156.0, "Mid": -884.0, "High": -625.0}
         assert pendulum.stage_frames == {"Low": 9_000, "Mid": 33_000, "High": 96_000}
         assert cartpole.stage_frames == {"Low": 159_000, "Mid": 285_000, "High": 390_000}
+
+
+class TestShippedStages:
+    def test_every_task_ships_three_stages(self):
+        assert sorted(p.name for p in SHIPPED.iterdir()) == sorted(SHIPPED_TASKS)
+        for task in SHIPPED_TASKS:
+            listed = [line.split()[1] for line in (SHIPPED / task / "SHA256SUMS").read_text().splitlines()]
+            assert sorted(p.name for p in (SHIPPED / task).glob("*.zip")) == sorted(listed)
+            assert [name.split("_")[1] for name in listed] == ["low", "mid", "high"]
+
+    @pytest.mark.parametrize("task", SHIPPED_TASKS)
+    @pytest.mark.parametrize("stage", ["Low", "Mid", "High"])
+    def test_stage_reproduces_its_registration(self, task, stage):
+        registered = json.loads((SHIPPED / task / "stages.json").read_text())["stages"][stage]
+        path = SHIPPED / task / f"ppo_{stage.lower()}_{registered['selected_steps']}_steps.zip"
+        assert verify_sha256(path) is True
+        actor, _ = from_sb3(path, algo="ppo")
+        out = run_trials(TASKS[task], actor)
+        assert out.mean_return == registered["selected_return"]
+        assert float(out.goal.mean()) == registered["selected_goal_rate"]
