@@ -83,7 +83,7 @@ def save_table(path: Path, table: dict[int, dict]) -> None:
 
 def select(task: ControlTask, table: dict[int, dict]) -> dict[str, dict]:
     """Per stage: the nearest snapshot, its distance, and the snapshot at the published frame count."""
-    stages = {}
+    stages: dict[str, dict] = {}
     for stage, target in task.stage_returns.items():
         steps = min(table, key=lambda s: (abs(table[s]["mean_return"] - target), s))
         frame = task.stage_frames[stage]
