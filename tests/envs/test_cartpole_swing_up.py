@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -119,6 +121,15 @@ class TestCartPoleSwingUpEnv:
         flags = [env.step(zero)[2:4] for _ in range(1000)]
         assert flags[-1] == (False, True)
         assert not any(terminated or truncated for terminated, truncated in flags[:-1])
+
+    def test_registration_is_lazy(self):
+        code = (
+            "import sys, gymnasium, torchrl_multicalf; "
+            "assert 'torchrl_multicalf/CartPoleSwingUp-v0' in gymnasium.registry; "
+            "assert 'torchrl_multicalf.envs.cartpole_swing_up' not in sys.modules; "
+            "assert 'stable_baselines3' not in sys.modules"
+        )
+        subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
     def test_observation(self):
         env = CartPoleSwingUpEnv()
