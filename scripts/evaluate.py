@@ -5,9 +5,11 @@ Run ``python scripts/evaluate.py`` (shipped Hopper-v5 checkpoints: TD3 base, PPO
 role: ``python scripts/evaluate.py agents.base=A.pt agents.alt=B.pt`` (``agents.swap=true`` exchanges the roles).
 Every policy runs on a batched env seeded identically, so episode ``i`` starts from the same
 state for all three; actors are deterministic and the acceptance coin is seeded. The output ends with a
-recommendation: the paired gain or loss of Multi-CALF against each component with its bootstrap CI, whether
-combining pays against the better one (CI above 0), costs (below) or is inconclusive, and the base actions spent
-against the budget ``relax.total()``. With ``cache.dir`` set, a single policy's episodes are stored there (keyed by
+recommendation: the paired gain or loss of Multi-CALF against each component with its bootstrap CI and sign-flip
+p-value, whether combining pays against the better one (CI above 0 and p below 1 - ``stats.level``), costs (CI below
+0 and p below it), is inconclusive, or rests on too few episodes for any verdict (fewer than 6 pairs at the 95%
+level), with how many episodes would resolve the observed spread, and the base actions spent against the budget
+``relax.total()``. With ``cache.dir`` set, a single policy's episodes are stored there (keyed by
 the checkpoint's SHA-256 and the env settings) and reused by later jobs, e.g. across the cells of a sweep over pairs.
 
 Outputs, in the run folder: ``results.{md,csv,json}``, ``returns.png``, ``base_fraction.png`` (fraction of base
@@ -47,7 +49,13 @@ from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.experiments.cli import config_key, report_errors
 from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_mask, first_episode_stats
 from torchrl_multicalf.experiments.pair_map import verdict
-from torchrl_multicalf.experiments.stats import bootstrap_ci, format_p, paired_sign_flip_test
+from torchrl_multicalf.experiments.stats import (
+    bootstrap_ci,
+    format_p,
+    min_pairs,
+    paired_sign_flip_test,
+    pairs_to_resolve,
+)
 from torchrl_multicalf.experiments.training import resolve_path
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 
@@ -212,6 +220,8 @@ def compare(mc: dict[str, list], other: dict[str, list], against: str, cfg: Dict
     mc_returns, other_returns = torch.tensor(mc["returns"])[both], torch.tensor(other["returns"])[both]
     diff = mc_returns - other_returns
     lo, hi = bootstrap_ci(diff, level=cfg.stats.level, resamples=cfg.stats.bootstrap_resamples, seed=cfg.stats.seed)
+    p_value = paired_sign_flip_test(mc_returns, other_returns)
+    alpha = 1 - cfg.stats.level
     return {
         "against": against,
         "pairs": int(diff.numel()),
@@ -219,9 +229,52 @@ def compare(mc: dict[str, list], other: dict[str, list], against: str, cfg: Dict
         "mean_difference": float(diff.mean()),
         "ci_low": lo,
         "ci_high": hi,
-        "p_value": paired_sign_flip_test(mc_returns, other_returns),
-        "verdict": verdict(lo, hi),
+        "p_value": p_value,
+        "verdict": verdict(lo, hi, p_value, int(diff.numel()), alpha=alpha),
+        "min_pairs": min_pairs(alpha),
+        "episodes_to_resolve": pairs_to_resolve(diff, alpha=alpha),
     }
+
+
+def recommendation(best: dict, extra: dict) -> str:
+    """The verdict against the better component as a sentence: CI and sign-flip test, and the sample it needs.
+
+    Examples:
+        >>> best = {"against": "TD3", "verdict": "too few episodes", "mean_difference": -20.0, "ci_low": -35.0,
+        ...         "ci_high": -6.0, "p_value": 0.125, "pairs": 4, "min_pairs": 6, "episodes_to_resolve": 9}
+        >>> print(recommendation(best, {"level": 0.95, "base_count_mean": 2.0, "relax_total": 80.0}))
+        Recommendation: against the better component (TD3), **too few episodes for a verdict** (n = 4; at least 6 \
+needed for p < 0.05): -20.0 per episode, 95% CI [-35.0, -6.0], sign-flip p = 0.1250; about 9 episodes would \
+resolve the observed spread (env.num_envs=9). It spent 2.0 base actions per episode of a budget of 80.0.
+    """
+    alpha = f"{1 - extra['level']:.2g}"
+    sentence = {
+        "pays": f"combining **pays**: the CI of the gain lies above 0 and the sign-flip test gives p < {alpha}",
+        "costs": (
+            f"combining **costs**: the CI of the difference lies below 0 and the sign-flip test gives p < {alpha}"
+        ),
+        "inconclusive": (
+            f"**inconclusive**: the CI of the difference contains 0 or the sign-flip test gives p >= {alpha}"
+        ),
+        "too few episodes": f"**too few episodes for a verdict** (n = {best['pairs']}; at least {best['min_pairs']} "
+        f"needed for p < {alpha})",
+    }[best["verdict"]]
+    text = (
+        f"Recommendation: against the better component ({best['against']}), {sentence}: "
+        f"{best['mean_difference']:+.1f} per episode, {round(100 * extra['level'])}% CI "
+        f"[{best['ci_low']:+.1f}, {best['ci_high']:+.1f}], sign-flip p = {format_p(best['p_value'])}"
+    )
+    if best["verdict"] in ("inconclusive", "too few episodes"):
+        needed = best.get("episodes_to_resolve")
+        text += (
+            f"; about {needed} episodes would resolve the observed spread (env.num_envs={needed})"
+            if needed is not None
+            else "; the mean difference is 0: no number of episodes resolves it"
+        )
+    return (
+        f"{text}. It spent {extra['base_count_mean']:.1f} base actions per episode of a budget of "
+        f"{extra['relax_total']:.1f}."
+    )
 
 
 def write_tables(out: Path, rows: list[dict], comparisons: list[dict], extra: dict) -> str:
@@ -257,19 +310,7 @@ def write_tables(out: Path, rows: list[dict], comparisons: list[dict], extra: di
         f"bound relax.total() = {extra['relax_total']:.2f}.",
     ]
     if comparisons:
-        best = comparisons[0]
-        sentence = {
-            "pays": "combining **pays**: the CI of the gain lies above 0",
-            "costs": "combining **costs**: the CI of the difference lies below 0",
-            "inconclusive": "**inconclusive**: the CI of the difference contains 0",
-        }[best["verdict"]]
-        lines += [
-            "",
-            f"Recommendation: against the better component ({best['against']}), {sentence} "
-            f"({best['mean_difference']:+.1f} per episode, [{best['ci_low']:+.1f}, {best['ci_high']:+.1f}]); "
-            f"it spent {extra['base_count_mean']:.1f} base actions per episode of a budget of "
-            f"{extra['relax_total']:.1f}.",
-        ]
+        lines += ["", recommendation(comparisons[0], extra)]
     md = "\n".join(lines) + "\n"
     (out / "results.md").write_text(md)
     with open(out / "results.csv", "w", newline="") as f:

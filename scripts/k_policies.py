@@ -140,7 +140,7 @@ def hopper(out: Path) -> str:
         lines.append(
             f"| {comparator} | {k} | {ret.mean():.1f} | {sum(r['falls']) / len(r['falls']):.0%} | "
             f"{vs_best['mean']:+.1f} [{vs_best['ci_low']:+.1f}, {vs_best['ci_high']:+.1f}], {format_p(vs_best['p'])} | "
-            f"{verdict(vs_best['ci_low'], vs_best['ci_high'])} | {one} | "
+            f"{verdict(vs_best['ci_low'], vs_best['ci_high'], vs_best['p'], len(r['returns']))} | {one} | "
             f"{sum(r['base_count']) / len(r['base_count']):.1f} / {RELAX.total():.0f} | {shares} |"
         )
         table.append(

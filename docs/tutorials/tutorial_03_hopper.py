@@ -6,8 +6,9 @@ Reproduce the Hopper table with the shipped checkpoints
 package's scripts. ``scripts/evaluate.py`` evaluates TD3 alone, PPO alone and Multi-CALF on the
 same initial states and writes the paper's Table 1 with bootstrap intervals and a paired test.
 The full run (10 episodes of 1000 steps per policy) is the README's main job; this page runs a
-reduced version (3 episodes, 200 steps) so the documentation builds quickly. The full result is
-in ``docs/results/hopper.md``.
+reduced version (3 episodes, 200 steps) so the documentation builds quickly: its recommendation says there are
+too few episodes for a verdict (an exact sign-flip test needs 6 pairs to reach p < 0.05, whatever the bootstrap
+interval says) and how many would resolve the observed spread. The full result is in ``docs/results/hopper.md``.
 """
 
 import json

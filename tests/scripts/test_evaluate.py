@@ -100,10 +100,17 @@ def test_recommendation_against_each_component(tmp_path, script_runner):
         other = next(row["returns"] for row in r["rows"] if row["policy"] == c["against"])
         assert c["mean_difference"] == pytest.approx(sum(m - o for m, o in zip(mc, other, strict=True)) / len(mc))
         assert c["ci_low"] <= c["mean_difference"] <= c["ci_high"]
-        expected = "pays" if c["ci_low"] > 0 else "costs" if c["ci_high"] < 0 else "inconclusive"
-        assert c["verdict"] == expected
+        # 4 episodes (MOCK): fewer than the 6 an exact sign-flip test needs for p < 0.05, whatever the CI says
+        assert (c["pairs"], c["min_pairs"], c["verdict"]) == (4, 6, "too few episodes")
     md = (tmp_path / "results.md").read_text()
-    assert f"Recommendation: against the better component ({r['comparison']['against']})" in md
+    best = r["comparison"]
+    assert (
+        f"Recommendation: against the better component ({best['against']}), **too few episodes for a verdict** "
+        f"(n = 4; at least 6 needed for p < 0.05): {best['mean_difference']:+.1f} per episode, 95% CI "
+        f"[{best['ci_low']:+.1f}, {best['ci_high']:+.1f}], sign-flip p = {best['p_value']:.4f}; about "
+        f"{best['episodes_to_resolve']} episodes would resolve the observed spread "
+        f"(env.num_envs={best['episodes_to_resolve']})." in md
+    )
     assert md.count("Paired comparison") == 2
     assert [row["fall_rate"] for row in r["rows"]] == [1.0, 1.0, 1.0]  # MockEnv episodes end by termination
 

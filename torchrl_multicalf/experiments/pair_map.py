@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from torchrl_multicalf.experiments.stats import format_p
+from torchrl_multicalf.experiments.stats import format_p, min_pairs
 
 __all__ = ["PAIR_KEYS", "VERDICTS", "cell_label", "pair_table", "verdict", "verdict_counts", "write_pair_map"]
 
@@ -45,17 +45,41 @@ COLUMNS = (
 
 
 #: The outcomes of a paired comparison against the better component.
-VERDICTS = ("pays", "costs", "inconclusive")
+VERDICTS = ("pays", "costs", "inconclusive", "too few episodes")
 
 
-def verdict(ci_low: float, ci_high: float) -> str:
-    """``"pays"`` if the CI of Multi-CALF minus the better component lies above 0, ``"costs"`` below, else inconclusive.
+def verdict(ci_low: float, ci_high: float, p_value: float, pairs: int, *, alpha: float = 0.05) -> str:
+    """The outcome of Multi-CALF minus the better component: the bootstrap CI and the sign-flip test must agree.
+
+    ``"pays"`` when the CI lies above 0 *and* the test gives ``p < alpha``, ``"costs"`` when it lies below 0 and
+    ``p < alpha``, ``"too few episodes"`` below :func:`~torchrl_multicalf.experiments.stats.min_pairs` pairs (no
+    sample that small can reach ``p < alpha``, while a percentile bootstrap on 3 or 4 pairs can exclude 0),
+    else ``"inconclusive"``.
+
+    Args:
+        ci_low (float): lower end of the CI of the paired difference.
+        ci_high (float): its upper end.
+        p_value (float): the two-sided sign-flip p-value of the same pairs.
+        pairs (int): how many pairs.
+
+    Keyword Args:
+        alpha (float): significance level (``1 -`` the CI's level). Defaults to ``0.05``.
 
     Examples:
-        >>> verdict(0.5, 3.0), verdict(-3.0, -0.5), verdict(-1.0, 1.0)
+        >>> verdict(0.5, 3.0, 0.01, 30), verdict(-3.0, -0.5, 0.01, 30), verdict(-1.0, 1.0, 0.5, 30)
         ('pays', 'costs', 'inconclusive')
+        >>> verdict(-3.0, -0.5, 0.125, 4)  # tutorial 03's case: a CI below 0 on 4 pairs, p = 2 / 2**4
+        'too few episodes'
+        >>> verdict(0.5, 3.0, 0.07, 30)  # the CI and the test disagree
+        'inconclusive'
     """
-    return "pays" if ci_low > 0 else "costs" if ci_high < 0 else "inconclusive"
+    if pairs < min_pairs(alpha):
+        return "too few episodes"
+    if p_value < alpha and ci_low > 0:
+        return "pays"
+    if p_value < alpha and ci_high < 0:
+        return "costs"
+    return "inconclusive"
 
 
 def verdict_counts(rows: Sequence[dict[str, Any]]) -> dict[str, int]:
@@ -63,7 +87,7 @@ def verdict_counts(rows: Sequence[dict[str, Any]]) -> dict[str, int]:
 
     Examples:
         >>> verdict_counts([{"verdict": "pays"}, {"verdict": "costs"}, {"verdict": "pays"}])
-        {'pays': 2, 'costs': 1, 'inconclusive': 0}
+        {'pays': 2, 'costs': 1, 'inconclusive': 0, 'too few episodes': 0}
     """
     return {v: sum(r["verdict"] == v for r in rows) for v in VERDICTS}
 
@@ -143,7 +167,13 @@ def write_pair_map(jobs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     verdicts = verdict_counts(rows)
     lines = [
         f"{len(rows)} cells: Multi-CALF **pays** against the better component in {verdicts['pays']}, "
-        f"**costs** in {verdicts['costs']}, inconclusive in {verdicts['inconclusive']} (95% paired bootstrap CI).",
+        f"**costs** in {verdicts['costs']}, inconclusive in {verdicts['inconclusive']}"
+        + (
+            f", too few episodes for a verdict in {verdicts['too few episodes']}"
+            if verdicts["too few episodes"]
+            else ""
+        )
+        + " (95% paired bootstrap CI and sign-flip test, both).",
         "",
         "| base | alternative | base mean | alt mean | gap | Multi-CALF | better | gain | 95% CI | p | verdict "
         "| base falls | alt falls | base actions |",

@@ -12,7 +12,15 @@ import numpy as np
 import scipy.stats
 import torch
 
-__all__ = ["bootstrap_ci", "clopper_pearson", "format_p", "mean_ci", "paired_sign_flip_test"]
+__all__ = [
+    "bootstrap_ci",
+    "clopper_pearson",
+    "format_p",
+    "mean_ci",
+    "min_pairs",
+    "paired_sign_flip_test",
+    "pairs_to_resolve",
+]
 
 
 def _check_level(level: float) -> None:
@@ -142,6 +150,59 @@ def paired_sign_flip_test(a: torch.Tensor, b: torch.Tensor, *, resamples: int = 
         rng=np.random.default_rng(seed),
     )
     return float(res.pvalue)
+
+
+def min_pairs(alpha: float = 0.05) -> int:
+    """The fewest pairs for which the exact two-sided sign-flip test can give ``p < alpha``.
+
+    With ``n`` pairs the smallest two-sided p-value is ``2 / 2**n`` (every difference of one sign), so below
+    this many pairs no data, however one-sided, is significant: a bootstrap interval that excludes 0 on
+    3 or 4 pairs says more than the sample can.
+
+    Args:
+        alpha (float): the significance level, in ``(0, 1)``. Defaults to ``0.05``.
+
+    Examples:
+        >>> min_pairs(0.05), min_pairs(0.01), min_pairs(0.5)
+        (6, 8, 3)
+    """
+    _check_level(alpha)
+    n = 1
+    while 2.0 ** (1 - n) >= alpha:
+        n += 1
+    return n
+
+
+def pairs_to_resolve(differences, *, alpha: float = 0.05) -> int | None:
+    r"""How many pairs would resolve the observed spread: :math:`\lceil (z_{1-\alpha/2}\, s / |\bar d|)^2 \rceil`.
+
+    The sample size at which a normal ``1 - alpha`` interval around the observed mean difference
+    :math:`\bar d` (standard deviation :math:`s`) would exclude 0, and at least :func:`min_pairs`. A rough
+    planning number, not a guarantee: the next sample's mean and spread will differ.
+
+    Args:
+        differences (sequence of float or torch.Tensor): the paired differences observed.
+
+    Keyword Args:
+        alpha (float): the significance level. Defaults to ``0.05``.
+
+    Returns:
+        The number of pairs, or ``None`` when the mean difference is 0 (no sample size resolves it).
+
+    Examples:
+        >>> pairs_to_resolve([10.0, -30.0, 40.0, -12.0])  # mean 2, s = 30.155: (1.96 * 30.155 / 2)**2 = 873.3
+        874
+        >>> pairs_to_resolve([5.0, 5.0, 5.0]), pairs_to_resolve([1.0, -1.0])
+        (6, None)
+    """
+    d = _as_array(differences, "differences")
+    _check_level(alpha)
+    mean = float(d.mean())
+    if mean == 0.0:
+        return None
+    s = float(d.std(ddof=1)) if d.size > 1 else 0.0
+    z = float(scipy.stats.norm.ppf(1 - alpha / 2))
+    return max(min_pairs(alpha), int(np.ceil((z * s / abs(mean)) ** 2)))
 
 
 def clopper_pearson(successes: int, trials: int, *, level: float = 0.95) -> tuple[float, float]:
