@@ -23,7 +23,6 @@ import shutil
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from torchrl_multicalf.agents import from_sb3
@@ -44,13 +43,12 @@ def snapshots(run: Path) -> dict[int, Path]:
 
 
 def evaluate(task: ControlTask, path: Path) -> dict:
-    """One snapshot's 100-trial base return (mean, 95% half-width ``1.96 sigma / sqrt n``) and goal rate."""
+    """One snapshot's 100-trial base return (mean, the published 95% half-width) and goal rate."""
     actor, _ = from_sb3(path, algo="ppo")
     out = run_trials(task, actor)
-    returns = out.returns.astype(np.float64)
     return {
         "mean_return": out.mean_return,
-        "ci95": float(1.96 * returns.std(ddof=1) / np.sqrt(returns.size)),
+        "ci95": out.ci95,
         "goal_rate": float(out.goal.mean()),
         "sha256": sha256_of(path),
         "file": path.name,

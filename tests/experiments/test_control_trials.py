@@ -56,6 +56,7 @@ class TestPublishedFallbacks:
         out = run_trials(TASKS["pendulum"], EnergySwingUpController())
         assert np.array_equal(out.returns, published_pendulum())
         assert out.mean_return == PUBLISHED_MEAN["pendulum"]
+        assert out.ci95 == pytest.approx(52.713386914505165, rel=1e-12)  # main_results.csv's half-width
         assert out.goal.all()  # published goal rate: 100%
 
     def test_pendulum_never_meets_sign_zero(self):

@@ -46,6 +46,11 @@ class TrialResults:
         """The mean return (float64 mean of the float32 returns, as published)."""
         return float(self.returns.mean(dtype=np.float64))
 
+    @property
+    def ci95(self) -> float:
+        r"""The published 95% half-width of the mean, :math:`1.96\,\sigma / \sqrt n` (population :math:`\sigma`)."""
+        return float(1.96 * self.returns.astype(np.float64).std() / np.sqrt(self.returns.size))
+
 
 def _as_policy(policy: TensorDictModuleBase | Policy) -> Policy:
     if isinstance(policy, TensorDictModuleBase):
