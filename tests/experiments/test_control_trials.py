@@ -132,8 +132,13 @@ class TestControlTasks:
         assert (pendulum.horizon, cartpole.horizon) == (200, gym.spec(cartpole.env_id).max_episode_steps)
         assert (pendulum.train_seed, pendulum.total_timesteps, pendulum.final_learning_rate) == (6, 102_000, None)
         assert (cartpole.train_seed, cartpole.total_timesteps, cartpole.final_learning_rate) == (45, 600_000, 1e-5)
-        assert pendulum.stage_returns == {"Low": -1096.0, "Mid": -703.0, "High": -341.0}
-        assert cartpole.stage_returns == {"Low": -1156.0, "Mid": -884.0, "High": -625.0}
+        published = {
+            (row[0], row[1]): float(row[4])
+            for row in (line.split(",") for line in (DATA / "main_results_base.csv").read_text().splitlines()[1:])
+        }
+        assert pendulum.stage_returns == {stage: published["pendulum", stage] for stage in ("Low", "Mid", "High")}
+        assert cartpole.stage_returns == {stage: published["cartpole", stage] for stage in ("Low", "Mid", "High")}
+        assert [round(v) for v in cartpole.stage_returns.values()] == [-1156, -884, -625]
         assert pendulum.stage_frames == {"Low": 9_000, "Mid": 33_000, "High": 96_000}
         assert cartpole.stage_frames == {"Low": 159_000, "Mid": 285_000, "High": 390_000}
 

@@ -30,7 +30,7 @@ class ControlTask:
         total_timesteps (int): the PPO run's length.
         final_learning_rate (float or None): with a value, the learning rate falls linearly from
             ``1e-3`` to it over the run; ``None`` keeps ``1e-3``.
-        stage_returns (dict): the published 100-trial mean base return of each stage.
+        stage_returns (dict): the published 100-trial mean base return of each stage (``main_results.csv``).
         stage_frames (dict): the published frame count of each stage's snapshot.
         goal_center, goal_half_widths (tuple of float): the goal box on the observation (a trial
             reaches the goal when its final observation lies inside).
@@ -73,7 +73,7 @@ TASKS: dict[str, ControlTask] = {
         train_seed=6,
         total_timesteps=102_000,
         final_learning_rate=None,
-        stage_returns={"Low": -1096.0, "Mid": -703.0, "High": -341.0},
+        stage_returns={"Low": -1096.2044830322266, "Mid": -703.0475134277344, "High": -341.0491300097853},
         stage_frames={"Low": 9_000, "Mid": 33_000, "High": 96_000},
         goal_center=(1.0, 0.0, 0.0),
         goal_half_widths=(0.05, 0.05, 0.3),
@@ -86,7 +86,7 @@ TASKS: dict[str, ControlTask] = {
         train_seed=45,
         total_timesteps=600_000,
         final_learning_rate=1e-5,
-        stage_returns={"Low": -1156.0, "Mid": -884.0, "High": -625.0},
+        stage_returns={"Low": -1156.1706005859376, "Mid": -883.546506228447, "High": -625.1035838985443},
         stage_frames={"Low": 159_000, "Mid": 285_000, "High": 390_000},
         goal_center=(0.0, 0.0, 1.0, 0.0, 0.0),
         goal_half_widths=(0.3, 0.3, 0.05, 0.05, 0.05),
