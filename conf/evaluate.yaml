@@ -27,6 +27,7 @@ stats:
 output:
   dir: null                    # where tables and figures go (null: the Hydra run folder)
   figures: true                # write PNG figures
+  progress_bar: true           # tqdm bar over each policy's steps
 policies: [base, alt, multicalf]  # which of the three to evaluate (sweeps only need multicalf)
 num_threads: 1                 # torch intra-op threads
 hydra:

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import hydra
 import torch
+import tqdm
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from torchrl.envs import (
@@ -130,10 +131,16 @@ def make_multicalf(cfg: DictConfig, base, alt) -> MultiCALFModule:
 
 
 @torch.no_grad()
-def run_policy(cfg: DictConfig, policy, primer=None):
+def run_policy(cfg: DictConfig, policy, primer=None, *, name: str = "policy"):
+    """One deterministic batched rollout of ``env.max_episode_steps`` steps, with a progress bar over its steps."""
     env = make_env(cfg, primer)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        rollout = env.rollout(cfg.env.max_episode_steps, policy, break_when_any_done=False)
+    steps = cfg.env.max_episode_steps
+    with tqdm.tqdm(
+        total=steps, desc=f"{name} ({cfg.env.num_envs} episodes)", unit="step", disable=not cfg.output.progress_bar
+    ) as bar:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            rollout = env.rollout(steps, policy, break_when_any_done=False, callback=lambda *_: bar.update())
+        bar.update(steps - bar.n)  # the rollout calls back between steps, not after the last one
     env.close()
     return rollout
 
@@ -165,17 +172,17 @@ def cache_file(cfg: DictConfig, checkpoint: Path) -> Path:
     return resolve_path(cfg.cache.dir, REPO_ROOT) / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.json"
 
 
-def single_policy_results(cfg: DictConfig, policy, checkpoint: Path | None) -> dict[str, list]:
+def single_policy_results(cfg: DictConfig, policy, checkpoint: Path | None, *, name: str) -> dict[str, list]:
     """A single policy's episodes: from ``cache.dir`` when cached there, else run (and cached, atomically)."""
     if checkpoint is None or cfg.cache.dir is None:
-        return episode_results(run_policy(cfg, policy))
+        return episode_results(run_policy(cfg, policy, name=name))
     path = cache_file(cfg, checkpoint)
     if path.is_file():
         cached = json.loads(path.read_text())["episodes"]
         if "finished" in cached:  # a cache written before the flag was kept is run again
             log.info("single-policy episodes of %s read from %s", checkpoint, path)
             return cached
-    episodes = episode_results(run_policy(cfg, policy))
+    episodes = episode_results(run_policy(cfg, policy, name=name))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
     with os.fdopen(fd, "w") as f:
@@ -408,6 +415,22 @@ def main(cfg: DictConfig) -> dict:
         raise
 
 
+def start_line(cfg: DictConfig, names: dict[str, str], files: dict[str, Path | None], out: Path) -> str:
+    """What the run will do, printed before it starts: the policies, the episodes and where the results go."""
+    roles = {"base": "base", "alt": "alternative"}
+    policies = []
+    for k in ("base", "alt"):
+        if k in cfg.policies:
+            about = [roles[k]] if names[k] != roles[k] else []
+            about += [repo_relative(path)] if (path := files[k]) is not None else []
+            policies.append(f"{names[k]} ({', '.join(about)})" if about else names[k])
+    policies.append("Multi-CALF")
+    return (
+        f"evaluating {', '.join(policies)} on {cfg.env.num_envs} episodes each of at most {cfg.env.max_episode_steps} "
+        f"steps ({cfg.env.name}, env.seed={cfg.env.seed}; fewer with env.num_envs=N); results go to {out}"
+    )
+
+
 def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
     torch.set_num_threads(cfg.num_threads)
     base, alt = make_agents(cfg)
@@ -422,12 +445,13 @@ def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
         raise ValueError(
             f"policies must be a subset of [base, alt, multicalf] that includes multicalf; got {list(cfg.policies)}."
         )
+    log.info(start_line(cfg, names, files, out))
     rows, episodes_of = [], {}
     for key, agent in (("base", base), ("alt", alt)):
         if key in cfg.policies:
-            episodes_of[names[key]] = single_policy_results(cfg, agent[0], files[key])
+            episodes_of[names[key]] = single_policy_results(cfg, agent[0], files[key], name=names[key])
             rows.append(summarize(names[key], episodes_of[names[key]], cfg))
-    mc_rollout = run_policy(cfg, multicalf, multicalf.make_tensordict_primer())
+    mc_rollout = run_policy(cfg, multicalf, multicalf.make_tensordict_primer(), name="Multi-CALF")
     mc_episodes = episode_results(mc_rollout)
     rows.append(summarize("Multi-CALF", mc_episodes, cfg))
 

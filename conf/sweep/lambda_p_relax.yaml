@@ -3,6 +3,8 @@
 defaults:
   - override /hydra/launcher: local
 policies: [multicalf]           # evaluate Multi-CALF only
+output:
+  progress_bar: false          # parallel jobs' bars would interleave on one console
 hydra:
   sweeper:
     params:

@@ -14,6 +14,7 @@ cache:
   dir: outputs/pairs/cache       # single-policy episodes, shared by the cells
 output:
   figures: false
+  progress_bar: false          # parallel jobs' bars would interleave on one console
 hydra:
   sweep:
     dir: multirun/pairs

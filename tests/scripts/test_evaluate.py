@@ -173,3 +173,21 @@ def test_unfinished_episodes_are_counted_and_left_out(tmp_path):
     assert "| base | 2.0 |" in md
     with pytest.raises(ValueError, match=r"no episode of base ended within env.max_episode_steps=5 steps"):
         ev.summarize("base", {**base, "finished": [False] * 4}, cfg)
+
+
+def test_says_what_it_runs_and_shows_progress(tmp_path, script_runner):
+    proc = script_runner("evaluate.py", *MOCK, "output.figures=false", f"hydra.run.dir={tmp_path}")
+    start = (
+        "evaluating base, alternative, Multi-CALF on 4 episodes each of at most 25 steps (mock, env.seed=0; fewer "
+        f"with env.num_envs=N); results go to {tmp_path}"
+    )
+    assert f"[__main__][INFO] - {start}" in proc.stdout
+    assert start in (tmp_path / "evaluate.log").read_text()
+    # one tqdm bar per policy over its steps, each run to the end
+    for name in ("base", "alternative", "Multi-CALF"):
+        assert f"{name} (4 episodes): 100%|" in proc.stderr and proc.stderr.count(f"{name} (4 episodes):") >= 2
+    assert proc.stderr.count("| 25/25 [") >= 3
+    quiet = script_runner(
+        "evaluate.py", *MOCK, "output.figures=false", "output.progress_bar=false", f"hydra.run.dir={tmp_path}/q"
+    )
+    assert "episodes):" not in quiet.stderr
