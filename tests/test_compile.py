@@ -10,9 +10,9 @@ import torch
 from tensordict.nn import InteractionType
 from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, set_exploration_type
 
-from torchrl_multicalf import GeometricRelax, compile_policy, policy_guard_filter
+from torchrl_multicalf import GeometricRelax, MultiCALFModule, compile_policy, policy_guard_filter
 from torchrl_multicalf.keys import STATE_KEYS
-from torchrl_multicalf.testing import MockEnv
+from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 
 from .modules.test_compile import (
     MODES,
@@ -46,6 +46,45 @@ def test_filter_keeps_tensors_globals_the_exploration_type_and_the_compiled_obje
     ]
     keep = [True, True, True, True, True, True, True, True, True, True, False, False, False, False]
     assert policy_guard_filter(entries) == keep
+
+
+def test_filter_keeps_every_guard_when_it_recognises_none_on_the_compiled_object():
+    # a torch whose Dynamo names the compiled object otherwise (here "L['module']"): nothing would be kept on the
+    # policy and two policies of one class would share a graph, so the filter keeps all guards and warns
+    entries = [
+        SimpleNamespace(guard_type="TENSOR_MATCH", name="L['td']._tensordict['observation']", value=None),
+        SimpleNamespace(guard_type="CONSTANT_MATCH", name="L['module']._modules['rule'].nu", value=0.01),
+        SimpleNamespace(guard_type="CLOSURE_MATCH", name="G['TensorDict'].get", value=None),
+    ]
+    with pytest.warns(RuntimeWarning, match="none of the 3 guards is recognised.*keeping all"):
+        assert policy_guard_filter(entries) == [True, True, True]
+
+
+def test_renamed_guards_still_keep_two_policies_apart(monkeypatch):
+    # end to end: with the filter blind to the names of this torch, two compiled policies of one class still run
+    # their own settings (the fallback keeps Dynamo's guards on them)
+    import torchrl_multicalf.compile as compile_module
+
+    monkeypatch.setattr(compile_module, "_on_the_compiled_object", lambda name: False)
+    torch._dynamo.reset()
+    make = lambda p: MultiCALFModule(  # noqa: E731
+        ConstantActor([1.0]),
+        LinearValue([1.0, 0.0]),
+        ConstantActor([-1.0]),
+        LinearValue([0.0, 0.0]),
+        relax=GeometricRelax(p, 0.9),
+        seed=0,
+    )
+    never, always = make(0.0), make(1.0)
+    env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), never.make_tensordict_primer()))
+    td = env.reset()
+    td = env.rand_step(td)  # not an episode start: the base is compared on improvement
+    with pytest.warns(RuntimeWarning, match="keeping all"):
+        out_never = compile_policy(never)(td.clone())
+    out_always = compile_policy(always)(td.clone())
+    assert torch.equal(out_never["multicalf", "rho"], torch.zeros(2, 1))
+    assert torch.equal(out_always["multicalf", "rho"], always(td.clone())["multicalf", "rho"])
+    assert bool((out_always["multicalf", "rho"] > 0).all())
 
 
 def test_filter_keeps_the_policys_own_guards_and_drops_tensordict_and_global_ones_on_the_hopper_pair():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import warnings
 from collections.abc import Sequence
 from typing import Any, cast
 
@@ -54,6 +55,9 @@ def policy_guard_filter(guard_entries: Sequence[Any]) -> list[bool]:
     - the exploration type (tensordict's interaction type, read by the actors' distributions):
       switching between ``DETERMINISTIC`` and ``RANDOM`` compiles again, as without the filter.
 
+    If no guard is recognised as one on the compiled object (a torch whose Dynamo names guards
+    differently), it keeps every guard and warns, never none.
+
     It drops the guards on the ``TensorDict`` classes and on the Python internals of the input
     ``TensorDict`` (its tensors stay guarded), on module-level globals and on class dictionaries.
     What that means for a user: patching a class or a module global of the policy's code after
@@ -80,13 +84,26 @@ def policy_guard_filter(guard_entries: Sequence[Any]) -> list[bool]:
         ... ])
         [True, True, True, False, False, True]
     """
+    on_self = [_on_the_compiled_object(entry.name) for entry in guard_entries]
+    if guard_entries and not any(on_self):
+        # Dynamo names its guards differently on this torch: keeping none on the compiled object would let two
+        # policies of one class share a graph (and run one's settings for the other); keep every guard instead
+        warnings.warn(
+            "policy_guard_filter: none of the "
+            f"{len(guard_entries)} guards is recognised as one on the compiled object (Dynamo's guard names differ "
+            f"on torch {torch.__version__}); keeping all of Dynamo's guards (correct, slower per call). "
+            "compile_policy(policy, lean_guards=False) does this without the warning.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return [True] * len(guard_entries)
     return [
-        entry.guard_type == "TENSOR_MATCH"
+        mine
+        or entry.guard_type == "TENSOR_MATCH"
         or entry.guard_type in _GLOBAL_KINDS
-        or _on_the_compiled_object(entry.name)
         or "interaction_type" in entry.name
         or isinstance(entry.value, enum.Enum)
-        for entry in guard_entries
+        for entry, mine in zip(guard_entries, on_self, strict=True)
     ]
 
 
@@ -145,6 +162,13 @@ def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwa
     """
     if not isinstance(policy, nn.Module):
         raise TypeError(f"compile_policy: policy must be an nn.Module; got {type(policy).__name__}.")
+    for module in policy.modules():
+        if getattr(getattr(module, "options", None), "generator", None) is not None:
+            raise ValueError(
+                "compile_policy: the policy draws its coins from a torch.Generator (generator=), which cannot be "
+                "compiled (Dynamo cannot trace a Generator argument); build it with seed= (counter-based coins, "
+                "the same decisions compiled or not) or neither (the global RNG)."
+            )
     settings = compile_settings(lean_guards=lean_guards, **compile_kwargs)
     return cast(nn.Module, torch.compile(policy, **settings))  # an OptimizedModule
 

@@ -237,3 +237,103 @@ class TestDiagnosticsAgainstReference:
         data = torch.cat(batches, dim=-1)  # [3 envs, 16 steps]: batch boundaries fall inside episodes
         assert data.shape == torch.Size([3, 16])
         check_diagnostics(data)
+
+
+class TestNestedGuards:
+    """Two transforms in one env, each with its own state_key (a learned guard guarded again)."""
+
+    @staticmethod
+    def guard(state_key, alternative, seed):
+        # critics of the step index t only (not of x, the running sum of executed actions): the inner guard then
+        # sees the same values nested or alone
+        return MultiCALFTransform(
+            ConstantActor([alternative]),
+            LinearValue(weight=[0.5, 0.0, 0.1], bias=0.2, in_keys=["observation", "action"]),
+            LinearValue(weight=[0.3, 0.0], bias=1.0),
+            relax=GeometricRelax(1.0, 0.9),
+            nu=0.05,
+            seed=seed,
+            state_key=state_key,
+        )
+
+    def test_each_guard_records_its_own_decision(self):
+        env = TransformedEnv(
+            MockEnv(LENGTHS), Compose(InitTracker(), self.guard("a", -1.0, 0), self.guard("b", -2.0, 1))
+        )
+        check_env_specs(env)
+        ro = env.rollout(12, ConstantActor([1.0]), break_when_any_done=False)
+        a, b = ro["next", "a"], ro["next", "b"]
+        # inverse transforms run last to first: "b" guards the policy's proposal, "a" guards b's executed action
+        assert bool((b["action_alt"] == -2.0).all()) and bool((a["action_alt"] == -1.0).all())
+        assert bool((b["action_base"] == 1.0).all())
+        b_executed = torch.where(b["use_base"], 1.0, -2.0)
+        assert torch.equal(a["action_base"], b_executed)
+        assert torch.equal(ro["action"], torch.where(a["use_base"], b_executed, -1.0))
+        # both decided both ways, and each counts its own steps and base actions
+        for guard in (a, b):
+            assert 0 < int(guard["use_base"].sum()) < guard["use_base"].numel()
+        assert torch.equal(a["step"], b["step"])
+
+    def test_each_guard_matches_it_alone(self):
+        # the inner guard "b" decides as it does alone in the env (its proposal is the policy's either way)
+        def rollout(*guards):
+            env = TransformedEnv(MockEnv(LENGTHS), Compose(InitTracker(), *guards))
+            return env.rollout(12, ConstantActor([1.0]), break_when_any_done=False)
+
+        nested = rollout(self.guard("a", -1.0, 0), self.guard("b", -2.0, 1))
+        alone = rollout(self.guard("b", -2.0, 1))
+        for name in ("use_base", "action_base", "action_alt", "step", "base_count", "v_dagger_base", "uniform"):
+            assert torch.equal(nested["next", "b", name], alone["next", "b", name]), name
+
+    def test_one_state_key_twice_is_refused(self):
+        env = TransformedEnv(
+            MockEnv(LENGTHS), Compose(InitTracker(), self.guard("a", -1.0, 0), self.guard("a", -2.0, 1))
+        )
+        with pytest.raises(ValueError, match="already has an entry 'a'.*its own state_key"):
+            env.reset()
+
+
+class TestStaleKeys:
+    """A ProbabilisticActor's log-probability is not left on an action it did not execute."""
+
+    def test_log_prob_is_nan_where_the_alternative_acted(self):
+        from tensordict.nn import NormalParamExtractor, TensorDictModule
+        from torchrl.modules import ProbabilisticActor, TanhNormal
+
+        torch.manual_seed(0)
+        net = torch.nn.Sequential(torch.nn.Linear(2, 2), NormalParamExtractor())
+        actor = ProbabilisticActor(
+            TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
+            in_keys=["loc", "scale"],
+            distribution_class=TanhNormal,
+            return_log_prob=True,
+        )
+        guard = MultiCALFTransform(
+            ConstantActor([-1.0]),
+            LinearValue(**Q_BASE),
+            LinearValue(**V_ALT),
+            relax=GeometricRelax(1.0, 0.9),
+            nu=0.05,
+            seed=3,
+        )
+        env = TransformedEnv(MockEnv([6, 6]), Compose(InitTracker(), guard))
+        with pytest.raises(RuntimeError, match=r"wrote 'action_log_prob'.*torch.no_grad\(\)"):
+            env.rollout(6, actor, break_when_any_done=False)  # with gradients: refused, naming the options
+        with torch.no_grad():  # as a collector runs
+            ro = env.rollout(6, actor, break_when_any_done=False)
+        executed = ro["next", "multicalf", "use_base"]
+        assert 0 < int(executed.sum()) < executed.numel()
+        log_prob = ro["action_log_prob"].unsqueeze(-1)
+        assert bool(log_prob[~executed].isnan().all()) and bool(log_prob[executed].isfinite().all())
+        assert bool(ro["loc"][~executed.squeeze(-1)].isnan().all())
+        # where the proposal was executed the entries are the policy's own: its log-prob of the executed action
+        with torch.no_grad():
+            dist = actor.get_dist(ro.select("observation"))
+        recomputed = dist.log_prob(ro["action"]).unsqueeze(-1)
+        torch.testing.assert_close(log_prob[executed], recomputed[executed])
+
+    def test_stale_keys_can_be_turned_off(self):
+        guard = MultiCALFTransform(
+            ConstantActor([-1.0]), LinearValue(**Q_BASE), LinearValue(**V_ALT), seed=3, stale_keys=()
+        )
+        assert guard.stale_keys == [] and "choice" in guard.diagnostics

@@ -110,3 +110,61 @@ def test_through_collector_compile_policy(settings):
         assert torch.equal(b["action"], r["action"])
         assert torch.equal(b["multicalf", "use_base"], r["multicalf", "use_base"])
     assert torch.cat([b["multicalf", "use_base"] for b in batches]).any()
+
+
+COIN_MODES = {
+    "global RNG": {},
+    "seed": {"seed": 1},
+    "seed, state_and_index": {"seed": 1, "coin_key": "state_and_index"},
+}
+
+
+@pytest.mark.parametrize("coins", list(COIN_MODES), ids=list(COIN_MODES))
+@pytest.mark.parametrize("how", ["torch.compile", "compile_policy"])
+def test_one_compiled_policy_at_three_batch_shapes(coins, how):
+    # plain torch.compile marks the batch dimension dynamic at the second shape: the coins must trace with a
+    # symbolic batch size (torch.rand(shape) did not, for the global RNG)
+    from torchrl_multicalf import compile_policy
+
+    policy = mock_policy(**({"seed": None} | COIN_MODES[coins]))
+    compiled = torch.compile(policy, fullgraph=True) if how == "torch.compile" else compile_policy(policy)
+    for lengths in ([3], [2, 4, 3, 5, 2, 3, 4, 5], [3, 5, 2, 4, 3, 5, 2]):
+        env = TransformedEnv(MockEnv(lengths), Compose(InitTracker(), policy.make_tensordict_primer()))
+        compare_along_rollout(policy, env, ExplorationType.DETERMINISTIC, steps=6, compiled=compiled)
+
+
+@pytest.mark.parametrize("coins", list(COIN_MODES), ids=list(COIN_MODES))
+def test_collectors_of_two_batch_shapes_with_one_policy(coins):
+    policy = mock_policy(**({"seed": None} | COIN_MODES[coins]))
+    for lengths in ([3, 5], [2, 4, 3]):
+        env = TransformedEnv(MockEnv(lengths), Compose(InitTracker(), policy.make_tensordict_primer()))
+        results = []
+        for compile_policy in (compile_settings(), None):
+            torch.manual_seed(0)
+            collector = Collector(
+                env,
+                policy,
+                frames_per_batch=12 * len(lengths),
+                total_frames=12 * len(lengths),
+                compile_policy=compile_policy,
+                auto_register_policy_transforms=False,
+            )
+            results.append(next(iter(collector)))
+            collector.shutdown()
+        assert torch.equal(results[0]["action"], results[1]["action"])
+        assert torch.equal(results[0]["multicalf", "use_base"], results[1]["multicalf", "use_base"])
+
+
+@pytest.mark.parametrize("how", ["torch.compile", "compile_policy"])
+def test_generator_coins_refuse_to_compile_naming_seed(how):
+    from torchrl_multicalf import compile_policy
+
+    policy = mock_policy(seed=None, generator=torch.Generator().manual_seed(0))
+    env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), policy.make_tensordict_primer()))
+    td = env.reset()
+    if how == "compile_policy":  # refused up front
+        with pytest.raises(ValueError, match=r"generator=.*cannot be compiled.*seed="):
+            compile_policy(policy)
+    else:  # refused at the first call, with the same advice
+        with pytest.raises(Exception, match=r"generator=.*cannot be compiled.*seed="):
+            torch.compile(policy, fullgraph=True)(td)

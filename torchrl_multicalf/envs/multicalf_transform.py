@@ -290,8 +290,19 @@ class MultiCALFTransform(TensorDictPrimer):
             entry = tensordict.get(key, None)
             if entry is None or not entry.is_floating_point():
                 continue
+            if entry.requires_grad:
+                raise RuntimeError(
+                    f"MultiCALFTransform: the policy wrote {key!r} about its proposed action, and where the guard "
+                    "executes another action that entry would describe an action that was not executed (an "
+                    "on-policy loss such as PPO would read a stale log-probability). The transform sets it to NaN "
+                    "there, in place, which needs the rollout under torch.no_grad() (collectors run so); this one "
+                    "records gradients. Collect under torch.no_grad(), or use MultiCALFModule (the combined policy "
+                    "is then the policy), or pass stale_keys=() and weight the loss by "
+                    f"('next', {self.state_key!r}, 'use_base') yourself."
+                )
             mask = executed_proposal.reshape(executed_proposal.shape[:-1] + (1,) * (entry.dim() - batch_dims))
-            tensordict.set(key, torch.where(mask, entry, torch.nan))
+            # in place, as the action: the caller's tensordict (the collector's batch) holds these tensors
+            entry.masked_fill_(~mask, torch.nan)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         stash = tensordict.get(self._stash, None)
