@@ -14,6 +14,7 @@ checkpoint after the current batch and exit cleanly.
 from __future__ import annotations
 
 import functools
+import logging
 import time
 import warnings
 from pathlib import Path
@@ -55,16 +56,19 @@ from torchrl_multicalf.experiments.training import (
     config_to_dict,
     eval_metrics,
     evaluate_episodes,
-    ignore_interrupts,
     log_metrics,
     make_adam,
     open_logger,
     plot_learning_curve,
+    quiet_third_party_warnings,
     resolve_path,
+    run_summary,
+    worker_init,
 )
 from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
 
 NORMALIZED = "observation_normalized"  # what the actor and value read when the policy normalises
+log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's train_*.log
 
 
 def make_train_env(cfg: DictConfig, *, seed: int | None, num_envs: int | None = None):
@@ -127,7 +131,7 @@ def make_collector(cfg: DictConfig, train_env, policy, *, total_frames: int, see
         make_one = functools.partial(make_train_env, cfg, seed=None, num_envs=1)
         # the workers ignore Ctrl-C (sent to the whole process group): the trainer stops them after its checkpoint
         collector = MultiSyncCollector(
-            [make_one] * cfg.collector.workers, policy, cat_results="stack", init_fn=ignore_interrupts, **common
+            [make_one] * cfg.collector.workers, policy, cat_results="stack", init_fn=worker_init, **common
         )
     collector.set_seed(seed)
     return collector
@@ -168,6 +172,7 @@ def eval_policy(actor, norm: dict | None):
 @hydra.main(config_path="../conf", config_name="ppo", version_base="1.3")
 @report_errors("training")
 def main(cfg: DictConfig) -> None:
+    quiet_third_party_warnings()
     torch.set_num_threads(cfg.optim.num_threads)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     torch.manual_seed(cfg.env.seed)
@@ -332,6 +337,13 @@ def main(cfg: DictConfig) -> None:
                 policy = collect_policy if normalizer is not None else eval_policy(actor, frozen_norm(cfg, vecnorm))
                 evaluation = eval_metrics(*evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps))
                 last_eval = evaluation["eval/reward"]
+                log.info(
+                    "evaluation at %d frames: return %.1f +/- %.1f (%d episodes)",
+                    frames,
+                    last_eval,
+                    evaluation["eval/reward_std"],
+                    cfg.logger.eval_episodes,
+                )
                 eval_history.append([frames, last_eval, evaluation["eval/reward_std"]])
                 metrics.update(evaluation)
             metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
@@ -345,16 +357,18 @@ def main(cfg: DictConfig) -> None:
             if due.checkpoint:
                 write_checkpoint()
             if due.stop:
-                print(stop.message(frames, ckpt_path))
+                log.info(stop.message(frames, ckpt_path))
                 break
             t_wait = time.perf_counter()
     collector.shutdown()
     pbar.close()
+    curve = None
     if logger is not None and cfg.logger.backend == "csv":
         scalars = run_dir / cfg.logger.exp_name / "scalars"
-        plot_learning_curve(scalars, run_dir / "learning_curve.png", title=f"PPO on {cfg.env.name}")
+        curve = plot_learning_curve(scalars, run_dir / "learning_curve.png", title=f"PPO on {cfg.env.name}")
     eval_env.close()
     train_env.close()
+    log.info("%s", run_summary(run_dir, ckpt_path, frames, eval_history, learning_curve=curve))
 
 
 if __name__ == "__main__":

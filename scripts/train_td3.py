@@ -25,6 +25,7 @@ integrator of the guarantee checks) with the LQR controller and its exact cost-t
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -76,11 +77,14 @@ from torchrl_multicalf.experiments.training import (
     make_adam,
     open_logger,
     plot_learning_curve,
+    quiet_third_party_warnings,
     resolve_path,
+    run_summary,
 )
 from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # multicalf.value is relative to it
+log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's train_*.log
 LINEAR_SYSTEM = "LinearSystem"  # env.name of the native linear system (not a Gymnasium id)
 ALTERNATIVES = {"energy_swing_up": "Pendulum-v1", "lqr": LINEAR_SYSTEM}  # multicalf.alternative -> its env.name
 
@@ -285,6 +289,7 @@ def resume_state(path: str) -> tuple[dict, Path]:
 @hydra.main(config_path="../conf", config_name="td3", version_base="1.3")
 @report_errors("training")
 def main(cfg: DictConfig) -> None:
+    quiet_third_party_warnings()
     torch.set_num_threads(cfg.optim.num_threads)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     torch.manual_seed(cfg.env.seed)
@@ -397,6 +402,13 @@ def main(cfg: DictConfig) -> None:
             if due.evaluate:
                 evaluation = eval_metrics(*evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps))
                 last_eval = evaluation["eval/reward"]
+                log.info(
+                    "evaluation at %d frames: return %.1f +/- %.1f (%d episodes)",
+                    frames,
+                    last_eval,
+                    evaluation["eval/reward_std"],
+                    cfg.logger.eval_episodes,
+                )
                 eval_history.append([frames, last_eval, evaluation["eval/reward_std"]])
                 metrics.update(evaluation)
             metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
@@ -410,16 +422,18 @@ def main(cfg: DictConfig) -> None:
             if due.checkpoint:
                 write_checkpoint()
             if due.stop:
-                print(stop.message(frames, ckpt_path))
+                log.info(stop.message(frames, ckpt_path))
                 break
             t_wait = time.perf_counter()
     collector.shutdown()
     pbar.close()
+    curve = None
     if logger is not None and cfg.logger.backend == "csv":
         scalars = run_dir / cfg.logger.exp_name / "scalars"
-        plot_learning_curve(scalars, run_dir / "learning_curve.png", title=f"TD3 on {cfg.env.name}")
+        curve = plot_learning_curve(scalars, run_dir / "learning_curve.png", title=f"TD3 on {cfg.env.name}")
     eval_env.close()
     train_env.close()
+    log.info("%s", run_summary(run_dir, ckpt_path, frames, eval_history, learning_curve=curve))
 
 
 if __name__ == "__main__":

@@ -106,3 +106,22 @@ class TestVerdict:
         assert pairs_to_resolve([10.0, -30.0, 40.0, -12.0]) == 874
         assert pairs_to_resolve([3.0, 4.0, 5.0]) == 6  # resolved at once: the test's own minimum
         assert pairs_to_resolve([1.0, -1.0]) is None
+
+
+def test_write_pair_map_leaves_the_callers_backend(tmp_path):
+    import subprocess
+    import sys
+
+    code = f"""
+import matplotlib, sys
+matplotlib.use("pdf")
+from tests.experiments.test_pair_map import JOBS
+from torchrl_multicalf.experiments.pair_map import write_pair_map
+written = write_pair_map(JOBS, __import__("pathlib").Path({str(tmp_path)!r}))
+print(matplotlib.get_backend(), "matplotlib.pyplot" in sys.modules, len(written))
+"""
+    root = __import__("pathlib").Path(__file__).resolve().parents[2]
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True, cwd=root
+    )
+    assert proc.stdout.split() == ["pdf", "False", "5"]

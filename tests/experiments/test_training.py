@@ -82,3 +82,23 @@ def test_unfinished_evaluation_episodes_are_counted_not_averaged():
         "eval/episode_length": 2.5,
         "eval/unfinished": 1.0,
     }
+
+
+def test_plot_learning_curve_leaves_the_callers_backend(tmp_path):
+    # it used to call matplotlib.use("Agg"), which switched a notebook's backend; a fresh process sees the truth
+    import subprocess
+    import sys
+
+    code = f"""
+import matplotlib, sys
+matplotlib.use("pdf")
+from torchrl_multicalf.experiments.training import plot_learning_curve
+root = {str(tmp_path)!r}
+import os
+os.makedirs(root + "/scalars/eval")
+open(root + "/scalars/eval/reward.csv", "w").write("100,1.0\\n200,3.0\\n")
+out = plot_learning_curve(root + "/scalars", root + "/curve.png", title="t")
+print(matplotlib.get_backend(), "matplotlib.pyplot" in sys.modules, out.stat().st_size > 1000)
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert proc.stdout.split() == ["pdf", "False", "True"]

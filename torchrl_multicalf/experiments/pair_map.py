@@ -151,11 +151,8 @@ def write_pair_map(jobs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     Returns:
         the files written.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.figure import Figure  # the object API: no backend is chosen for the caller
 
     rows = pair_table(jobs)
     written = [out / "pairs.csv", out / "pairs.md"]
@@ -204,7 +201,8 @@ def write_pair_map(jobs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
                 grid[i, j] = r["gain"]
                 mark = {"pays": "+", "costs": "-"}.get(r["verdict"] or "", "")
                 text[i][j] = f"{r['gain']:+.0f}{mark}"
-        fig, ax = plt.subplots(figsize=(1.3 * len(xs) + 3, 0.6 * len(ys) + 2))
+        fig = Figure(figsize=(1.3 * len(xs) + 3, 0.6 * len(ys) + 2))
+        ax = fig.subplots()
         im = ax.imshow(grid, cmap="RdBu", vmin=-scale, vmax=scale, aspect="auto")
         for i in range(len(ys)):
             for j in range(len(xs)):
@@ -212,15 +210,16 @@ def write_pair_map(jobs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         ax.set_xticks(range(len(xs)), xs, rotation=30, ha="right")
         ax.set_yticks(range(len(ys)), ys)
         role = "agents.alt acts as the base" if swap else "agents.base acts as the base"
-        ax.set_title(f"Multi-CALF minus the better component ({role})\n+ / -: 95% CI above / below 0", fontsize=9)
+        title = f"Multi-CALF minus the better component ({role})\n+ / -: pays / costs (95% CI and sign-flip test)"
+        ax.set_title(title, fontsize=9)
         fig.colorbar(im, ax=ax, label="return difference per episode")
         fig.tight_layout()
         path = out / f"pairs_heatmap_swap={swap}.png"
         fig.savefig(path, dpi=120)
-        plt.close(fig)
         written.append(path)
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4), sharey=True)
+    fig = Figure(figsize=(13, 4))
+    axes = fig.subplots(1, 3, sharey=True)
     for ax, key, label in (
         (axes[0], "gap", "base mean return minus alternative's"),
         (axes[1], "base_fall_rate", "base's fall rate"),
@@ -242,6 +241,5 @@ def write_pair_map(jobs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     fig.tight_layout()
     path = out / "pairs_scatter.png"
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     written.append(path)
     return written

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import logging
 import os
 import signal
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -29,7 +31,10 @@ __all__ = [
     "make_adam",
     "open_logger",
     "plot_learning_curve",
+    "quiet_third_party_warnings",
     "resolve_path",
+    "run_summary",
+    "worker_init",
 ]
 
 
@@ -153,6 +158,115 @@ def ignore_interrupts() -> None:
         >>> _ = signal.signal(signal.SIGINT, previous)
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def run_summary(
+    run_dir: str | os.PathLike,
+    checkpoint: str | os.PathLike,
+    frames: int,
+    eval_history: list,
+    *,
+    learning_curve: str | os.PathLike | None = None,
+) -> str:
+    """What a training script prints when it ends: where its results are and its last evaluation.
+
+    Args:
+        run_dir (path-like): the run folder.
+        checkpoint (path-like): the final checkpoint.
+        frames (int): the frames trained.
+        eval_history (list): ``[frames, mean return, std]`` per evaluation, as the checkpoints store it.
+
+    Keyword Args:
+        learning_curve (path-like, optional): the learning-curve image, when one was written. Defaults to ``None``.
+
+    Examples:
+        >>> print(run_summary("outputs/td3/x", "outputs/td3/x/td3.pt", 4000, [[2000, 10.0, 1.0], [4000, 12.5, 0.5]]))
+        run folder: outputs/td3/x
+        final checkpoint: outputs/td3/x/td3.pt (4000 frames)
+        last evaluation: return 12.5 +/- 0.5 at 4000 frames
+        >>> print(run_summary("r", "r/ppo.pt", 128, [], learning_curve="r/learning_curve.png"))
+        run folder: r
+        final checkpoint: r/ppo.pt (128 frames)
+        last evaluation: none yet (logger.eval_interval)
+        learning curve: r/learning_curve.png
+    """
+    lines = [f"run folder: {run_dir}", f"final checkpoint: {checkpoint} ({frames} frames)"]
+    if eval_history:
+        at, mean, std = eval_history[-1][:3]
+        lines.append(f"last evaluation: return {mean:.1f} +/- {std:.1f} at {int(at)} frames")
+    else:
+        lines.append("last evaluation: none yet (logger.eval_interval)")
+    if learning_curve is not None:
+        lines.append(f"learning curve: {learning_curve}")
+    return "\n".join(lines)
+
+
+#: Messages of other libraries that a training run triggers on every run and that say nothing about it. Each is
+#: matched exactly (message, category or logger, and the library that issues it), so that a new warning still shows.
+_THIRD_PARTY_WARNINGS = (
+    # tensordict's to_module reads a torch config that torch 2.13 deprecated (tensordict 0.14.3, tensordict/utils.py)
+    (r"torch\._dynamo\.config\.inline_inbuilt_nn_modules is deprecated", FutureWarning, r"tensordict\."),
+    # tensordict locks TorchRL's loss parameters inside our compiled update steps; the check it skips is eager-only
+    (r"Using lock_\(\) inside a compiled graph", UserWarning, r"tensordict\."),
+)
+_THIRD_PARTY_LOGS = {
+    # torch.optim wraps Optimizer.step in record_function; Dynamo drops the profiler range inside a compiled step
+    "torch._dynamo.variables.ctx_manager": "Profiler record function %s will be ignored",
+    # the compiled PPO step's gradient clipping (_foreach_norm) has no C shim for inductor's C++ wrapper yet
+    "torch._inductor.ir": "%s is missing a c-shim implementation, using proxy executor as fallback",
+}
+
+
+class _DropMessage(logging.Filter):
+    def __init__(self, template: str) -> None:
+        super().__init__()
+        self.template = template
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.msg != self.template
+
+
+def quiet_third_party_warnings() -> None:
+    """Silences, one by one, the other libraries' warnings that every training run printed (and nothing else).
+
+    The training scripts call it first, and their collector workers through :func:`worker_init`. Each filter
+    names the message, the category (or the logger) and the library, so that any other warning still shows.
+    Calling it twice adds nothing.
+
+    Examples:
+        >>> import warnings
+        >>> quiet_third_party_warnings()
+        >>> with warnings.catch_warnings(record=True) as caught:
+        ...     warnings.simplefilter("always")
+        ...     quiet_third_party_warnings()  # catch_warnings restored the filters; install them in the block
+        ...     warnings.warn_explicit("Using lock_() inside a compiled graph: ...", UserWarning, "u.py", 1,
+        ...                            module="tensordict.utils")
+        ...     warnings.warn_explicit("Using lock_() inside a compiled graph: ...", UserWarning, "m.py", 1,
+        ...                            module="mine")
+        >>> [w.filename for w in caught]  # the same message from another module still shows
+        ['m.py']
+    """
+    for message, category, module in _THIRD_PARTY_WARNINGS:
+        warnings.filterwarnings("ignore", message=message, category=category, module=module)
+    for name, template in _THIRD_PARTY_LOGS.items():
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, _DropMessage) and f.template == template for f in logger.filters):
+            logger.addFilter(_DropMessage(template))
+
+
+def worker_init() -> None:
+    """A collector worker's ``init_fn``: :func:`ignore_interrupts` and :func:`quiet_third_party_warnings`.
+
+    Examples:
+        >>> import signal
+        >>> previous = signal.getsignal(signal.SIGINT)
+        >>> worker_init()
+        >>> signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        True
+        >>> _ = signal.signal(signal.SIGINT, previous)
+    """
+    ignore_interrupts()
+    quiet_third_party_warnings()
 
 
 def check_env_id(payload: Mapping[str, Any], env_id: str, path: str | os.PathLike) -> None:
@@ -336,13 +450,11 @@ def plot_learning_curve(scalars_dir: str | os.PathLike, out_png: str | os.PathLi
     Keyword Args:
         title (str): figure title.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # the object API: no backend is chosen for the caller (a notebook keeps its)
 
     scalars_dir = Path(scalars_dir)
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     for name, style in (("train/reward", "-"), ("eval/reward", "o-")):
         xs, ys = _read_scalar_csv(scalars_dir / f"{name}.csv")
         if xs:
@@ -356,5 +468,4 @@ def plot_learning_curve(scalars_dir: str | os.PathLike, out_png: str | os.PathLi
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_png, dpi=120)
-    plt.close(fig)
     return out_png
