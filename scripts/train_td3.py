@@ -73,6 +73,7 @@ from torchrl_multicalf.experiments.training import (
     config_to_dict,
     eval_metrics,
     evaluate_episodes,
+    evaluation_message,
     log_metrics,
     make_adam,
     open_logger,
@@ -402,13 +403,7 @@ def main(cfg: DictConfig) -> None:
             if due.evaluate:
                 evaluation = eval_metrics(*evaluate_episodes(eval_env, actor, max_steps=cfg.env.max_episode_steps))
                 last_eval = evaluation["eval/reward"]
-                log.info(
-                    "evaluation at %d frames: return %.1f +/- %.1f (%d episodes)",
-                    frames,
-                    last_eval,
-                    evaluation["eval/reward_std"],
-                    cfg.logger.eval_episodes,
-                )
+                log.info(evaluation_message(frames, evaluation, cfg.logger.eval_episodes))
                 eval_history.append([frames, last_eval, evaluation["eval/reward_std"]])
                 metrics.update(evaluation)
             metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)

@@ -26,6 +26,7 @@ __all__ = [
     "episode_std",
     "eval_metrics",
     "evaluate_episodes",
+    "evaluation_message",
     "ignore_interrupts",
     "log_metrics",
     "make_adam",
@@ -353,6 +354,23 @@ def eval_metrics(
         "eval/episode_length": lengths.float().mean().item(),
         "eval/unfinished": float((~finished).sum()),
     }
+
+
+def evaluation_message(frames: int, metrics: Mapping[str, float], episodes: int) -> str:
+    """The line a training script logs after an evaluation (from :func:`eval_metrics`' scalars).
+
+    Examples:
+        >>> evaluation_message(4000, eval_metrics(torch.tensor([2.0, 4.0]), torch.tensor([5, 7])), 2)
+        'evaluation at 4000 frames: return 3.0 +/- 1.4 (2 episodes)'
+        >>> evaluation_message(10, {"eval/reward": 1.0, "eval/reward_std": 0.0, "eval/unfinished": 1.0}, 2)
+        'evaluation at 10 frames: return 1.0 +/- 0.0 (2 episodes, 1 unfinished and left out)'
+    """
+    unfinished = int(metrics.get("eval/unfinished", 0))
+    note = f", {unfinished} unfinished and left out" if unfinished else ""
+    return (
+        f"evaluation at {frames} frames: return {metrics['eval/reward']:.1f} +/- {metrics['eval/reward_std']:.1f} "
+        f"({episodes} episodes{note})"
+    )
 
 
 def log_metrics(logger: Logger | None, metrics: Mapping[str, float], step: int) -> None:
