@@ -142,3 +142,66 @@ def test_k_candidates_export_replays_the_module(tmp_path, comparator):
         assert action.tolist() == ro["action"][:, t].tolist(), t
         assert use_base.tolist() == ro["multicalf", "use_base"][:, t].tolist()
         assert state[0].tolist() == ro["next", "multicalf", "v_dagger_base"][:, t].tolist()
+
+
+def test_every_option_reaches_the_exported_program(tmp_path):
+    # export holds the policy's options object: a change of any option (here all of them away from their
+    # defaults) shows in the deployed program's decisions, not only the six that export once copied by hand
+    import dataclasses
+
+    from torchrl.envs import Compose, InitTracker, TransformedEnv
+
+    from torchrl_multicalf import PolynomialRelax
+    from torchrl_multicalf.modules.options import MultiCALFOptions
+    from torchrl_multicalf.testing import MockEnv
+
+    options = MultiCALFOptions(
+        relax=PolynomialRelax(p_relax=0.9, power=1.5),
+        nu=0.3,
+        improvement="paper",
+        monotone_guard=True,
+        seed=4,
+        coin_key="state_and_index",
+    )
+    defaults = MultiCALFOptions()
+    changed = [f.name for f in dataclasses.fields(options) if getattr(options, f.name) != getattr(defaults, f.name)]
+    assert set(changed) >= {"relax", "nu", "improvement", "monotone_guard", "comparator", "seed", "coin_key"}
+    policy = MultiCALFModule(
+        ConstantActor([1.0]),
+        LinearValue([1.0, 0.5], bias=2.0),
+        ConstantActor([-1.0]),
+        LinearValue([0.1, 0.0], bias=1.0),
+        options=options,
+    )
+    step_function = torch.export.load(export_policy(policy, torch.zeros(3, 2), tmp_path / "options.pt2")).module()
+    assert policy.rule.options is options
+    env = TransformedEnv(MockEnv([3, 5, 4]), Compose(InitTracker(), policy.make_tensordict_primer()))
+    ro = env.rollout(12, policy, break_when_any_done=False)
+    use = ro["multicalf", "use_base"]
+    assert use.any() and not use.all()
+    state = [torch.zeros(3, 1, dtype=torch.int64 if n in ("step", "base_count") else torch.float32) for n in STATE_KEYS]
+    for t in range(12):
+        action, use_base, *state = step_function(
+            ro["observation"][:, t], ro["is_init"][:, t], ro["multicalf", "uniform"][:, t], *state
+        )
+        assert use_base.tolist() == use[:, t].tolist(), t
+        assert action.tolist() == ro["action"][:, t].tolist(), t
+        for name, value in zip(STATE_KEYS, state, strict=True):
+            assert value.tolist() == ro["next", "multicalf", name][:, t].tolist(), (t, name)
+    # and the same program with one option changed decides otherwise: the options are not ignored
+    other = MultiCALFModule(
+        ConstantActor([1.0]),
+        LinearValue([1.0, 0.5], bias=2.0),
+        ConstantActor([-1.0]),
+        LinearValue([0.1, 0.0], bias=1.0),
+        options=options.replace(relax=PolynomialRelax(p_relax=0.0, power=1.5)),
+    )
+    other_step = torch.export.load(export_policy(other, torch.zeros(3, 2), tmp_path / "other.pt2")).module()
+    state = [torch.zeros(3, 1, dtype=torch.int64 if n in ("step", "base_count") else torch.float32) for n in STATE_KEYS]
+    decisions = []
+    for t in range(12):
+        _, use_base, *state = other_step(
+            ro["observation"][:, t], ro["is_init"][:, t], ro["multicalf", "uniform"][:, t], *state
+        )
+        decisions.append(use_base)
+    assert not torch.equal(torch.stack(decisions, 1), use)

@@ -106,11 +106,19 @@ def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry, comp
             assert frames["ok"] > after_critic
         with torch.no_grad():
             update.loss.actor_network(actor_call.clone())
-    compiled_frames = frames["ok"]
-    for i in range(6, 12):
+    for i in range(6, 9):  # without eager calls between: with the registry scoped to each call this traces once more
         update.critic_step(td3_batch(i))
         update.actor_step(td3_batch(i))
+    compiled_frames = frames["ok"]
+    for i in range(9, 21):  # both patterns again: nothing compiles any more
+        update.critic_step(td3_batch(i))
+        update.actor_step(td3_batch(i))
+        if i % 2:
+            with torch.no_grad():
+                update.loss.actor_network(actor_call.clone())
     assert torch._dynamo.utils.counters["frames"]["ok"] == compiled_frames
+    # and between its calls the user's process keeps TensorDicts in torch's pytree registry
+    assert TensorDict in SUPPORTED_NODES
 
 
 @pytest.mark.parametrize("compile", [True, "dynamo"])

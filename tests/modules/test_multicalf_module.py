@@ -368,3 +368,37 @@ class TestMultiCALFModule:
 def _env_for_workers(lengths):
     policy = make_policy(generator=None)
     return wrap(MockEnv(lengths), policy)
+
+
+class TestStateDtype:
+    """The state follows the critics' dtype, or the mismatch is refused (never written silently against the specs)."""
+
+    @staticmethod
+    def policy():
+        from tensordict.nn import TensorDictModule
+
+        def critic(weight):
+            return TensorDictModule(
+                lambda obs: (obs.double() * weight).sum(-1, keepdim=True), in_keys=["observation"], out_keys=["v"]
+            )
+
+        return MultiCALFModule(ConstantActor([1.0]), critic(1.0), ConstantActor([-1.0]), critic(0.5), seed=0)
+
+    def test_float64_critics_with_float32_state_are_refused(self):
+        policy = self.policy()
+        env = TransformedEnv(MockEnv([3, 4]), Compose(InitTracker(), policy.make_tensordict_primer()))
+        with pytest.raises(TypeError, match=r"torch.float64 \(base\).*state is torch.float32.*dtype=torch.float64"):
+            env.rollout(3, policy)
+
+    def test_float64_primer_gives_a_float64_state_that_matches_its_specs(self):
+        from torchrl.envs import check_env_specs
+
+        policy = self.policy()
+        primer = policy.make_tensordict_primer(dtype=torch.float64)
+        env = TransformedEnv(MockEnv([3, 4]), Compose(InitTracker(), primer))
+        check_env_specs(env)
+        ro = env.rollout(5, policy, break_when_any_done=False)
+        for name in ("v_dagger_base", "v_dagger_alt", "value_base_init"):
+            assert ro["next", "multicalf", name].dtype == torch.float64
+            assert env.full_observation_spec["multicalf", name].dtype == torch.float64
+        assert ro["next", "multicalf", "step"].dtype == torch.int64

@@ -57,3 +57,50 @@ def test_counter_coins_pinned_values():
     key = torch.tensor([[0.5], [-2.0], [0.0]])
     step = torch.tensor([[0], [3], [1000]])
     assert counter_coins(0, key, step).flatten().tolist() == [0.95196932554245, 0.8279087543487549, 0.9221121072769165]
+
+
+class TestCoinKey:
+    """Counter coins keyed by the state (layout-free) or by the state and the batch position."""
+
+    @staticmethod
+    def decide(rule, value_base_init, steps=6):
+        """Coins of a batch whose envs all started at ``value_base_init`` (one per env), along ``steps`` steps."""
+        n = value_base_init.shape[0]
+        state = rule.zero_state(torch.Size([n]))
+        coins = []
+        for t in range(steps):
+            is_init = torch.full((n, 1), t == 0)
+            coins.append(rule.coins(is_init, state, value_base_init))
+            _, _, state = rule(torch.ones(n, 1), -torch.ones(n, 1), value_base_init, value_base_init, is_init, state)
+        return torch.cat(coins, -1)
+
+    def test_state_key_is_layout_free_and_shares_coins_of_identical_starts(self):
+        from torchrl_multicalf.modules.rule import MultiCALFRule
+
+        rule = MultiCALFRule(seed=5)
+        starts = torch.tensor([[0.5], [0.5], [2.0], [3.0]])
+        coins = self.decide(rule, starts)
+        assert torch.equal(coins[0], coins[1])  # the documented cost: one initial state, one coin sequence
+        assert not torch.equal(coins[0], coins[2])
+        # any layout: reversed order, or split into two batches (as two collector workers), the same coins per env
+        assert torch.equal(self.decide(rule, starts.flip(0)), coins.flip(0))
+        assert torch.equal(torch.cat([self.decide(rule, starts[:2]), self.decide(rule, starts[2:])]), coins)
+
+    def test_state_and_index_key_separates_identical_starts(self):
+        from torchrl_multicalf.modules.rule import MultiCALFRule
+
+        rule = MultiCALFRule(seed=5, coin_key="state_and_index")
+        starts = torch.full((4, 1), 0.5)
+        coins = self.decide(rule, starts)
+        assert len({tuple(row.tolist()) for row in coins}) == 4  # four envs, four coin sequences
+        assert torch.equal(self.decide(rule, starts), coins)  # the same seed and layout: the same coins
+        # the price: a split batch renumbers the envs, so the second half repeats the first half's coins
+        assert torch.equal(self.decide(rule, starts[2:]), coins[:2])
+
+    def test_coin_key_needs_seed(self):
+        from torchrl_multicalf.modules.options import MultiCALFOptions
+
+        with pytest.raises(ValueError, match="coin_key='state_and_index' keys the counter-based coins of seed="):
+            MultiCALFOptions(coin_key="state_and_index")
+        with pytest.raises(ValueError, match="coin_key must be one of"):
+            MultiCALFOptions(seed=0, coin_key="index")

@@ -37,7 +37,8 @@ class TD3Update:
       TensorDict classes out of torch's pytree registry and puts them back on every call; a
       compiled graph guards on that registry's version and would compile again on every call
       after an actor step. A compiled ``TD3Update`` therefore takes TensorDicts out of the registry
-      for the rest of the process, as tensordict's own ``CudaGraphModule`` does
+      for the duration of each of its calls (and puts them back after, so the rest of the user's
+      process keeps them), as tensordict's own ``CudaGraphModule`` does
       (``EXCLUDE_TD_FROM_PYTREE=1`` is the environment-variable form of the same setting; the
       TensorDict API is unchanged).
     - The lean guards (:func:`~torchrl_multicalf.policy_guard_filter`) keep those on this object
@@ -116,8 +117,8 @@ class TD3Update:
         self.actor_optimizer = actor_optimizer
         self.critic_optimizer = critic_optimizer
         self._critic, self._actor = self._eager_critic_step, self._eager_actor_step
+        self._compiled = bool(compile)
         if compile:
-            _exclude_td_from_pytree().set()  # see the class docstring: TensorDicts leave torch's pytree registry
             # fallback_random: inductor's graphs draw their random numbers with eager torch's generator (the
             # target-smoothing noise), so a compiled run follows the eager run's random path (see the docstring)
             inductor = compile_settings(fullgraph=False, options={"fallback_random": True})
@@ -144,8 +145,14 @@ class TD3Update:
 
     def critic_step(self, sample: TensorDictBase) -> torch.Tensor:
         """One critic update on ``sample``; returns the critic loss (detached)."""
+        if self._compiled:  # TensorDicts out of torch's pytree registry for this call only (class docstring)
+            with _exclude_td_from_pytree():
+                return self._critic(sample)
         return self._critic(sample)
 
     def actor_step(self, sample: TensorDictBase) -> torch.Tensor:
         """One actor update on ``sample`` and the target networks' soft update; returns the actor loss (detached)."""
+        if self._compiled:
+            with _exclude_td_from_pytree():
+                return self._actor(sample)
         return self._actor(sample)

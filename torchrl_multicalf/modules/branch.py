@@ -103,16 +103,20 @@ class TensorDictBranch:
 
     def __call__(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         branch = tensordict.select(*self.in_keys, strict=False)
-        for module in self.modules:
+        *actors, critic = self.modules
+        for module in actors:
             branch = module(branch)
+        # the action is checked before the critic runs: a Q-critic would otherwise fail inside TorchRL on the
+        # missing action, with an error that names neither module nor key
         action = branch.get(self.action_key, None)
-        value = branch.get(self.value_key, None)
         if action is None:
             raise KeyError(
                 f"{self._actor_desc} did not write the action key {self.action_key!r}; it wrote "
                 f"{sorted(map(str, branch.keys(True, True)))}. Set the actor's out_keys (or the "
                 "Multi-CALF action_key) so they agree."
             )
+        branch = critic(branch)
+        value = branch.get(self.value_key, None)
         if value is None:
             raise KeyError(f"{self._value_desc} did not write its value key {self.value_key!r}.")
         return action, value
