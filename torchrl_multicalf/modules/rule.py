@@ -376,8 +376,8 @@ class MultiCALFRule(nn.Module):
             raise TypeError(
                 f"{self.owner}: the critics' values are {value_base.dtype} (base) and {value_alt.dtype} "
                 f"(alternative) and the state is {v_dagger.dtype}; they must be one dtype (the state would "
-                "otherwise be written in another dtype than its specs). Cast the critics, or (MultiCALFModule) build the primer "
-                "for their dtype: policy.make_tensordict_primer(dtype=torch.float64)."
+                "otherwise be written in another dtype than its specs). Cast the critics, or (MultiCALFModule) "
+                "build the primer for their dtype: policy.make_tensordict_primer(dtype=torch.float64)."
             )
 
     def extra_repr(self) -> str:
