@@ -19,7 +19,8 @@ multicalf:
   nu: 0.01                     # threshold for updating the best-seen values v†
   improvement: relative        # relative | paper (see docs: concepts)
   monotone_guard: false        # Theorem 2's condition: rho = 0 where V_b(s) < V_b(S_0)
-  seed: 0                      # seed of the acceptance-coin generator
+  coins: generator             # seed: counter-based coins keyed by (seed, V_b(S_0), step) | generator: a torch.Generator seeded with seed
+  seed: 0                      # the coins' seed (see coins)
 stats:
   bootstrap_resamples: 10_000  # resamples of the percentile bootstrap CI of the mean return
   level: 0.95                  # confidence level

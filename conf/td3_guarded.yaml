@@ -29,6 +29,7 @@ multicalf:
   p_relax: 0.8                 # rho_0 of rho_t = p_relax * decay**t
   decay: 0.99                  # lambda
   nu: 0.01                     # threshold for updating v†
-  seed: 0                      # acceptance-coin seed (counter-based)
+  coins: seed                  # seed: counter-based coins keyed by (seed, V_b(S_0), step) | generator: a torch.Generator seeded with seed
+  seed: 0                      # the coins' seed (see coins)
   goal_center: [1.0, 0.0, 0.0] # goal box centre: upright at rest (observation space), for the logged goal rate
   goal_half_widths: [0.05, 0.05, 0.3]  # goal box half-widths (as in conf/verify_guarantees.yaml)

@@ -28,7 +28,8 @@ multicalf:
   decay: 0.99                  # lambda
   nu: 0.01                     # threshold for updating v†
   improvement: relative        # relative | paper
-  seed: 0                      # acceptance-coin seed
+  coins: generator             # seed: counter-based coins keyed by (seed, V_b(S_0), step) | generator: a torch.Generator seeded with seed
+  seed: 0                      # the coins' seed (see coins)
 check:
   d_star: 0.02                 # reaching-time target distance d*
   level: 0.95                  # Clopper-Pearson confidence level

@@ -43,7 +43,7 @@ from torchrl.envs import (
     set_exploration_type,
 )
 
-from torchrl_multicalf import GeometricRelax, MultiCALFModule
+from torchrl_multicalf import MultiCALFModule
 from torchrl_multicalf.agents.checkpoint import sha256_of
 from torchrl_multicalf.agents.loaders import agent_algo, load_agent
 from torchrl_multicalf.envs import make_gym_env
@@ -58,6 +58,7 @@ from torchrl_multicalf.experiments.stats import (
     pairs_to_resolve,
 )
 from torchrl_multicalf.experiments.training import resolve_path
+from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # config paths are relative to it
@@ -110,24 +111,9 @@ def policy_names(cfg: DictConfig) -> dict[str, str]:
     return {"base": base, "alt": alt}
 
 
-def relax_of(m: DictConfig) -> GeometricRelax:
-    """The geometric schedule of ``multicalf``: from ``budget`` (expected base actions) when set, else ``decay``."""
-    if m.get("budget") is not None:
-        return GeometricRelax.for_budget(m.budget, p_relax=m.p_relax)
-    return GeometricRelax(p_relax=m.p_relax, decay=m.decay)
-
-
 def make_multicalf(cfg: DictConfig, base, alt) -> MultiCALFModule:
-    m = cfg.multicalf
-    return MultiCALFModule(
-        *base,
-        *alt,
-        relax=relax_of(m),
-        nu=m.nu,
-        improvement=m.improvement,
-        monotone_guard=m.monotone_guard,
-        generator=torch.Generator().manual_seed(m.seed),
-    )
+    """The Multi-CALF policy of the config's ``multicalf`` block (:meth:`MultiCALFOptions.from_mapping`)."""
+    return MultiCALFModule(*base, *alt, options=MultiCALFOptions.from_mapping(cfg.multicalf))
 
 
 @torch.no_grad()

@@ -40,7 +40,7 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from torchrl_multicalf import GeometricRelax, MultiCALFModule, MultiCALFTransform, TwinQValue
+from torchrl_multicalf import MultiCALFModule, MultiCALFTransform, TwinQValue
 from torchrl_multicalf.agents import (
     load_value,
     make_td3_actor,
@@ -83,6 +83,7 @@ from torchrl_multicalf.experiments.training import (
     run_summary,
 )
 from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
+from torchrl_multicalf.modules.options import MultiCALFOptions
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # multicalf.value is relative to it
 log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's train_*.log
@@ -173,14 +174,13 @@ def make_guard(cfg: DictConfig, explore, loss, train_env) -> tuple:
     alt = lqr_alternative(cfg) if m.alternative == "lqr" else energy_alternative(m)
     with config_key("multicalf.base_reduce", "reduce"):
         value = TwinQValue.from_td3_loss(loss, reduce=m.base_reduce, live=True)
-    relax = GeometricRelax(p_relax=m.p_relax, decay=m.decay)
-    rule = {"relax": relax, "nu": m.nu, "seed": m.seed}
+    options = MultiCALFOptions.from_mapping(m)
     if m.mode == "module":
-        policy = MultiCALFModule(explore, value, *alt, **rule)
+        policy = MultiCALFModule(explore, value, *alt, options=options)
         train_env.append_transform(policy.make_tensordict_primer())
-        return policy, relax
-    train_env.append_transform(MultiCALFTransform(alt[0], value, alt[1], **rule))
-    return explore, relax
+        return policy, options.relax
+    train_env.append_transform(MultiCALFTransform(alt[0], value, alt[1], options=options))
+    return explore, options.relax
 
 
 def guard_metrics(batch, relax) -> dict[str, float]:

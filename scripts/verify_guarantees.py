@@ -40,6 +40,7 @@ from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.guarantees import reaching_times
 from torchrl_multicalf.experiments.linear_system import LinearSystemEnv, double_integrator
 from torchrl_multicalf.experiments.stats import clopper_pearson
+from torchrl_multicalf.modules.options import MultiCALFOptions
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # config paths are relative to it
 
@@ -212,15 +213,8 @@ class _Negated(TensorDictModuleBase):
 
 def multicalf(cfg: DictConfig, base, alt, relax, guard: bool) -> MultiCALFModule:
     """The Multi-CALF policy of ``base`` and ``alt`` (each ``(actor, critic)``) with the config's rule options."""
-    return MultiCALFModule(
-        *base,
-        *alt,
-        relax=relax,
-        nu=cfg.multicalf.nu,
-        improvement=cfg.multicalf.improvement,
-        monotone_guard=guard,
-        generator=torch.Generator().manual_seed(cfg.multicalf.seed),
-    )
+    options = MultiCALFOptions.from_mapping(cfg.multicalf).replace(relax=relax, monotone_guard=guard)
+    return MultiCALFModule(*base, *alt, options=options)
 
 
 def pendulum_bases(cfg: DictConfig, root: Path) -> dict:

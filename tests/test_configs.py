@@ -91,14 +91,23 @@ def test_every_key_is_commented():
             assert "#" in line, f"{path.name}: key without a comment: {line!r}"
 
 
-@pytest.mark.parametrize("name", ["evaluate", "verify_guarantees"])
-def test_multicalf_keys_match_constructor(name):
-    cfg = load(name)
-    allowed = set(inspect.signature(MultiCALFModule).parameters) | set(inspect.signature(GeometricRelax).parameters)
-    allowed |= {"seed"}  # seeds the generator argument
-    allowed |= set(inspect.signature(GeometricRelax.for_budget).parameters) - {"base_actions"}
-    allowed |= {"budget"}  # GeometricRelax.for_budget(budget, p_relax=...)
-    assert set(cfg.multicalf) <= allowed, set(cfg.multicalf) - allowed
+# the guarded training's own keys beside the rule's (scripts/train_td3.py reads them)
+GUARD_KEYS = {"enabled", "mode", "alternative", "base_reduce", "value", "goal_center", "goal_half_widths"}
+
+
+@pytest.mark.parametrize(
+    "name, script_keys",
+    [("evaluate", set()), ("verify_guarantees", set()), ("td3_guarded", GUARD_KEYS), ("td3_guarded_linear", GUARD_KEYS)],
+)
+def test_multicalf_keys_are_the_options_and_the_scripts(name, script_keys):
+    from torchrl_multicalf.modules.options import CONFIG_KEYS, MultiCALFOptions
+
+    m = load(name).multicalf
+    assert set(m) - set(CONFIG_KEYS) <= script_keys, set(m) - set(CONFIG_KEYS) - script_keys
+    options = MultiCALFOptions.from_mapping(m)
+    assert options.nu == m.nu and options.relax.p_relax == m.p_relax
+    assert options.coins == m.coins  # one name, one meaning: multicalf.coins says what multicalf.seed seeds
+    assert (options.seed if m.coins == "seed" else options.generator.initial_seed()) == m.seed
 
 
 def test_pairs_sweep_names_shipped_ladder_files():

@@ -17,10 +17,23 @@ from torchrl_multicalf.functional import (
 )
 from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
 
-__all__ = ["COIN_KEYS", "MultiCALFOptions"]
+__all__ = ["COIN_KEYS", "CONFIG_KEYS", "MultiCALFOptions"]
 
 #: What keys the counter-based coins of ``seed=`` (see :class:`MultiCALFOptions`).
 COIN_KEYS: tuple[str, ...] = ("state", "state_and_index")
+#: The keys :meth:`MultiCALFOptions.from_mapping` reads from a config block.
+CONFIG_KEYS: tuple[str, ...] = (
+    "p_relax",
+    "decay",
+    "budget",
+    "nu",
+    "improvement",
+    "monotone_guard",
+    "comparator",
+    "coins",
+    "seed",
+    "coin_key",
+)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
