@@ -19,7 +19,7 @@ from torchrl_multicalf.experiments.control_trials import TrialResults, run_trial
 
 DATA = Path(__file__).parent / "data"
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "control_tasks"
-SHIPPED_TASKS = ["pendulum"]
+SHIPPED_TASKS = ["cartpole", "pendulum"]
 PUBLISHED_MEAN = {"pendulum": -373.282558083171, "cartpole": -762.5787818908691}  # main_results.csv, 100 trials
 
 #: The published cart-pole trials that ours misses by more than 7e-4, with the measured miss rounded up.
