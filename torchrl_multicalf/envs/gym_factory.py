@@ -32,11 +32,23 @@ BOOKKEEPING_KEYS: tuple[str, ...] = ("step_count", "is_init", "episode_reward")
 BatchMode = Literal["serial", "parallel"]
 
 
-def _single_gym_env(env_name: str, device: torch.device | str | None, gym_kwargs: dict) -> EnvBase:
-    return GymEnv(env_name, device=device, **gym_kwargs)
+def _with_simulator_state(env: EnvBase) -> EnvBase:
+    """``env`` with :class:`~torchrl_multicalf.experiments.simulator_state.SimulatorState` on it (MuJoCo envs only)."""
+    from torchrl_multicalf.experiments.simulator_state import SimulatorState
+
+    return TransformedEnv(env, SimulatorState())
 
 
-def _lean_gym_env(env_name: str, device: torch.device | str | None, gym_kwargs: dict) -> EnvBase:
+def _single_gym_env(
+    env_name: str, device: torch.device | str | None, gym_kwargs: dict, simulator_state: bool = False
+) -> EnvBase:
+    env = GymEnv(env_name, device=device, **gym_kwargs)
+    return _with_simulator_state(env) if simulator_state else env
+
+
+def _lean_gym_env(
+    env_name: str, device: torch.device | str | None, gym_kwargs: dict, simulator_state: bool = False
+) -> EnvBase:
     """``GymWrapper`` of ``gymnasium.make(env_name, **gym_kwargs)``, float64 boxes cast to float32 in Gymnasium."""
     raw = gym.make(env_name, **gym_kwargs)
     space = raw.observation_space
@@ -44,7 +56,8 @@ def _lean_gym_env(env_name: str, device: torch.device | str | None, gym_kwargs: 
         with warnings.catch_warnings():  # Gymnasium warns that the infinite float64 bounds lose precision
             warnings.filterwarnings("ignore", message=".*precision lowered by casting to float32")
             raw = gym.wrappers.DtypeObservation(raw, np.float32)
-    return GymWrapper(raw, device=device)
+    env = GymWrapper(raw, device=device)
+    return _with_simulator_state(env) if simulator_state else env
 
 
 def _lean_time_limit(env_name: str, max_episode_steps: int | None, gym_kwargs: dict) -> dict:
@@ -52,6 +65,20 @@ def _lean_time_limit(env_name: str, max_episode_steps: int | None, gym_kwargs: d
     registered = gym_kwargs.get("max_episode_steps", gym.spec(env_name).max_episode_steps)
     limits = [n for n in (registered, max_episode_steps) if n is not None]
     return {**gym_kwargs, "max_episode_steps": min(limits)} if limits else dict(gym_kwargs)
+
+
+def _double_to_float(base: EnvBase, simulator_state: bool) -> DoubleToFloat:
+    """``DoubleToFloat()``; with ``simulator_state``, one that casts every float64 observation but the state."""
+    if not simulator_state:
+        return DoubleToFloat()
+    from torchrl_multicalf.experiments.simulator_state import SIMULATOR_STATE_KEY
+
+    keys = [
+        key
+        for key, spec in base.observation_spec.items(True, True)
+        if spec.dtype == torch.float64 and key != SIMULATOR_STATE_KEY
+    ]
+    return DoubleToFloat(in_keys=keys)
 
 
 def make_gym_env(
@@ -65,6 +92,7 @@ def make_gym_env(
     gym_kwargs: dict | None = None,
     device: torch.device | str | None = None,
     bookkeeping: bool = True,
+    simulator_state: bool = False,
 ) -> EnvBase:
     """Builds a (batched) Gymnasium env with the project's standard transforms.
 
@@ -99,6 +127,11 @@ def make_gym_env(
             to lift Gymnasium's own time limit). Defaults to ``None``.
         device (torch.device, optional): env device. Defaults to ``None``.
         bookkeeping (bool): add the four standard transforms. Defaults to ``True``.
+        simulator_state (bool): each sub-env writes its MuJoCo state to ``"simulator_state"`` (float64,
+            :class:`~torchrl_multicalf.experiments.simulator_state.SimulatorState`, inside each sub-env so that
+            parallel workers write it too), for
+            :class:`~torchrl_multicalf.experiments.simulator_critic.SimulatorCritic`; ``DoubleToFloat``
+            then casts the other float64 entries only. Gymnasium MuJoCo envs only. Defaults to ``False``.
 
     Examples:
         >>> env = make_gym_env("Pendulum-v1", num_envs=2, max_episode_steps=5, seed=0)
@@ -117,25 +150,31 @@ def make_gym_env(
         raise ValueError(f"batch_mode must be 'serial' or 'parallel'; got {batch_mode!r}.")
     if not isinstance(bookkeeping, bool):
         raise TypeError(f"bookkeeping must be a bool; got {bookkeeping!r}.")
+    if not isinstance(simulator_state, bool):
+        raise TypeError(f"simulator_state must be a bool; got {simulator_state!r}.")
     gym_kwargs = dict(gym_kwargs or {})
+    # an unbatched env gets SimulatorState as its first transform (a nested TransformedEnv would be unwrapped)
+    per_sub_env = simulator_state and num_envs > 1
     if bookkeeping:
-        make_one = functools.partial(_single_gym_env, env_name, device, gym_kwargs)
+        make_one = functools.partial(_single_gym_env, env_name, device, gym_kwargs, per_sub_env)
     else:
         make_one = functools.partial(
-            _lean_gym_env, env_name, device, _lean_time_limit(env_name, max_episode_steps, gym_kwargs)
+            _lean_gym_env, env_name, device, _lean_time_limit(env_name, max_episode_steps, gym_kwargs), per_sub_env
         )
     base: EnvBase
     if num_envs == 1:
         base = make_one()
+        if simulator_state:
+            base = _with_simulator_state(base)
     elif batch_mode == "serial":
         base = SerialEnv(num_envs, make_one, device=device)
     else:
         base = ParallelEnv(num_envs, make_one, device=device, mp_start_method="spawn")
     env: EnvBase = base
     if bookkeeping or extra_transforms:
-        env = TransformedEnv(base)
+        env = base if isinstance(base, TransformedEnv) else TransformedEnv(base)
         if bookkeeping:
-            env.append_transform(DoubleToFloat())
+            env.append_transform(_double_to_float(base, simulator_state))
             env.append_transform(StepCounter(max_steps=max_episode_steps))
             env.append_transform(InitTracker())
             env.append_transform(RewardSum())
