@@ -48,8 +48,10 @@ class CartPoleSwingUpController(TensorDictModuleBase):
         brake_force (float): the brake's magnitude. Defaults to ``10.0``.
         offset (float): added to the force before the clip. Defaults to ``2.3``.
         max_force (float): the clip. Defaults to ``10.0``.
-        cart_mass, pole_mass, half_length, g (float): the env's :math:`M, m, l, g`.
-            Default to ``1.0``, ``0.1``, ``0.5``, ``9.8``.
+        cart_mass (float): the env's cart mass :math:`M`. Defaults to ``1.0``.
+        pole_mass (float): the env's pole mass :math:`m`. Defaults to ``0.1``.
+        half_length (float): the env's pole half-length :math:`l`. Defaults to ``0.5``.
+        g (float): the env's gravity. Defaults to ``9.8``.
         observation_key (NestedKey): the ``[x, x_dot, cos, sin, theta_dot]`` input. Defaults to ``"observation"``.
         action_key (NestedKey): the force, shape ``[..., 1]``. Defaults to ``"action"``.
 

@@ -148,11 +148,29 @@ class CartPoleSwingUpEnv(gym.Env[np.ndarray, np.ndarray]):
         self.state = np.zeros(4)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        """Draw a start state; ``seed`` reseeds ``np_random`` first (Gymnasium's convention).
+
+        Keyword Args:
+            seed (int, optional): the seed. Defaults to ``None`` (continue the current stream).
+            options (dict, optional): unused. Defaults to ``None``.
+
+        Returns:
+            The float32 observation and an empty info dict.
+        """
         super().reset(seed=seed)
         self.state = RESET_CENTER + self.np_random.uniform(-RESET_HALF_WIDTH, RESET_HALF_WIDTH)
         return cartpole_swing_up_observation(self.state), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        r"""Apply one force for 0.02 s.
+
+        Args:
+            action (np.ndarray): the force, shape ``(1,)`` (clipped to :math:`\pm 10`).
+
+        Returns:
+            The observation, the reward of the state reached, ``terminated`` (always ``False``),
+            ``truncated`` (``False``: the horizon is the ``TimeLimit`` of the registered id) and an empty info dict.
+        """
         force = np.asarray(action, dtype=np.float32).reshape(-1)
         if force.shape != (1,):
             raise ValueError(f"the action must hold one force; got shape {np.shape(action)}.")

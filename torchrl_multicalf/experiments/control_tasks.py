@@ -32,8 +32,11 @@ class ControlTask:
             ``1e-3`` to it over the run; ``None`` keeps ``1e-3``.
         stage_returns (dict): the published 100-trial mean base return of each stage (``main_results.csv``).
         stage_frames (dict): the published frame count of each stage's snapshot.
-        goal_center, goal_half_widths (tuple of float): the goal box on the observation (a trial
-            reaches the goal when its final observation lies inside).
+        goal_center (tuple of float): the centre of the goal box on the observation.
+        goal_half_widths (tuple of float): its half-widths (a trial reaches the goal when its final
+            observation lies strictly inside).
+        ppo_kwargs (dict): the published PPO settings besides the learning rate and seed. Defaults to
+            ``use_sde=True``, ``sde_sample_freq=4``, ``gamma=0.98``, ``n_steps=2048`` (SB3's defaults otherwise).
 
     Examples:
         >>> TASKS["pendulum"].seeds[:2], TASKS["pendulum"].seeds[30], len(TASKS["pendulum"].seeds)
