@@ -11,7 +11,6 @@ from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from torchrl_multicalf.keys import STATE_KEYS, state_shape
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
 from torchrl_multicalf.modules.rule import MultiCALFRule
 
@@ -23,7 +22,8 @@ class MultiCALFStepFunction(nn.Module):
 
     ``(observation, is_init, uniform, *state) -> (action, use_base, *next_state)``.
 
-    The state tensors are :data:`~torchrl_multicalf.keys.STATE_KEYS` in that order, each
+    The state tensors are the rule's ``state_keys`` in that order
+    (:data:`~torchrl_multicalf.keys.STATE_KEYS`, then ``commit_left`` and ``commit_choice`` with ``commit > 1``), each
     ``[*batch, 1]`` (``step`` and ``base_count`` int64; ``v_dagger_base`` and ``value_base_init``
     ``[*batch, K]`` for a policy with K base candidates). The coins ``uniform`` are an input, so the
     caller owns the randomness (a ``torch.Generator`` cannot be exported). This is what
@@ -74,7 +74,7 @@ class MultiCALFStepFunction(nn.Module):
         td = TensorDict({self.observation_key: observation}, batch_size=batch)
         action_base, value_base, action_alt, value_alt = self.policy.branches(td, batch_shape=batch)
         value_at_alt = self.policy.values_at(td, action_alt) if self.rule.needs_value_at_alt else None
-        state_td = TensorDict(dict(zip(STATE_KEYS, state, strict=True)), batch_size=batch)
+        state_td = TensorDict(dict(zip(self.rule.state_keys, state, strict=True)), batch_size=batch)
         action, diagnostics, next_state = self.rule(
             action_base,
             action_alt,
@@ -85,19 +85,14 @@ class MultiCALFStepFunction(nn.Module):
             uniform=uniform,
             value_base_at_alt=value_at_alt,
         )
-        return (action, diagnostics["use_base"], *[next_state.get(name).clone() for name in STATE_KEYS])
+        return (action, diagnostics["use_base"], *[next_state.get(name).clone() for name in self.rule.state_keys])
 
 
-def _example_inputs(observation: torch.Tensor, num_bases: int = 1) -> tuple[torch.Tensor, ...]:
+def _example_inputs(observation: torch.Tensor, rule: MultiCALFRule) -> tuple[torch.Tensor, ...]:
     # one tensor per input: export ties aliased example inputs together
     shape = (*observation.shape[:-1], 1)
-    state = [
-        torch.zeros(
-            (*observation.shape[:-1], *state_shape(name, num_bases)),
-            dtype=torch.int64 if name in ("step", "base_count") else observation.dtype,
-        )
-        for name in STATE_KEYS
-    ]
+    zero = rule.zero_state(observation.shape[:-1], dtype=observation.dtype)
+    state = [zero.get(name) for name in rule.state_keys]
     observation = observation.detach().clone(memory_format=torch.contiguous_format)
     return (observation, torch.ones(shape, dtype=torch.bool), torch.zeros(shape, dtype=observation.dtype), *state)
 
@@ -115,7 +110,7 @@ def export_policy(
 
     The program is a pure function with explicit state: inputs ``(observation, is_init, uniform,
     *state)``, outputs ``(action, use_base, *next_state)``, the state in
-    :data:`~torchrl_multicalf.keys.STATE_KEYS` order (see
+    rule's ``state_keys`` order (see
     :class:`~torchrl_multicalf.export.MultiCALFStepFunction`). Load it with
     ``torch.export.load(path).module()`` in a process that imports only ``torch``; feed the next
     state back at each step, ``is_init=True`` at an episode's first step, and coins ``uniform``
@@ -157,7 +152,7 @@ def export_policy(
         ([-1.0, -1.0], [1, 1])
     """
     step = MultiCALFStepFunction(policy, observation_key=observation_key).eval()
-    inputs = _example_inputs(example_observation, policy.num_bases)
+    inputs = _example_inputs(example_observation, step.rule)
     with set_exploration_type(exploration_type), torch.no_grad():
         program = torch.export.export(step, inputs, strict=False)
     path = Path(path)

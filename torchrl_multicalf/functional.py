@@ -39,6 +39,13 @@ def _check_nu(nu: float) -> None:
         )
 
 
+def _check_commit(commit: int) -> None:
+    if isinstance(commit, bool) or not isinstance(commit, int) or commit < 1:
+        raise ValueError(
+            f"commit must be an int >= 1 (the base steps an accepted base action commits to); got {commit!r}."
+        )
+
+
 def _check_shapes(expected: torch.Size | tuple[int, ...] | list[int], **tensors: torch.Tensor) -> None:
     """``ValueError`` naming the argument unless each tensor has exactly the ``expected`` shape (no broadcasting)."""
     expected = list(expected)
@@ -187,6 +194,8 @@ class MultiCALFStep(NamedTuple):
     value_base_init: torch.Tensor
     uniform: torch.Tensor
     choice: torch.Tensor
+    next_commit_left: torch.Tensor | None = None
+    next_commit_choice: torch.Tensor | None = None
 
 
 def _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps):
@@ -248,6 +257,9 @@ def multicalf_step(
     validate: bool = True,
     comparator: str | Comparator | None = None,
     value_base_at_alt: torch.Tensor | None = None,
+    commit: int = 1,
+    commit_left: torch.Tensor | None = None,
+    commit_choice: torch.Tensor | None = None,
 ) -> MultiCALFStep:
     r"""One full step of Algorithm 1 for a batch of envs, episode starts included.
 
@@ -277,6 +289,16 @@ def multicalf_step(
     ``(value_base, value_alt, v_dagger_base, v_dagger_alt) -> margin`` of shape ``[*B, K]`` (positive
     where the candidate wins) is the user's own. The guarantee does not depend on it: the candidate
     still acts only with probability :math:`\rho_t`.
+
+    **Commitment.** With ``commit=k > 1`` an accepted base action (the coin fell and the candidate
+    won) commits the rule to that candidate for the next ``k - 1`` steps: it acts there without a
+    coin, unless a value is non-finite or (with ``monotone_guard``) the candidate fell below its
+    :math:`V(S_0)`, which ends the commitment. Each committed step counts as a base action. The
+    per-env ``commit_left`` (steps still committed) and ``commit_choice`` (the candidate) are state
+    (``[*B, 1]`` int64, zeroed at an episode start). Theorem 1 still holds: every acceptance needs
+    :math:`U_t < \rho_t`, which happens finitely often (Borel-Cantelli, :math:`\sum_t \rho_t < \infty`),
+    and each brings at most ``k`` base actions, so the base acts finitely often; the expected number
+    of base actions is at most ``k * relax.total()``.
 
     Examples:
         >>> one = torch.ones(2, 1)
@@ -313,6 +335,11 @@ def multicalf_step(
         _check_nu(nu)
         _check_improvement(improvement)
         _check_comparator(comparator)
+        _check_commit(commit)
+        if commit > 1:
+            if commit_left is None or commit_choice is None:
+                raise ValueError(f"commit={commit} needs the commit_left and commit_choice state ([*batch, 1] int64).")
+            _check_shapes((*value_base.shape[:-1], 1), commit_left=commit_left, commit_choice=commit_choice)
     finite_base, finite_alt = _finite(value_base), _finite(value_alt)
     step = torch.where(is_init, 0, step)
     base_count = torch.where(is_init, 0, base_count)
@@ -325,6 +352,21 @@ def multicalf_step(
     margin = _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps)
     eligible = finite_base & (value_base >= value_base_init) if monotone_guard else finite_base
     best, use_base, eligible_best = _choose(margin, eligible, rho, uniform, finite_alt)
+    next_commit_left = next_commit_choice = None
+    if commit > 1:
+        assert commit_left is not None and commit_choice is not None
+        commit_left = torch.where(is_init, 0, commit_left)
+        # a committed step: the committed candidate acts if its value (and the alternative's) is finite and, with
+        # monotone_guard, it has not fallen below its V(S_0); otherwise the commitment ends and the rule decides
+        held = eligible & finite_alt if num_bases == 1 else eligible.gather(-1, commit_choice) & finite_alt
+        committed = (commit_left > 0) & held
+        accepted = use_base & ~committed
+        chosen = torch.zeros_like(commit_choice) if best is None else best
+        next_commit_left = torch.where(committed, commit_left - 1, torch.where(accepted, commit - 1, 0))
+        next_commit_choice = torch.where(committed, commit_choice, torch.where(accepted, chosen, 0))
+        if best is not None:
+            best = torch.where(committed, commit_choice, best)
+        use_base = use_base | committed
     if monotone_guard:  # Theorem 2: no acceptance probability where the (chosen) candidate fell below V(S_0)
         rho = torch.where(eligible_best, rho, 0.0)
     if rho.dtype != value_base.dtype:
@@ -357,4 +399,6 @@ def multicalf_step(
         value_base_init=value_base_init,
         uniform=uniform,
         choice=choice,
+        next_commit_left=next_commit_left,
+        next_commit_choice=next_commit_choice,
     )

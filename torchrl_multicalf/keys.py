@@ -7,7 +7,27 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 
-__all__ = ["DIAGNOSTIC_KEYS", "PER_CANDIDATE_STATE", "STATE_KEYS", "make_state_primer", "state_shape", "state_specs"]
+__all__ = [
+    "COMMIT_KEYS",
+    "DIAGNOSTIC_KEYS",
+    "PER_CANDIDATE_STATE",
+    "STATE_KEYS",
+    "make_state_primer",
+    "state_keys",
+    "state_shape",
+    "state_specs",
+]
+
+
+def state_keys(commit: int = 1) -> tuple[str, ...]:
+    """The state entries of a rule with ``commit`` (:data:`STATE_KEYS`, then :data:`COMMIT_KEYS` when ``commit > 1``).
+
+    Examples:
+        >>> state_keys(1) == STATE_KEYS, state_keys(10)[-2:]
+        (True, ('commit_left', 'commit_choice'))
+    """
+    return STATE_KEYS + COMMIT_KEYS if commit > 1 else STATE_KEYS
+
 
 #: Per-env state, read at the root and written to ``("next", state_key, name)``. With K base candidates
 #: (:meth:`~torchrl_multicalf.MultiCALFModule.from_policies`) ``v_dagger_base`` and ``value_base_init`` have K
@@ -31,7 +51,10 @@ DIAGNOSTIC_KEYS: tuple[str, ...] = (
     "action_base",
     "action_alt",
 )
-_INT_STATE = ("step", "base_count")
+#: The state entries of a committing rule (``commit=k > 1``), after :data:`STATE_KEYS`: the base steps still
+#: committed to, and the candidate committed to.
+COMMIT_KEYS: tuple[str, ...] = ("commit_left", "commit_choice")
+_INT_STATE = ("step", "base_count", *COMMIT_KEYS)
 #: The state entries with one value per base candidate.
 PER_CANDIDATE_STATE: tuple[str, ...] = ("v_dagger_base", "value_base_init")
 
@@ -42,7 +65,11 @@ def state_shape(name: str, num_bases: int = 1) -> tuple[int]:
 
 
 def state_specs(
-    device: torch.device | str | None = None, *, num_bases: int = 1, dtype: torch.dtype = torch.float32
+    device: torch.device | str | None = None,
+    *,
+    num_bases: int = 1,
+    dtype: torch.dtype = torch.float32,
+    commit: int = 1,
 ) -> dict[str, Unbounded]:
     """Unbatched specs of the state entries (``step``/``base_count`` int64; see :func:`state_shape`).
 
@@ -58,7 +85,7 @@ def state_specs(
             dtype=torch.int64 if name in _INT_STATE else dtype,
             device=device,
         )
-        for name in STATE_KEYS
+        for name in state_keys(commit)
     }
 
 
@@ -69,6 +96,7 @@ def make_state_primer(
     device: torch.device | str | None = None,
     num_bases: int = 1,
     dtype: torch.dtype = torch.float32,
+    commit: int = 1,
 ) -> TensorDictPrimer:
     """A ``TensorDictPrimer`` registering Multi-CALF's state under ``state_key`` (zeros at reset).
 
@@ -81,13 +109,14 @@ def make_state_primer(
         device (torch.device, optional): spec device. Defaults to ``None``.
         num_bases (int): the number of base candidates. Defaults to ``1``.
         dtype (torch.dtype): the float entries' dtype (the critics'). Defaults to ``torch.float32``.
+        commit (int): the rule's ``commit`` (``> 1`` adds :data:`COMMIT_KEYS`). Defaults to ``1``.
 
     Examples:
         >>> primer = make_state_primer()
         >>> sorted(primer.primers["multicalf"].keys())
         ['base_count', 'step', 'v_dagger_alt', 'v_dagger_base', 'value_base_init']
     """
-    specs = state_specs(device, num_bases=num_bases, dtype=dtype)
+    specs = state_specs(device, num_bases=num_bases, dtype=dtype, commit=commit)
     if extra_specs:
         specs.update(extra_specs)
     return TensorDictPrimer(

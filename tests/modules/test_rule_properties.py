@@ -61,11 +61,13 @@ def ratio(delta: np.float32, v_dagger: np.float32, improvement: str) -> np.float
 class Reference:
     """Algorithm 1 for one env, one step at a time, starting from the primer's zero state."""
 
-    def __init__(self, *, p_relax: float, decay: float, nu: float, improvement: str, monotone_guard: bool):
+    def __init__(
+        self, *, p_relax: float, decay: float, nu: float, improvement: str, monotone_guard: bool, commit: int = 1
+    ):
         self.p_relax, self.decay, self.nu = p_relax, decay, F32(nu)
-        self.improvement, self.monotone_guard = improvement, monotone_guard
+        self.improvement, self.monotone_guard, self.commit = improvement, monotone_guard, commit
         self.v_dagger_base = self.v_dagger_alt = self.value_base_init = F32(0.0)
-        self.step = self.base_count = 0
+        self.step = self.base_count = self.commit_left = 0
 
     def start(self, value_base, value_alt, is_init: bool) -> None:
         """An episode (re)starts where ``is_init`` is set."""
@@ -73,7 +75,7 @@ class Reference:
             vb, va = F32(value_base), F32(value_alt)
             self.v_dagger_base = vb if finite(vb) else F32(-INF)
             self.v_dagger_alt = va if finite(va) else F32(-INF)
-            self.step, self.base_count = 0, 0
+            self.step, self.base_count, self.commit_left = 0, 0, 0
             self.value_base_init = vb
 
     def rho(self, value_base) -> float:
@@ -88,6 +90,13 @@ class Reference:
         r_base = ratio(delta_base, self.v_dagger_base, self.improvement)
         r_alt = ratio(delta_alt, self.v_dagger_alt, self.improvement)
         use_base = bool(float(u) < rho) and bool(r_base > r_alt) and finite(vb) and finite(va)
+        # commit=k: an accepted base action commits k - 1 more base steps, while the values stay finite (and the
+        # base has not fallen below V_b(S_0) under monotone_guard)
+        eligible = finite(vb) and (not self.monotone_guard or bool(vb >= self.value_base_init))
+        committed = self.commit_left > 0 and eligible and finite(va)
+        accepted = use_base and not committed
+        self.commit_left = self.commit_left - 1 if committed else (self.commit - 1 if accepted else 0)
+        use_base = use_base or committed
         if delta_base >= self.nu and finite(vb):
             self.v_dagger_base = vb
         if delta_alt >= self.nu and finite(va):
@@ -111,8 +120,9 @@ def bits(x: torch.Tensor) -> list[int]:
     nu=st.one_of(st.sampled_from([1e-6, 0.01, 0.5, 1.0]), st.floats(1e-6, 100.0)),
     improvement=st.sampled_from(["relative", "paper"]),
     monotone_guard=st.booleans(),
+    commit=st.sampled_from([1, 1, 2, 5]),
 )
-def test_rule_matches_reference_loop(data, batch, steps, p_relax, decay, nu, improvement, monotone_guard):
+def test_rule_matches_reference_loop(data, batch, steps, p_relax, decay, nu, improvement, monotone_guard, commit):
     n = math.prod(batch)
     shape = (*batch, 1)
     draw_grid = lambda elements: data.draw(  # noqa: E731
@@ -126,8 +136,11 @@ def test_rule_matches_reference_loop(data, batch, steps, p_relax, decay, nu, imp
         nu=nu,
         improvement=improvement,
         monotone_guard=monotone_guard,
+        commit=commit,
     )
-    options = dict(p_relax=p_relax, decay=decay, nu=nu, improvement=improvement, monotone_guard=monotone_guard)
+    options = dict(
+        p_relax=p_relax, decay=decay, nu=nu, improvement=improvement, monotone_guard=monotone_guard, commit=commit
+    )
     refs = [Reference(**options) for _ in range(n)]
     state = rule.zero_state(torch.Size(batch))
     action_base = torch.arange(1.0, 2 * n + 1).reshape(*batch, 2) if batch else torch.tensor([1.0, 2.0])
@@ -152,6 +165,8 @@ def test_rule_matches_reference_loop(data, batch, steps, p_relax, decay, nu, imp
             assert diag["use_base"].flatten().tolist() == expected_use, where
             assert state["step"].flatten().tolist() == [ref.step for ref in refs], where
             assert state["base_count"].flatten().tolist() == [ref.base_count for ref in refs], where
+            if commit > 1:
+                assert state["commit_left"].flatten().tolist() == [ref.commit_left for ref in refs], where
             ref_vdb = torch.tensor(np.array([ref.v_dagger_base for ref in refs], dtype=np.float32))
             ref_vda = torch.tensor(np.array([ref.v_dagger_alt for ref in refs], dtype=np.float32))
             assert bits(state["v_dagger_base"]) == bits(ref_vdb), where

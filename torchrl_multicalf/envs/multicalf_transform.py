@@ -154,7 +154,7 @@ class MultiCALFTransform(TensorDictPrimer):
             options, num_bases=num_bases, diagnostics=computed, owner="MultiCALFTransform", **option_fields
         )
         self_diagnostics = rule.diagnostics if written is None else written
-        specs = dict(state_specs(num_bases=num_bases))
+        specs = dict(state_specs(num_bases=num_bases, commit=rule.options.commit))
         scalar_dtype = {"use_base": torch.bool, "nonfinite": torch.bool, "choice": torch.int64}
         for name in self_diagnostics:
             if name not in _ACTION_DIAGNOSTICS:

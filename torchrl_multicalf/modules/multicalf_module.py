@@ -11,7 +11,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.envs import TensorDictPrimer
 
-from torchrl_multicalf.keys import STATE_KEYS, make_state_primer
+from torchrl_multicalf.keys import make_state_primer
 from torchrl_multicalf.modules.branch import TensorDictBranch, check_module
 from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.modules.rule import MultiCALFRule
@@ -160,13 +160,13 @@ class MultiCALFModule(TensorDictModuleBase):
         value_names = [f"base_value[{k}]" if many else "base_value" for k in range(len(base_values))]
         self._at_alt = self.rule.critic_branches(base_values, self.action_key, value_names)
         self._names = [{**b.describe("base"), **self._alt.describe()} for b in self._bases]
-        state_in = [self._key(name) for name in STATE_KEYS]
+        state_in = [self._key(name) for name in self.rule.state_keys]
         branch_keys = [k for b in self._bases for k in b.in_keys]
         self.in_keys = list(dict.fromkeys([*branch_keys, *self._alt.in_keys, self.is_init_key, *state_in]))
         self.out_keys = [
             self.action_key,
             *[self._key(n) for n in self.rule.diagnostics],
-            *[("next", *self._key(name)) for name in STATE_KEYS],
+            *[("next", *self._key(name)) for name in self.rule.state_keys],
         ]
 
     @classmethod
@@ -235,12 +235,12 @@ class MultiCALFModule(TensorDictModuleBase):
             dtype (torch.dtype): the float state's dtype, the critics' (a mismatch is refused at the first
                 step). Defaults to ``torch.float32``.
         """
-        return make_state_primer(self.state_key, num_bases=self.num_bases, dtype=dtype)
+        return make_state_primer(self.state_key, num_bases=self.num_bases, dtype=dtype, commit=self.options.commit)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         is_init = tensordict.get(self.is_init_key, None)
         state = tensordict.get(self.state_key, None)
-        if is_init is None or state is None or any(name not in state.keys() for name in STATE_KEYS):
+        if is_init is None or state is None or any(name not in state.keys() for name in self.rule.state_keys):
             missing = self.is_init_key if is_init is None else self.state_key
             raise KeyError(
                 f"MultiCALFModule: {missing!r} not found in the input tensordict. Add "

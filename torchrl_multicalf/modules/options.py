@@ -11,6 +11,7 @@ import torch
 from torchrl_multicalf.functional import (
     IMPROVEMENTS,
     Comparator,
+    _check_commit,
     _check_comparator,
     _check_improvement,
     _check_nu,
@@ -33,6 +34,7 @@ CONFIG_KEYS: tuple[str, ...] = (
     "coins",
     "seed",
     "coin_key",
+    "commit",
 )
 
 
@@ -75,6 +77,11 @@ class MultiCALFOptions:
             ``num_envs`` and order, different in a multi-process collector that splits the batch). No
             key gives both: two episodes that start from one state in envs the rule cannot tell apart
             are, to a layout-free key, one episode. Defaults to ``"state"``.
+        commit (int): an accepted base action commits the rule to that candidate for ``commit - 1``
+            more steps (no coin; a non-finite value, or a fall below :math:`V(S_0)` under
+            ``monotone_guard``, ends it), each counted as a base action. Theorem 1 still holds: the
+            acceptances are finitely many and each brings at most ``commit`` base actions (expected
+            base actions at most ``commit * relax.total()``). Defaults to ``1`` (the paper's rule).
 
     Examples:
         >>> options = MultiCALFOptions(nu=0.05, seed=3)
@@ -96,6 +103,7 @@ class MultiCALFOptions:
     seed: int | None = None
     generator: torch.Generator | None = None
     coin_key: Literal["state", "state_and_index"] = "state"
+    commit: int = 1
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__  # frozen: normalise once, here
@@ -129,6 +137,7 @@ class MultiCALFOptions:
             raise TypeError(f"seed must be an int or None; got {self.seed!r}.")
         if self.seed is not None and self.generator is not None:
             raise ValueError("give seed (counter-based coins) or generator (drawn coins), not both.")
+        _check_commit(self.commit)
         if self.coin_key not in COIN_KEYS:
             raise ValueError(f"coin_key must be one of {COIN_KEYS}; got {self.coin_key!r}.")
         if self.coin_key != "state" and self.seed is None:
@@ -171,7 +180,7 @@ class MultiCALFOptions:
 
         Reads ``p_relax`` with ``decay`` (:math:`\lambda`) or ``budget`` (expected base actions per
         episode; it overrides ``decay``, :meth:`~torchrl_multicalf.GeometricRelax.for_budget`), ``nu``,
-        ``improvement``, ``monotone_guard``, ``comparator``, ``coin_key`` and the coins: ``seed`` with
+        ``improvement``, ``monotone_guard``, ``comparator``, ``coin_key``, ``commit`` and the coins: ``seed`` with
         ``coins`` = ``"seed"`` (counter-based, the default) or ``"generator"`` (a ``torch.Generator``
         seeded with it). Missing keys take the defaults; other keys are ignored (the block may hold
         script settings too).
@@ -199,6 +208,7 @@ class MultiCALFOptions:
             seed=None if seed is None else int(seed),
             generator=generator,
             coin_key=get("coin_key", "state"),
+            commit=int(get("commit", 1)),
         )
 
     def __repr__(self) -> str:
@@ -207,6 +217,7 @@ class MultiCALFOptions:
         )
         coins = f"seed={self.seed}" if self.seed is not None else self.coins
         key = "" if self.coin_key == "state" else f", coin_key={self.coin_key!r}"
+        key += "" if self.commit == 1 else f", commit={self.commit}"
         return (
             f"MultiCALFOptions(relax={self.relax!r}, nu={self.nu}, improvement={self.improvement!r}, "
             f"comparator={comparator!r}, monotone_guard={self.monotone_guard}, coins={coins}{key})"

@@ -13,7 +13,7 @@ from tensordict.utils import unravel_key
 from torch import nn
 
 from torchrl_multicalf.functional import multicalf_step
-from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, STATE_KEYS, state_shape
+from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, state_keys, state_shape
 from torchrl_multicalf.modules.branch import TensorDictBranch
 from torchrl_multicalf.modules.options import MultiCALFOptions
 
@@ -172,6 +172,11 @@ class MultiCALFRule(nn.Module):
     seed = property(lambda self: self.options.seed)
     generator = property(lambda self: self.options.generator)
 
+    @property
+    def state_keys(self) -> tuple[str, ...]:
+        """This rule's per-env state entries (:func:`~torchrl_multicalf.keys.state_keys` of its ``commit``)."""
+        return state_keys(self.options.commit)
+
     # ------------------------------------------------------------------ checks
     def check_inputs(
         self,
@@ -266,10 +271,10 @@ class MultiCALFRule(nn.Module):
             {
                 name: torch.zeros(
                     (*batch_shape, *state_shape(name, self.num_bases)),
-                    dtype=torch.int64 if name in ("step", "base_count") else dtype,
+                    dtype=dtype if name in ("v_dagger_base", "v_dagger_alt", "value_base_init") else torch.int64,
                     device=device,
                 )
-                for name in STATE_KEYS
+                for name in self.state_keys
             },
             batch_size=batch_shape,
             device=device,
@@ -310,7 +315,7 @@ class MultiCALFRule(nn.Module):
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], TensorDict]:
         """One step for a batch of envs: ``(action, diagnostics, next_state)``.
 
-        ``state`` holds :data:`~torchrl_multicalf.keys.STATE_KEYS`; ``uniform`` (the coins) is
+        ``state`` holds :attr:`state_keys`; ``uniform`` (the coins) is
         drawn by :meth:`coins` when not given. ``diagnostics`` has the names chosen at construction.
         With K candidates, ``value_base`` is ``[*batch, K]`` and ``action_base`` ``[*batch, K, *action]``;
         ``value_base_at_alt`` (same shape as ``value_base``) is needed by the ``"same_critic"`` comparator.
@@ -344,6 +349,9 @@ class MultiCALFRule(nn.Module):
             validate=False,
             comparator=options.comparator,
             value_base_at_alt=value_base_at_alt,
+            commit=options.commit,
+            commit_left=state.get("commit_left", None),
+            commit_choice=state.get("commit_choice", None),
         )
         available = {
             "use_base": out.use_base,
@@ -364,6 +372,11 @@ class MultiCALFRule(nn.Module):
                 "step": out.next_step,
                 "base_count": out.next_base_count,
                 "value_base_init": out.value_base_init,
+                **(
+                    {"commit_left": out.next_commit_left, "commit_choice": out.next_commit_choice}
+                    if options.commit > 1
+                    else {}
+                ),
             },
             batch_size=state.batch_size,
             device=state.device,
