@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -114,6 +115,11 @@ class TestRunTrials:
         # a policy that does nothing: hanging cart-poles never reach the goal
         out = run_trials(TASKS["cartpole"], lambda obs: torch.zeros(obs.shape[0], 1), seeds=[1, 2])
         assert out.goal.tolist() == [False, False]
+
+    def test_episode_shorter_than_the_horizon(self):
+        short = dataclasses.replace(TASKS["pendulum"], horizon=201)  # Pendulum-v1 truncates at 200
+        with pytest.raises(RuntimeError, match="an episode of Pendulum-v1 ended at step 200 of the horizon 201"):
+            run_trials(short, EnergySwingUpController(), seeds=[0])
 
     def test_empty_seeds(self):
         with pytest.raises(ValueError, match="seeds must hold at least one trial's seed"):

@@ -100,9 +100,14 @@ def _gym_trials(policy: Policy, env_id: str, seeds: Sequence[int], horizon: int)
         np.float32
     )
     returns = np.zeros(len(seeds), dtype=np.float32)
-    for _ in range(horizon):
+    for t in range(horizon):
         action = _actions(policy, observation)
         steps = [env.step(a) for env, a in zip(envs, action, strict=True)]
+        if any(s[2] or (s[3] and t < horizon - 1) for s in steps):
+            raise RuntimeError(
+                f"an episode of {env_id} ended at step {t + 1} of the horizon {horizon}: the control tasks' "
+                "trials run the whole horizon (no termination, truncation at the horizon)."
+            )
         returns = returns + np.array([s[1] for s in steps], dtype=np.float64).astype(np.float32)
         observation = np.stack([s[0] for s in steps]).astype(np.float32)
     for env in envs:
