@@ -10,7 +10,7 @@ import torch
 from tensordict.nn import InteractionType
 from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, set_exploration_type
 
-from torchrl_multicalf import GeometricRelax, MultiCALFModule, compile_policy, policy_guard_filter
+from torchrl_multicalf import GeometricRelax, MultiCALFModule, compile_policy, compile_settings, policy_guard_filter
 from torchrl_multicalf.keys import STATE_KEYS
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 
@@ -48,16 +48,11 @@ def test_filter_keeps_tensors_globals_the_exploration_type_and_the_compiled_obje
     assert policy_guard_filter(entries) == keep
 
 
-def test_filter_keeps_every_guard_when_it_recognises_none_on_the_compiled_object():
-    # a torch whose Dynamo names the compiled object otherwise (here "L['module']"): nothing would be kept on the
-    # policy and two policies of one class would share a graph, so the filter keeps all guards and warns
-    entries = [
-        SimpleNamespace(guard_type="TENSOR_MATCH", name="L['td']._tensordict['observation']", value=None),
-        SimpleNamespace(guard_type="CONSTANT_MATCH", name="L['module']._modules['rule'].nu", value=0.01),
-        SimpleNamespace(guard_type="CLOSURE_MATCH", name="G['TensorDict'].get", value=None),
-    ]
-    with pytest.warns(RuntimeWarning, match="none of the 3 guards is recognised.*keeping all"):
-        assert policy_guard_filter(entries) == [True, True, True]
+def test_the_filter_recognises_this_torchs_guards_on_the_compiled_object():
+    from torchrl_multicalf.compile import filter_sees_the_compiled_object
+
+    assert filter_sees_the_compiled_object() is True
+    assert "guard_filter_fn" in compile_settings()["options"]
 
 
 def test_renamed_guards_still_keep_two_policies_apart(monkeypatch):
@@ -66,6 +61,7 @@ def test_renamed_guards_still_keep_two_policies_apart(monkeypatch):
     import torchrl_multicalf.compile as compile_module
 
     monkeypatch.setattr(compile_module, "_on_the_compiled_object", lambda name: False)
+    compile_module.filter_sees_the_compiled_object.cache_clear()
     torch._dynamo.reset()
     make = lambda p: MultiCALFModule(  # noqa: E731
         ConstantActor([1.0]),
@@ -79,9 +75,16 @@ def test_renamed_guards_still_keep_two_policies_apart(monkeypatch):
     env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), never.make_tensordict_primer()))
     td = env.reset()
     td = env.rand_step(td)  # not an episode start: the base is compared on improvement
-    with pytest.warns(RuntimeWarning, match="keeping all"):
-        out_never = compile_policy(never)(td.clone())
-    out_always = compile_policy(always)(td.clone())
+    try:
+        with pytest.warns(RuntimeWarning, match="does not recognise Dynamo's guard names"):
+            settings = compile_settings()
+        assert "guard_filter_fn" not in settings.get("options", {})
+        with pytest.warns(RuntimeWarning, match="all of Dynamo's guards"):
+            out_never = compile_policy(never)(td.clone())
+        with pytest.warns(RuntimeWarning, match="all of Dynamo's guards"):
+            out_always = compile_policy(always)(td.clone())
+    finally:
+        compile_module.filter_sees_the_compiled_object.cache_clear()
     assert torch.equal(out_never["multicalf", "rho"], torch.zeros(2, 1))
     assert torch.equal(out_always["multicalf", "rho"], always(td.clone())["multicalf", "rho"])
     assert bool((out_always["multicalf", "rho"] > 0).all())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import functools
 import warnings
 from collections.abc import Sequence
 from typing import Any, cast
@@ -10,7 +11,7 @@ from typing import Any, cast
 import torch
 from torch import nn
 
-__all__ = ["compile_policy", "compile_settings", "policy_guard_filter"]
+__all__ = ["compile_policy", "compile_settings", "filter_sees_the_compiled_object", "policy_guard_filter"]
 
 # Guard kinds kept whatever they guard: the global autograd / device / determinism state, the
 # dynamic-shape relations of a dynamic graph, and aliasing between inputs.
@@ -55,8 +56,9 @@ def policy_guard_filter(guard_entries: Sequence[Any]) -> list[bool]:
     - the exploration type (tensordict's interaction type, read by the actors' distributions):
       switching between ``DETERMINISTIC`` and ``RANDOM`` compiles again, as without the filter.
 
-    If no guard is recognised as one on the compiled object (a torch whose Dynamo names guards
-    differently), it keeps every guard and warns, never none.
+    Dynamo's guard names are not a public API: :func:`compile_settings` checks once per process
+    that this filter recognises them (:func:`filter_sees_the_compiled_object`) and otherwise keeps all
+    of Dynamo's guards, with a warning, rather than none on the policy.
 
     It drops the guards on the ``TensorDict`` classes and on the Python internals of the input
     ``TensorDict`` (its tensors stay guarded), on module-level globals and on class dictionaries.
@@ -84,27 +86,42 @@ def policy_guard_filter(guard_entries: Sequence[Any]) -> list[bool]:
         ... ])
         [True, True, True, False, False, True]
     """
-    on_self = [_on_the_compiled_object(entry.name) for entry in guard_entries]
-    if guard_entries and not any(on_self):
-        # Dynamo names its guards differently on this torch: keeping none on the compiled object would let two
-        # policies of one class share a graph (and run one's settings for the other); keep every guard instead
-        warnings.warn(
-            "policy_guard_filter: none of the "
-            f"{len(guard_entries)} guards is recognised as one on the compiled object (Dynamo's guard names differ "
-            f"on torch {torch.__version__}); keeping all of Dynamo's guards (correct, slower per call). "
-            "compile_policy(policy, lean_guards=False) does this without the warning.",
-            RuntimeWarning,
-            stacklevel=2,
-        )
-        return [True] * len(guard_entries)
     return [
-        mine
-        or entry.guard_type == "TENSOR_MATCH"
+        entry.guard_type == "TENSOR_MATCH"
         or entry.guard_type in _GLOBAL_KINDS
+        or _on_the_compiled_object(entry.name)
         or "interaction_type" in entry.name
         or isinstance(entry.value, enum.Enum)
-        for entry, mine in zip(guard_entries, on_self, strict=True)
+        for entry in guard_entries
     ]
+
+
+class _Probe(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.scale = 2.0
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.scale
+
+
+@functools.cache
+def filter_sees_the_compiled_object() -> bool:
+    """Whether :func:`policy_guard_filter` recognises Dynamo's guards on a compiled module on this torch.
+
+    Compiles a two-line module once per process (Dynamo's capture with eager kernels, well under a second) and
+    checks that some of its guards are named as on ``self``. Dynamo's guard names are not a public API: where they
+    differ, the filter would keep no guard on a policy, so :func:`compile_settings` falls back to all of Dynamo's
+    guards (with a warning) instead.
+    """
+    seen: list[Any] = []
+
+    def record(entries: Sequence[Any]) -> list[bool]:
+        seen.extend(entries)
+        return [True] * len(entries)
+
+    torch.compile(_Probe(), backend="eager", fullgraph=True, options={"guard_filter_fn": record})(torch.ones(1))
+    return any(_on_the_compiled_object(entry.name) for entry in seen)
 
 
 def compile_policy(policy: nn.Module, *, lean_guards: bool = True, **compile_kwargs: Any) -> nn.Module:
@@ -198,6 +215,17 @@ def compile_settings(*, lean_guards: bool = True, **compile_kwargs: Any) -> dict
         {'fullgraph': True, 'dynamic': False, 'mode': 'max-autotune'}
     """
     options = dict(compile_kwargs.pop("options", None) or {})
+    if lean_guards and not filter_sees_the_compiled_object():
+        # Dynamo names its guards differently on this torch: the filter would keep none on the policy and two
+        # policies of one class would share a graph (one running the other's settings); keep every guard instead
+        warnings.warn(
+            f"compile_settings: policy_guard_filter does not recognise Dynamo's guard names on torch "
+            f"{torch.__version__}; compiling with all of Dynamo's guards (correct, slower per call). "
+            "Pass lean_guards=False to do so without this warning.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        lean_guards = False
     if lean_guards:
         if "guard_filter_fn" in options:
             raise ValueError(
