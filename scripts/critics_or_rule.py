@@ -1,0 +1,103 @@
+"""Run the critics-or-rule study (pre-registered: docs/results/critics_or_rule.md) and write its tables.
+
+Each (pair, arm) result is kept as JSON under ``--out`` and not run again; ``--arms`` picks arms by name (a
+substring), ``--pairs`` pairs by index (0-5). ``--table`` only writes ``summary.md`` from what is there.
+
+    python scripts/critics_or_rule.py --out docs/results/critics_or_rule --arms TD3 PPO Multi-CALF budget commit
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from torchrl_multicalf.experiments.critics_or_rule import ARMS, PAIRS, arm_result, compare, run_arm
+from torchrl_multicalf.experiments.stats import format_p
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def result_path(out: Path, td3: str, ppo: str, arm: str) -> Path:
+    return out / f"{td3}__{ppo}" / (arm.replace(" ", "_").replace("=", "").replace("(", "").replace(")", "") + ".json")
+
+
+def fmt_ci(ci) -> str:
+    return f"[{ci[0]:+.0f}, {ci[1]:+.0f}]"
+
+
+def table(out: Path) -> str:
+    lines = [
+        "| pair | arm | mean return [95% CI] | falls | base actions / budget | minus the better component [95% CI] "
+        "| p | verdict | cost (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for group, td3, ppo in PAIRS:
+        found = {arm.name: result_path(out, td3, ppo, arm.name) for arm in ARMS}
+        results = {name: json.loads(p.read_text()) for name, p in found.items() if p.exists()}
+        if "TD3" not in results or "PPO" not in results:
+            continue
+        better_name = max(("TD3", "PPO"), key=lambda n: sum(results[n]["returns"]))
+        better = results[better_name]["returns"]
+        oracle = [max(a, b) for a, b in zip(results["TD3"]["returns"], results["PPO"]["returns"], strict=True)]
+        label = f"{td3}, {ppo} ({group})"
+        rows = [
+            ("TD3", results["TD3"]),
+            ("PPO", results["PPO"]),
+            ("oracle (per episode)", {"returns": oracle, "falls": [0] * len(oracle)}),
+        ]
+        rows += [(arm.name, results[arm.name]) for arm in ARMS[2:] if arm.name in results]
+        for name, res in rows:
+            r = arm_result(res)
+            falls = "-" if name.startswith("oracle") else f"{100 * r['falls']:.0f}%"
+            budget = f"{r['base_actions']:.1f} / {r['budget']:.0f}" if "base_actions" in r else "-"
+            if name in ("TD3", "PPO"):
+                cmp = ("better" if name == better_name else "-", "-", "-")
+            else:
+                c = compare(res["returns"], better)
+                cmp = (f"{c['gain']:+.1f} {fmt_ci(c['ci'])}", format_p(c["p"]), c["verdict"])
+            cost = f"{res['seconds']:.0f}" if "seconds" in res else "-"
+            lines.append(
+                f"| {label} | {name} | {r['mean']:.0f} {fmt_ci(r['ci']).replace('+', '')} | {falls} | {budget} | "
+                f"{cmp[0]} | {cmp[1]} | {cmp[2]} | {cost} |"
+            )
+            label = ""
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=REPO_ROOT / "docs" / "results" / "critics_or_rule")
+    parser.add_argument("--arms", nargs="*", default=None, help="arm names (substrings); default: every arm")
+    parser.add_argument("--pairs", nargs="*", type=int, default=None, help="pair indices 0-5; default: all")
+    parser.add_argument("--table", action="store_true", help="only write summary.md")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    if not args.table:
+        arms = [a for a in ARMS if args.arms is None or any(s in a.name for s in args.arms)]
+        pairs = [PAIRS[i] for i in (args.pairs if args.pairs is not None else range(len(PAIRS)))]
+        print(f"critics_or_rule: {len(arms)} arms x {len(pairs)} pairs -> {args.out}", flush=True)
+        for group, td3, ppo in pairs:
+            for arm in arms:
+                path = result_path(args.out, td3, ppo, arm.name)
+                if path.exists():
+                    continue
+                start = time.perf_counter()
+                result = run_arm(arm, td3, ppo, root=REPO_ROOT)
+                result["seconds"] = time.perf_counter() - start
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(result))
+                tmp.replace(path)
+                mean = sum(result["returns"]) / len(result["returns"])
+                print(f"  {td3} / {ppo} ({group}): {arm.name}: {mean:.1f} in {result['seconds']:.0f} s", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "summary.md").write_text(table(args.out))
+    print(f"wrote {args.out / 'summary.md'}")
+
+
+if __name__ == "__main__":
+    main()
