@@ -12,11 +12,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.mujoco
-def test_readme_usage_block_runs(monkeypatch, capsys):
+def test_readme_usage_block_runs(monkeypatch, capsys, tmp_path):
     text = (ROOT / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert blocks, "README has no python example"
-    monkeypatch.chdir(ROOT)
+    monkeypatch.chdir(tmp_path)  # not the repository: shipped_checkpoint finds the files from anywhere
     namespace = {"__name__": "__readme__"}
     exec(compile(blocks[0], "README.md", "exec"), namespace)
     # one line per collector batch (800 frames in batches of 400), each the fraction of base actions
@@ -31,3 +31,18 @@ def test_readme_usage_block_runs(monkeypatch, capsys):
     # the diagnostics are tensordict entries: the executed action is the chosen branch's
     expected = torch.where(use_base, batch["multicalf", "action_base"], batch["multicalf", "action_alt"])
     assert torch.equal(batch["action"], expected)
+
+
+def test_readme_usage_block_imports_only_what_it_uses():
+    import ast
+
+    block = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)[0]
+    tree = ast.parse(block)
+    imported = {
+        alias.asname or alias.name.split(".")[0]
+        for node in ast.walk(tree)
+        if isinstance(node, (ast.Import, ast.ImportFrom))
+        for alias in node.names
+    }
+    used = {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)}
+    assert imported - used == set()

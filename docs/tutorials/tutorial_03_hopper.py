@@ -21,7 +21,7 @@ import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
-from torchrl_multicalf.agents.loaders import load_ppo, load_td3
+from torchrl_multicalf.agents import load_ppo, load_td3, shipped_checkpoint
 from torchrl_multicalf.envs import make_gym_env
 
 root = Path.cwd()
@@ -44,8 +44,16 @@ print((out / "results.md").read_text())
 
 # %%
 # The same objects in Python: load the agents, build the module, and look at where the base acted.
-base = load_td3(root / "checkpoints/hopper-v5/td3.pt")
-alt = load_ppo(root / "checkpoints/hopper-v5/ppo.pt")
+# ``shipped_checkpoint`` finds the shipped files from any working directory, and ``env=`` checks that the
+# checkpoint's observation and action sizes are the env's (a Hopper checkpoint in a Walker2d env is refused
+# with both named, instead of failing inside the first matrix product).
+#
+# ``make_gym_env(num_envs=2)`` is a batched env: its rollout is ``[2, T]``, indexed ``rollout[i, t]``.
+# ``make_gym_env(num_envs=1)`` returns an *unbatched* env (no leading env dimension): its rollout is ``[T]``,
+# indexed ``rollout[t]`` (``rollout[:, t]`` raises: there is no second batch dimension).
+env = make_gym_env("Hopper-v5", num_envs=2, max_episode_steps=200, seed=0)
+base = load_td3(shipped_checkpoint("hopper-v5/td3.pt"), env=env)
+alt = load_ppo(shipped_checkpoint("hopper-v5/ppo.pt"), env=env)
 policy = MultiCALFModule(
     *base, *alt, relax=GeometricRelax(0.8, 0.99), nu=0.01, generator=torch.Generator().manual_seed(0)
 )

@@ -45,3 +45,24 @@ def test_checks_reach_the_loader():
 def test_a_fitted_value_is_refused():
     with pytest.raises(CheckpointError, match=r"holds a 'value' model; load_agent expects 'td3' or 'ppo'"):
         load_agent(CHECKPOINTS / "pendulum-v1" / "energy_value.pt")
+
+
+@pytest.mark.mujoco
+@pytest.mark.parametrize("loader", ["td3", "ppo", "agent"])
+def test_a_hopper_checkpoint_in_a_walker_env_names_both(loader):
+    # it failed at the first network call: "mat1 and mat2 shapes cannot be multiplied (4x17 and 11x256)"
+    from torchrl_multicalf.envs import make_gym_env
+
+    path = CHECKPOINTS / "hopper-v5" / ("ppo.pt" if loader == "ppo" else "td3.pt")
+    load = {"td3": load_td3, "ppo": load_ppo, "agent": load_agent}[loader]
+    env = make_gym_env("Walker2d-v5", num_envs=4)
+    message = (
+        f"checkpoint '{path}' was trained on Hopper-v5 (observation size 11, action size 3); the env given, "
+        "Walker2d-v5 (SerialEnv), has observation size 17 and action size 6. Load a checkpoint trained on this env, "
+        "or build the env the checkpoint was trained on."
+    )
+    with pytest.raises(CheckpointError) as info:
+        load(path, env=env)
+    assert str(info.value) == message
+    actor, _ = load(path, env=make_gym_env("Hopper-v5", num_envs=2))  # the right env passes
+    assert actor is not None

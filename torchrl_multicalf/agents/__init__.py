@@ -1,6 +1,7 @@
-"""TD3/PPO builders, checkpoint I/O, the loaders (``load_td3``, ``load_ppo``, ``load_agent``, ``load_value``) and
-``from_sb3``."""
+"""TD3/PPO builders, checkpoint I/O, the loaders (``load_td3``, ``load_ppo``, ``load_agent``, ``load_value``),
+``shipped_checkpoint`` and ``from_sb3``."""
 
+from torchrl_multicalf.agents.checkpoint import shipped_checkpoint
 from torchrl_multicalf.agents.loaders import agent_algo, load_agent, load_ppo, load_td3, load_value
 from torchrl_multicalf.agents.ppo import make_ppo_actor, make_ppo_loss, make_ppo_value
 from torchrl_multicalf.agents.sb3 import from_sb3
@@ -25,4 +26,5 @@ __all__ = [
     "make_td3_exploration",
     "make_td3_loss",
     "make_td3_qvalue",
+    "shipped_checkpoint",
 ]

@@ -37,6 +37,7 @@ __all__ = [
     "save_checkpoint",
     "set_rng_state",
     "sha256_of",
+    "shipped_checkpoint",
     "snapshot_due",
     "verify_sha256",
     "write_snapshot",
@@ -58,6 +59,46 @@ _REQUIRED = (
 
 class CheckpointError(ValueError):
     """A checkpoint file is missing, corrupt, foreign or of the wrong kind."""
+
+
+#: The repository's ``checkpoints/`` folder (beside the package in a clone installed with ``pip install -e .``).
+SHIPPED_DIR = Path(__file__).resolve().parents[2] / "checkpoints"
+
+
+def shipped_checkpoint(name: str) -> Path:
+    """The path of a checkpoint shipped in the repository's ``checkpoints/`` folder, from any working directory.
+
+    Args:
+        name (str): the file under ``checkpoints/``, e.g. ``"hopper-v5/td3.pt"``.
+
+    Raises:
+        CheckpointError: no such shipped file (the message lists the shipped ones), or no ``checkpoints/``
+            folder beside the package (an install that is not a clone of the repository).
+
+    Examples:
+        >>> path = shipped_checkpoint("hopper-v5/td3.pt")
+        >>> path.is_absolute(), path.relative_to(path.parents[2]).as_posix()
+        (True, 'checkpoints/hopper-v5/td3.pt')
+        >>> shipped_checkpoint("hopper-v5/sac.pt")
+        Traceback (most recent call last):
+        ...
+        torchrl_multicalf.agents.checkpoint.CheckpointError: no shipped checkpoint 'hopper-v5/sac.pt'; the shipped \
+ones are hopper-v5/ppo.pt, hopper-v5/td3.pt, pendulum-v1/energy_value.pt, pendulum-v1/td3.pt (and the ladder, \
+hopper-v5/ladder/*.pt).
+    """
+    if not SHIPPED_DIR.is_dir():
+        raise CheckpointError(
+            f"no shipped checkpoints: {str(SHIPPED_DIR)!r} does not exist. They live in the repository's "
+            "checkpoints/ folder; install the package from a clone (pip install -e .) to use them."
+        )
+    path = SHIPPED_DIR / name
+    if not path.is_file():
+        shipped = sorted(p.relative_to(SHIPPED_DIR).as_posix() for p in SHIPPED_DIR.glob("*/*.pt"))
+        raise CheckpointError(
+            f"no shipped checkpoint {name!r}; the shipped ones are {', '.join(shipped)} (and the ladder, "
+            "hopper-v5/ladder/*.pt)."
+        )
+    return path
 
 
 def library_versions() -> dict[str, str]:

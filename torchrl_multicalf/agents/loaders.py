@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import Any, Literal
 
 import torch
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.data import Bounded
+from torchrl.envs import EnvBase, TransformedEnv
 
 from torchrl_multicalf.agents.checkpoint import CheckpointError, read_checkpoint
 from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
@@ -35,6 +37,39 @@ def _load_state(module: torch.nn.Module, state: dict, path: os.PathLike | str, w
         ) from err
 
 
+def _env_label(env: EnvBase) -> str:
+    """The env's Gymnasium id when it has one (a plain or transformed ``GymEnv``/``GymWrapper``), else its class."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    try:  # read __dict__: a batched env forwards attribute reads to its sub-envs
+        spec = getattr(base.__dict__.get("_env"), "spec", None)
+        if spec is not None and getattr(spec, "id", None):
+            return str(spec.id)
+        makers = base.__dict__.get("create_env_fn")  # a batched env of make_gym_env's factories
+        maker = makers[0] if isinstance(makers, list) and makers else None
+        if isinstance(maker, functools.partial) and maker.args and isinstance(maker.args[0], str):
+            return f"{maker.args[0]} ({type(base).__name__})"
+    except Exception:  # an env we cannot look into is named by its class
+        pass
+    return type(base).__name__
+
+
+def _check_env(payload: dict, path: os.PathLike | str, env: EnvBase | None) -> None:
+    """``CheckpointError`` naming the checkpoint, its env and the env given when their observation or action sizes
+    differ (a Hopper-v5 checkpoint in a Walker2d-v5 env)."""
+    if env is None:
+        return
+    obs_spec = env.observation_spec.get("observation", None)
+    obs = int(obs_spec.shape[-1]) if obs_spec is not None and len(obs_spec.shape) else None
+    act = int(env.action_spec.shape[-1]) if len(env.action_spec.shape) else None
+    trained_obs, trained_act = int(payload["obs_dim"]), int(payload["action_low"].shape[-1])
+    if (obs, act) != (trained_obs, trained_act):
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} was trained on {payload['env_id']} (observation size {trained_obs}, action "
+            f"size {trained_act}); the env given, {_env_label(env)}, has observation size {obs} and action size "
+            f"{act}. Load a checkpoint trained on this env, or build the env the checkpoint was trained on."
+        )
+
+
 def _weights(payload: dict, path: os.PathLike | str, *names: str) -> list[dict]:
     weights = payload["weights"]
     missing = [n for n in names if n not in weights]
@@ -47,6 +82,7 @@ def load_td3(
     path: str | os.PathLike,
     *,
     reduce: Literal["min", "mean", "max"] = "min",
+    env: EnvBase | None = None,
     device: torch.device | str | None = None,
     **checks: Any,
 ) -> tuple[TensorDictSequential, TwinQValue]:
@@ -60,6 +96,9 @@ def load_td3(
 
     Keyword Args:
         reduce (str): how the twin critics are combined. Defaults to ``"min"``.
+        env (EnvBase, optional): the env the agent will act in: its observation and action sizes must be the
+            checkpoint's, else a ``CheckpointError`` names the checkpoint, its env and this one. Defaults to
+            ``None`` (not checked).
         device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
         **checks: ``sha256``, ``env_id``, ``obs_dim``, ``action_dim``: see
             :func:`~torchrl_multicalf.agents.checkpoint.read_checkpoint`; a mismatch raises a
@@ -67,12 +106,20 @@ def load_td3(
 
     Examples:
         >>> from tensordict import TensorDict
+        >>> from torchrl_multicalf.envs import make_gym_env
+        >>> load_td3("checkpoints/hopper-v5/td3.pt", env=make_gym_env("Pendulum-v1"))
+        Traceback (most recent call last):
+        ...
+        torchrl_multicalf.agents.checkpoint.CheckpointError: checkpoint 'checkpoints/hopper-v5/td3.pt' was trained \
+on Hopper-v5 (observation size 11, action size 3); the env given, Pendulum-v1, has observation size 3 and action \
+size 1. Load a checkpoint trained on this env, or build the env the checkpoint was trained on.
         >>> actor, value = load_td3("checkpoints/hopper-v5/td3.pt")
         >>> td = actor(TensorDict(observation=torch.zeros(2, 11), batch_size=[2]))
         >>> td["action"].shape, value(td)["state_action_value"].shape
         (torch.Size([2, 3]), torch.Size([2, 1]))
     """
     payload = read_checkpoint(path, algo="td3", **checks)
+    _check_env(payload, path, env)
     spec = _action_spec(payload)
     net = payload["network"]
     actor_sd, q_sd = _weights(payload, path, "actor", "qvalue")
@@ -94,7 +141,11 @@ def load_td3(
 
 
 def load_ppo(
-    path: str | os.PathLike, *, device: torch.device | str | None = None, **checks: Any
+    path: str | os.PathLike,
+    *,
+    env: EnvBase | None = None,
+    device: torch.device | str | None = None,
+    **checks: Any,
 ) -> tuple[TensorDictSequential, TensorDictSequential]:
     """Loads a PPO checkpoint as ``(actor, value)``, each carrying its observation normalisation.
 
@@ -107,6 +158,8 @@ def load_ppo(
         path (path-like): a checkpoint written by ``scripts/train_ppo.py``.
 
     Keyword Args:
+        env (EnvBase, optional): the env the agent will act in, checked as by :func:`load_td3`. Defaults to
+            ``None`` (not checked).
         device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
         **checks: ``sha256``, ``env_id``, ``obs_dim``, ``action_dim``: see
             :func:`~torchrl_multicalf.agents.checkpoint.read_checkpoint`; a mismatch raises a
@@ -122,6 +175,7 @@ def load_ppo(
         (torch.Size([2, 3]), torch.Size([2, 1]))
     """
     payload = read_checkpoint(path, algo="ppo", **checks)
+    _check_env(payload, path, env)
     spec = _action_spec(payload)
     net = payload["network"]
     actor_sd, value_sd = _weights(payload, path, "actor", "value")
@@ -156,6 +210,7 @@ def load_agent(
     path: str | os.PathLike,
     *,
     reduce: Literal["min", "mean", "max"] = "min",
+    env: EnvBase | None = None,
     device: torch.device | str | None = None,
     **checks: Any,
 ) -> tuple[TensorDictModuleBase, TensorDictModuleBase]:
@@ -169,6 +224,7 @@ def load_agent(
 
     Keyword Args:
         reduce (str): TD3's twin-critic reduction, as for :func:`load_td3`. Defaults to ``"min"``.
+        env (EnvBase, optional): checked as by :func:`load_td3`. Defaults to ``None``.
         device (torch.device, optional): where to put the modules. Defaults to ``None`` (CPU).
         **checks: as for :func:`load_td3`.
 
@@ -183,9 +239,9 @@ def load_agent(
     """
     algo = agent_algo(path)
     if algo == "td3":
-        return load_td3(path, reduce=reduce, device=device, **checks)
+        return load_td3(path, reduce=reduce, env=env, device=device, **checks)
     if algo == "ppo":
-        return load_ppo(path, device=device, **checks)
+        return load_ppo(path, env=env, device=device, **checks)
     raise CheckpointError(f"checkpoint {str(path)!r} holds a {algo!r} model; load_agent expects 'td3' or 'ppo'.")
 
 
