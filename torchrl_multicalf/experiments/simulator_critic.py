@@ -53,10 +53,14 @@ class SimulatorCritic(TensorDictModuleBase):
     ``policy`` is called once per simulated step on the batch of envs still running, under
     ``torch.no_grad()`` and ``exploration_type``. The shadows are scratch space, fully overwritten
     from ``state_key`` at each call: no per-env state lives in the module. The cost is
-    :math:`H \times` batch simulated Hopper steps per call; ``benchmarks/bench_simulator_critic.py``
-    measured, on 2 shared CPU cores with the TD3 actor at batch 30, about 2,700 simulated steps/s at
-    H = 20 and H = 100 (0.9x the steps/s of the batched ``make_gym_env`` it values, ~0.2 s and
-    ~1.1 s per call). ``policy`` must be stateless (it reads ``observation_key`` only).
+    :math:`H \times` batch simulated steps per call, about 80% of it in Gymnasium's own ``step``.
+    ``benchmarks/bench_simulator_critic.py`` (2 shared CPU cores, one torch thread, batch 30, TD3 and
+    PPO actors) measured 3,500-4,200 simulated Hopper-v5 steps/s in its recorded run
+    (``benchmarks/results/bench_simulator_critic.txt``; 2,000-3,700 in two runs on a busier machine):
+    0.8-0.9x the rate of a bare Gymnasium step and about 3x the env steps/s of the batched
+    ``make_gym_env`` being valued; 0.16-0.17 s per call at H = 20, 0.7-0.8 s at H = 100. A Multi-CALF
+    or lookahead decision with simulator critics for both policies costs two calls.
+    ``policy`` must be stateless (it reads ``observation_key`` only).
 
     Args:
         policy (TensorDictModuleBase): reads ``observation_key``, writes ``action_key`` (e.g. an actor of
@@ -247,13 +251,14 @@ class SimulatorCritic(TensorDictModuleBase):
         for shadow, row in zip(shadows, states, strict=True):
             mujoco.mj_setState(shadow.model, shadow.data, np.ascontiguousarray(row), spec)
         obs = observation.reshape(n, *observation.shape[len(batch) :]).clone()
+        next_obs = np.empty(tuple(obs.shape), dtype=np.float64)  # this step's observations, cast once per step
         remaining = torch.full((n,), self.horizon, dtype=torch.int64)
         if self.max_episode_steps is not None:
             step_count = self._get(tensordict, self.step_count_key, "the step count").reshape(n).cpu()
             remaining = remaining.clamp(max=(self.max_episode_steps - step_count).clamp(min=0))
         returns = np.zeros(n, dtype=np.float64)
         steps = torch.zeros(n, dtype=torch.int64)
-        terminated = torch.zeros(n, dtype=torch.bool)
+        ended = np.zeros(n, dtype=bool)
         running = torch.arange(n)[remaining > 0]
         first_action = None
         if self.q_function:
@@ -267,14 +272,15 @@ class SimulatorCritic(TensorDictModuleBase):
             else:
                 action = self._act(obs[running])
             actions = action.detach().cpu().numpy()
-            for row, i in enumerate(running.tolist()):
-                next_obs, reward, term, _, _ = shadows[i].step(actions[row])
+            rows = running.numpy()
+            for row, i in enumerate(rows.tolist()):
+                next_obs[i], reward, ended[i], _, _ = shadows[i].step(actions[row])
                 returns[i] += discount * float(reward)
-                obs[i] = torch.from_numpy(np.asarray(next_obs)).to(obs.dtype)
-                terminated[i] = bool(term)
+            obs[running] = torch.from_numpy(next_obs[rows]).to(obs.dtype)
             steps[running] += 1
             discount *= self.gamma
-            running = running[~terminated[running] & (steps[running] < remaining[running])]
+            running = running[torch.from_numpy(~ended[rows]) & (steps[running] < remaining[running])]
+        terminated = torch.from_numpy(ended)
         truncated = ~terminated & (steps < self.horizon)
         final_state = torch.from_numpy(np.stack([read_state(shadow) for shadow in shadows]))
         return TensorDict(
