@@ -1,0 +1,93 @@
+"""Docs never name what does not exist: every ``torchrl_multicalf.*`` name and every repository path they mention."""
+
+from __future__ import annotations
+
+import importlib
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = sorted(
+    [
+        ROOT / "README.md",
+        *(ROOT / "docs").glob("*.md"),
+        *(ROOT / "docs" / "results").glob("*.md"),
+        *(ROOT / "docs" / "tutorials").glob("*.py"),
+        *(ROOT / "docs").glob("*.rst"),
+    ]
+)
+NAME = re.compile(r"\btorchrl_multicalf(?:\.[A-Za-z_]\w*)+")
+# a path inside the repository: one of its top-level folders, then path characters (no placeholders)
+PATH = re.compile(r"(?<![\w/.-])(?:scripts|tests|docs|conf|checkpoints|benchmarks|torchrl_multicalf)/[\w./*-]*[\w*]")
+
+
+def resolves(dotted: str) -> bool:
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        for attr in parts[i:]:
+            if not hasattr(obj, attr):
+                return False
+            obj = getattr(obj, attr)
+        return True
+    return False
+
+
+GENERATED = ("docs/_build",)  # what the documentation build writes
+GYM_ID = re.compile(r"-v\d+$")  # torchrl_multicalf/CartPoleSwingUp-v0 is a Gymnasium id, not a path
+
+
+def exists(path: str) -> bool:
+    path = path.rstrip(".")
+    if path.startswith(GENERATED) or GYM_ID.search(path):
+        return True
+    if "*" in path:
+        return any(ROOT.glob(path))
+    return (ROOT / path).exists()
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_named_objects_exist(doc):
+    text = doc.read_text()
+    missing = sorted({n for n in NAME.findall(text) if not resolves(n.rstrip("."))})
+    assert missing == []
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_named_paths_exist(doc):
+    text = doc.read_text()
+    missing = sorted({p for p in PATH.findall(text) if not exists(p)})
+    assert missing == []
+
+
+def test_the_checks_catch_the_stale_names_of_issue_30():
+    assert not resolves("torchrl_multicalf.controllers.lqr.LQRCertificate")
+    assert resolves("torchrl_multicalf.controllers.lqr_certificate.LQRCertificate")
+    assert not exists("tests/modules/test_lqr.py") and exists("tests/controllers/test_lqr.py")
+    assert PATH.findall("see `tests/modules/test_lqr.py::test_x` and outputs/td3/<date>/td3.pt.") == [
+        "tests/modules/test_lqr.py"
+    ]
+
+
+def section(text: str, heading: str) -> str:
+    start = text.index(heading)
+    end = text.find("\n## ", start + len(heading))
+    return text[start : end if end != -1 else len(text)]
+
+
+def test_concepts_names_the_non_finite_handling_among_the_differences_from_the_authors_code():
+    differences = section((ROOT / "docs" / "concepts.md").read_text(), "## Differences from the authors' research code")
+    assert "no handling of non-finite critic values" in differences
+    assert "`nonfinite` diagnostic" in differences
+
+
+def test_relative_is_not_called_the_papers_rule():
+    text = (ROOT / "docs" / "results" / "when_it_pays.md").read_text()
+    setting = text[text.index("**Multi-CALF setting**") :].split("\n\n")[0]
+    assert "(the paper's)" not in setting
+    assert "equals the paper's printed ratio `d / v†` only\nwhere `v† > 0`" in setting
