@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import pickle
 
 import pytest
@@ -195,14 +196,14 @@ class TestSimulatorCritic:
         assert value.shape == (1,)
         assert abs(value.item() - real["next", "reward"].double().sum().item()) < 1e-5
 
-    def test_pickles_without_its_shadows(self, td3):
+    def test_pickles_and_copies_without_its_shadows(self, td3):
         actor, _ = td3
         critic = SimulatorCritic(actor, "Hopper-v5", horizon=3)
         td = hopper(2).reset()
         expected = critic(td.clone())["simulated_value"]
-        clone = pickle.loads(pickle.dumps(critic))
-        assert clone._shadows == []
-        assert torch.equal(clone(td.clone())["simulated_value"], expected)
+        for clone in (pickle.loads(pickle.dumps(critic)), copy.deepcopy(critic)):
+            assert clone._shadows == [] and len(critic._shadows) == 2
+            assert torch.equal(clone(td.clone())["simulated_value"], expected)
 
     def test_in_multicalf_module(self, td3, ppo):
         (td3_actor, _), (ppo_actor, _) = td3, ppo

@@ -12,5 +12,8 @@ guarantee checks (:class:`~torchrl_multicalf.experiments.linear_system.LinearSys
 :func:`~torchrl_multicalf.experiments.linear_system.make_linear_system_env`, the shared LQR design
 :class:`~torchrl_multicalf.experiments.double_integrator_lqr.DoubleIntegratorLQR`,
 :class:`~torchrl_multicalf.experiments.goal_distance.BoxGoalDistance`,
-:class:`~torchrl_multicalf.experiments.episode_max.EpisodeMax`).
+:class:`~torchrl_multicalf.experiments.episode_max.EpisodeMax`), and the simulator tools of issue #28 for
+Gymnasium MuJoCo envs (:class:`~torchrl_multicalf.experiments.simulator_state.SimulatorState`, which writes the
+simulator state each step, :class:`~torchrl_multicalf.experiments.simulator_critic.SimulatorCritic`, which values
+a policy by simulating it from there, and :class:`~torchrl_multicalf.experiments.lookahead.LookaheadSelector`).
 """

@@ -60,7 +60,9 @@ class SimulatorCritic(TensorDictModuleBase):
     0.8-0.9x the rate of a bare Gymnasium step and about 3x the env steps/s of the batched
     ``make_gym_env`` being valued; 0.16-0.17 s per call at H = 20, 0.7-0.8 s at H = 100. A Multi-CALF
     or lookahead decision with simulator critics for both policies costs two calls.
-    ``policy`` must be stateless (it reads ``observation_key`` only).
+    ``policy`` must be stateless (it reads ``observation_key`` only). The module steps Python
+    simulators, so a Multi-CALF policy holding it runs eager: neither ``compile_policy`` nor
+    ``export_policy`` applies.
 
     Args:
         policy (TensorDictModuleBase): reads ``observation_key``, writes ``action_key`` (e.g. an actor of
