@@ -187,6 +187,14 @@ class TestSimulatorCritic:
         for t in range(3):
             assert torch.equal(values[:, t], critic(rollout[:, t].clone())["simulated_value"])
 
+    def test_large_batch_in_chunks(self, td3):
+        actor, _ = td3
+        rollout = hopper(2).rollout(3, actor)
+        whole = SimulatorCritic(actor, "Hopper-v5", horizon=3).simulate(rollout)
+        chunked = SimulatorCritic(actor, "Hopper-v5", horizon=3, max_shadows=4)
+        assert (chunked.simulate(rollout) == whole).all()
+        assert len(chunked._shadows) == 4
+
     def test_unbatched_env(self, td3):
         actor, _ = td3
         env = hopper(1)
@@ -254,6 +262,10 @@ class TestSimulatorCriticErrors:
     def test_bad_gamma(self):
         with pytest.raises(ValueError, match="gamma must be in \\[0, 1\\]; got 1.5"):
             SimulatorCritic(PUSH, "Hopper-v5", horizon=2, gamma=1.5)
+
+    def test_bad_max_shadows(self):
+        with pytest.raises(ValueError, match="max_shadows must be an int >= 1; got 0"):
+            SimulatorCritic(PUSH, "Hopper-v5", horizon=2, max_shadows=0)
 
     def test_bad_max_episode_steps(self):
         with pytest.raises(ValueError, match="max_episode_steps must be a positive int or None; got 0"):

@@ -49,8 +49,8 @@ class SimulatorCritic(TensorDictModuleBase):
     float32 cast (normalisation, frame stacking) are not replayed: keep them inside the policy, as
     :func:`~torchrl_multicalf.agents.loaders.load_ppo` does.
 
-    **Batching and cost.** One shadow per env of the (flattened) batch, created at the first call;
-    ``policy`` is called once per simulated step on the batch of envs still running, under
+    **Batching and cost.** One shadow per env of the (flattened) batch, up to ``max_shadows``, created
+    at the first call; ``policy`` is called once per simulated step on the batch of envs still running, under
     ``torch.no_grad()`` and ``exploration_type``. The shadows are scratch space, fully overwritten
     from ``state_key`` at each call: no per-env state lives in the module. The cost is
     :math:`H \times` batch simulated steps per call, about 80% of it in Gymnasium's own ``step``.
@@ -90,6 +90,9 @@ class SimulatorCritic(TensorDictModuleBase):
         out_key (NestedKey): where :math:`\hat V` is written. Defaults to ``"simulated_value"``.
         exploration_type (InteractionType, optional): the policy acts under it in simulation;
             ``None`` keeps the caller's. Defaults to ``InteractionType.DETERMINISTIC``.
+        max_shadows (int): the most simulator copies kept: a larger (flattened) batch, e.g. a whole
+            ``[envs, steps]`` rollout valued after the fact, is simulated in chunks of this many envs
+            (a Hopper-v5 copy holds about 1.1 MB here). Defaults to ``64``.
 
     Examples:
         >>> import torch
@@ -123,6 +126,7 @@ class SimulatorCritic(TensorDictModuleBase):
         step_count_key: NestedKey = "step_count",
         out_key: NestedKey = "simulated_value",
         exploration_type: InteractionType | None = InteractionType.DETERMINISTIC,
+        max_shadows: int = 64,
     ) -> None:
         super().__init__()
         check_module(policy, "policy")
@@ -138,6 +142,9 @@ class SimulatorCritic(TensorDictModuleBase):
             isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int) or max_episode_steps < 1
         ):
             raise ValueError(f"max_episode_steps must be a positive int or None; got {max_episode_steps!r}.")
+        if isinstance(max_shadows, bool) or not isinstance(max_shadows, int) or max_shadows < 1:
+            raise ValueError(f"max_shadows must be an int >= 1; got {max_shadows!r}.")
+        self.max_shadows = max_shadows
         self.policy = policy
         self.value = value
         self.env_name = env_name
@@ -235,28 +242,38 @@ class SimulatorCritic(TensorDictModuleBase):
             return self._simulate(tensordict)
 
     def _simulate(self, tensordict: TensorDictBase) -> TensorDict:
-        import mujoco
-
-        observation = self._get(tensordict, self.observation_key, "the observation")
-        state = self._get(tensordict, self.state_key, "the simulator state")
         batch = tensordict.batch_size
-        n = batch.numel()
-        shadows = self._shadows_for(n)
+        self._get(tensordict, self.observation_key, "the observation")
+        state = self._get(tensordict, self.state_key, "the simulator state")
+        self._shadows_for(1)
         if state.shape != (*batch, self._state_size) or state.dtype != torch.float64:
             raise ValueError(
                 f"{self.state_key!r} must be a float64 MuJoCo state of shape [*batch, {self._state_size}] for "
                 f"{self.env_name} (mjSTATE_INTEGRATION); got {state.dtype} of shape {tuple(state.shape)}. Was it "
                 "cast to float32 (a DoubleToFloat without in_keys), or written by another env?"
             )
+        for key, what in ((self.step_count_key, "the step count"), (self.action_key, "the action")):
+            if key in self.in_keys:
+                self._get(tensordict, key, what)
+        flat = tensordict.select(*self.in_keys).reshape(-1)
+        chunks = [self._simulate_flat(chunk) for chunk in flat.split(self.max_shadows)]
+        return torch.cat(chunks).reshape(batch)
+
+    def _simulate_flat(self, tensordict: TensorDictBase) -> TensorDict:
+        import mujoco
+
+        observation = tensordict.get(self.observation_key)
+        n = tensordict.batch_size[0]
+        shadows = self._shadows_for(n)
         spec = state_spec()
-        states = state.reshape(n, -1).detach().cpu().numpy()
+        states = tensordict.get(self.state_key).detach().cpu().numpy()
         for shadow, row in zip(shadows, states, strict=True):
             mujoco.mj_setState(shadow.model, shadow.data, np.ascontiguousarray(row), spec)
-        obs = observation.reshape(n, *observation.shape[len(batch) :]).clone()
+        obs = observation.clone()
         next_obs = np.empty(tuple(obs.shape), dtype=np.float64)  # this step's observations, cast once per step
         remaining = torch.full((n,), self.horizon, dtype=torch.int64)
         if self.max_episode_steps is not None:
-            step_count = self._get(tensordict, self.step_count_key, "the step count").reshape(n).cpu()
+            step_count = tensordict.get(self.step_count_key).reshape(n).cpu()
             remaining = remaining.clamp(max=(self.max_episode_steps - step_count).clamp(min=0))
         returns = np.zeros(n, dtype=np.float64)
         steps = torch.zeros(n, dtype=torch.int64)
@@ -264,7 +281,7 @@ class SimulatorCritic(TensorDictModuleBase):
         running = torch.arange(n)[remaining > 0]
         first_action = None
         if self.q_function:
-            first_action = self._get(tensordict, self.action_key, "the action").reshape(n, -1)
+            first_action = tensordict.get(self.action_key)
         discount = 1.0
         for k in range(self.horizon):
             if running.numel() == 0:
@@ -287,14 +304,14 @@ class SimulatorCritic(TensorDictModuleBase):
         final_state = torch.from_numpy(np.stack([read_state(shadow) for shadow in shadows]))
         return TensorDict(
             {
-                "return": torch.from_numpy(returns).reshape(*batch, 1),
-                "steps": steps.reshape(*batch, 1),
-                "terminated": terminated.reshape(*batch, 1),
-                "truncated": truncated.reshape(*batch, 1),
-                self.observation_key: obs.reshape(observation.shape),
-                self.state_key: final_state.reshape(state.shape),
+                "return": torch.from_numpy(returns).reshape(n, 1),
+                "steps": steps.reshape(n, 1),
+                "terminated": terminated.reshape(n, 1),
+                "truncated": truncated.reshape(n, 1),
+                self.observation_key: obs,
+                self.state_key: final_state,
             },
-            batch_size=batch,
+            batch_size=[n],
         )
 
     @torch.no_grad()
