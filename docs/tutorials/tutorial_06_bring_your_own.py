@@ -109,5 +109,43 @@ with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
 print(all(torch.equal(fast[key], slow[key]) for key in ("action", ("multicalf", "use_base"))))
 
 # %%
-# For a robot or C++, :func:`~torchrl_multicalf.export_policy` writes one step as a
-# ``torch.export`` program with explicit state.
+# Deploy it without TorchRL: export
+# ---------------------------------
+# For a robot or C++, :func:`~torchrl_multicalf.export_policy` writes one step as a ``torch.export``
+# program with explicit state: inputs ``(observation, is_init, uniform, *state)``, outputs
+# ``(action, use_base, *next_state)``. The caller owns the state (feed ``next_state`` back; the five
+# tensors are ``v_dagger_base``, ``v_dagger_alt``, ``step``, ``base_count`` and ``value_base_init``, each
+# ``[batch, 1]``, the two counters int64), marks an episode's first step with ``is_init=True`` and draws the
+# coins ``uniform`` in ``[0, 1)``. The batch size is the example's (2 here).
+
+import os  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+
+from torchrl_multicalf import export_policy  # noqa: E402
+
+program = export_policy(policy, torch.zeros(2, 2), os.path.join(tempfile.mkdtemp(), "multicalf_step.pt2"))
+
+# %%
+# The deployed side imports only ``torch``: here a separate process steps the program six times on
+# a hand-written copy of the mock dynamics (observation ``[t, x]``, ``x`` the running sum of the
+# actions), carrying the state from step to step.
+
+deployed = """
+import sys, torch
+step = torch.export.load(sys.argv[1]).module()
+coins = torch.Generator().manual_seed(0)
+obs = torch.zeros(2, 2)
+is_init = torch.ones(2, 1, dtype=torch.bool)
+state = [torch.zeros(2, 1), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64),
+         torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1)]
+for t in range(6):
+    action, use_base, *state = step(obs, is_init, torch.rand(2, 1, generator=coins), *state)
+    print(t, use_base.flatten().int().tolist(), [round(a, 3) for a in action.flatten().tolist()])
+    obs = torch.cat([obs[:, :1] + 1, obs[:, 1:] + action], -1)
+    is_init = torch.zeros_like(is_init)
+print("base actions per env:", state[3].flatten().tolist())
+"""
+out = subprocess.run([sys.executable, "-c", deployed, str(program)], check=True, capture_output=True, text=True)
+print(out.stdout)
