@@ -20,9 +20,6 @@ COMPILED = {
 FRAMES = {"td3": 200, "ppo": 256}
 # a Python warning (``file:line: FooWarning: ...``) or a torch log warning/error line (``W1217 22:38:37.798 ...``)
 WARNING_LINE = re.compile(r"\w+Warning: |^[WE]\d{4} ")
-# torchrl_multicalf/compile.py's policy_guard_filter fallback (30ed6fd, another owner's) warns on the compiled update
-# steps' graph-break frames; this is the one warning the test leaves to that owner
-LEFT_TO_COMPILE_PY = "policy_guard_filter: none of the"
 
 
 @pytest.mark.parametrize("algo", ["td3", "ppo"])
@@ -45,5 +42,4 @@ def test_a_short_run_says_where_its_results_went_and_prints_no_warning(tmp_path,
     # Hydra's job log holds what the console shows (it was empty)
     log = (run / f"train_{algo}.log").read_text()
     assert evaluation in log and "\n".join(summary) in log
-    warnings = [line for line in proc.stderr.splitlines() if WARNING_LINE.search(line)]
-    assert [w for w in warnings if LEFT_TO_COMPILE_PY not in w] == []
+    assert [line for line in proc.stderr.splitlines() if WARNING_LINE.search(line)] == []
