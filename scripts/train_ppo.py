@@ -46,7 +46,7 @@ from torchrl_multicalf.agents.observation_normalizer import ObservationNormalize
 from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
-from torchrl_multicalf.experiments.cli import report_errors
+from torchrl_multicalf.experiments.cli import continue_in, report_errors
 from torchrl_multicalf.experiments.episode_tracker import EpisodeTracker
 from torchrl_multicalf.experiments.ppo_update import LOSS_KEYS, PPOUpdate
 from torchrl_multicalf.experiments.training import (
@@ -186,7 +186,8 @@ def main(cfg: DictConfig) -> None:
         resume = read_checkpoint(path, algo="ppo")
         check_env_id(resume, cfg.env.name, path)
         ts = dict(check_resumable(resume, path))
-        run_dir = path.resolve().parent  # logs, checkpoints and snapshots continue in the run's own folder
+        # logs, checkpoints and snapshots continue in the run's own folder; no new run folder is left
+        run_dir = continue_in(path.resolve().parent)
         frames, updates = resume["frames"], ts["updates"]
         eval_history = list(ts.get("eval_history", []))
 

@@ -59,7 +59,7 @@ from torchrl_multicalf.agents.checkpoint import (
 )
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs.gym_factory import BOOKKEEPING_KEYS, make_gym_env
-from torchrl_multicalf.experiments.cli import config_key, report_errors
+from torchrl_multicalf.experiments.cli import config_key, continue_in, report_errors
 from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.experiments.episode_max import EpisodeMax
 from torchrl_multicalf.experiments.episode_tracker import EpisodeTracker
@@ -300,6 +300,7 @@ def main(cfg: DictConfig) -> None:
     resume, ts = None, {}
     if cfg.checkpoint.resume:
         resume, run_dir = resume_state(resolve_path(cfg.checkpoint.resume, get_original_cwd()).as_posix())
+        run_dir = continue_in(run_dir)  # the job log and Hydra's record move there; no new run folder is left
         check_env_id(resume, cfg.env.name, cfg.checkpoint.resume)
         ts = resume["train_state"]
         frames, updates = resume["frames"], ts["updates"]

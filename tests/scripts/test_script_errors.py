@@ -51,15 +51,18 @@ def launch(script: str, overrides: list[str], run_dir, *, full_error: bool) -> s
 
 @pytest.mark.parametrize(("script", "overrides", "message"), CASES, ids=[c[0] for c in CASES])
 def test_one_line_naming_the_key(tmp_path, script, overrides, message):
-    proc = launch(script, overrides, tmp_path, full_error=False)
+    run = tmp_path / "run"
+    proc = launch(script, overrides, run, full_error=False)
     assert proc.returncode == 1
     output = proc.stdout + proc.stderr
     assert "Traceback" not in output and "Error executing job" not in output
     errors = [line for line in output.splitlines() if "ERROR" in line]
     assert len(errors) == 1 and errors[0].endswith(f"[torchrl_multicalf][ERROR] - {message}")
-    # the job's own log holds the same line
-    log = (tmp_path / f"{script.removesuffix('.py')}.log").read_text()
-    assert f"[torchrl_multicalf][ERROR] - {message}" in log
+    if script == "evaluate.py":  # it records the error for scripts/aggregate.py: the folder and its log stay
+        assert (run / "error.txt").is_file()
+        assert f"[torchrl_multicalf][ERROR] - {message}" in (run / "evaluate.log").read_text()
+    else:  # the training wrote nothing: no empty run folder is left behind
+        assert not run.exists()
 
 
 @pytest.mark.parametrize(("script", "overrides", "message"), CASES[1:], ids=[c[0] for c in CASES[1:]])

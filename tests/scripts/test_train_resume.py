@@ -112,6 +112,11 @@ def test_td3_signal_saves_a_checkpoint_and_resume_continues_its_logs(tmp_path, s
     )
     resumed = read_checkpoint(run_dir / "td3.pt")
     assert resumed["frames"] == frames + 200
+    # the resume left no run folder of its own: its job log and Hydra's record joined the original folder
+    assert not (tmp_path / "other").exists()
+    assert (run_dir / ".hydra" / "resumed_other" / "overrides.yaml").is_file()
+    log = (run_dir / "train_td3.log").read_text()
+    assert f"final checkpoint: {run_dir}/td3.pt ({frames + 200} frames)" in log
     assert resumed["train_state"]["replay"]["len"] == frames + 200
     steps, _ = _read_scalar_csv(run_dir / "td3_Hopper-v5" / "scalars" / "time" / "fps.csv")
     assert steps == [float(f) for f in range(100, frames + 201, 100)]
@@ -206,6 +211,7 @@ def test_resuming_a_shipped_weights_only_checkpoint_says_so(tmp_path, script):
     assert f"checkpoint '{ROOT / shipped}' is a weights-only checkpoint (a release checkpoint from checkpoints/" in err
     assert "Load it for evaluation (load_td3/load_ppo, scripts/evaluate.py)" in err
     assert "td3_hopper_resume" not in err  # the build machine's buffer folder the shipped td3.pt used to name
+    assert not (tmp_path / "run").exists()  # the failed launch left no empty run folder
 
 
 def test_resume_on_another_env_is_refused_with_both_names(tmp_path, td3_checkpoint):

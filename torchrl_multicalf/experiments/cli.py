@@ -14,11 +14,13 @@ import contextlib
 import functools
 import logging
 import os
+import shutil
 import sys
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["ConfigError", "config_key", "report_errors"]
+__all__ = ["ConfigError", "config_key", "continue_in", "report_errors"]
 
 log = logging.getLogger("torchrl_multicalf")
 F = TypeVar("F", bound=Callable[..., Any])
@@ -71,12 +73,88 @@ def _overrides() -> str:
     return " ".join(HydraConfig.get().overrides.task) or "(none)"
 
 
+def _hydra_folder() -> tuple[Path, str] | None:
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return None
+    cfg = HydraConfig.get()
+    return Path(cfg.runtime.output_dir).resolve(), str(cfg.job.name)
+
+
+def _job_log_handlers(folder: Path) -> list[logging.FileHandler]:
+    return [
+        h
+        for h in logging.getLogger().handlers
+        if isinstance(h, logging.FileHandler) and Path(h.baseFilename).resolve().parent == folder
+    ]
+
+
+def _holds_only_hydras_files(folder: Path, job: str) -> bool:
+    return folder.is_dir() and {p.name for p in folder.iterdir()} <= {".hydra", f"{job}.log"}
+
+
+def _remove_launch_folder(folder: Path, job: str) -> None:
+    """Removes a run folder Hydra created in which the script wrote nothing (only ``.hydra`` and the job log)."""
+    if _holds_only_hydras_files(folder, job):
+        for handler in _job_log_handlers(folder):
+            handler.close()
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def continue_in(run_dir: str | os.PathLike) -> Path:
+    """A resumed run continues in its checkpoint's folder: the job log and Hydra's record move there.
+
+    Hydra creates a new run folder for every launch, before the script knows it resumes. This appends the
+    job's log (what the console shows) to ``run_dir/<job>.log``, keeps this launch's ``.hydra`` record as
+    ``run_dir/.hydra/resumed_<launch folder name>``, and removes the launch folder (nothing else is written
+    there). Without Hydra, or when the launch folder is ``run_dir``, it does nothing.
+
+    Args:
+        run_dir (path-like): the checkpoint's run folder.
+
+    Returns:
+        ``run_dir``.
+
+    Examples:
+        >>> continue_in("outputs/td3/2026-12-17_10-00-00")  # outside a Hydra app: nothing to move
+        PosixPath('outputs/td3/2026-12-17_10-00-00')
+    """
+    run_dir = Path(run_dir)
+    launch = _hydra_folder()
+    if launch is None or launch[0] == run_dir.resolve():
+        return run_dir
+    folder, job = launch
+    target = run_dir / f"{job}.log"
+    for handler in _job_log_handlers(folder):
+        handler.acquire()
+        try:
+            handler.flush()
+            handler.close()
+            written = Path(handler.baseFilename)
+            with open(target, "a") as log_file:
+                log_file.write(written.read_text() if written.is_file() else "")
+            written.unlink(missing_ok=True)
+            handler.baseFilename = os.path.abspath(target)
+            handler.mode = "a"
+            handler.stream = handler._open()
+        finally:
+            handler.release()
+    record = folder / ".hydra"
+    if record.is_dir():
+        shutil.move(str(record), str(run_dir / ".hydra" / f"resumed_{folder.name}"))
+    if folder.is_dir() and not any(folder.iterdir()):
+        folder.rmdir()
+    return run_dir
+
+
 def report_errors(what: str) -> Callable[[F], F]:
     """Decorates a Hydra ``main``: an exception becomes one logged line and exit status 1.
 
     The line reads ``{what} failed (overrides: ...): {type}: {message}``. With ``HYDRA_FULL_ERROR=1`` in the
     environment the exception is re-raised after the line (Hydra prints the traceback); in a multirun it is
-    re-raised too, so Hydra records the job as failed and goes on with the others.
+    re-raised too, so Hydra records the job as failed and goes on with the others. A run folder in which the
+    failed run wrote nothing (only Hydra's ``.hydra`` and the job log) is removed; the line was on the console.
 
     Args:
         what (str): what the script does, for the message (``"training"``, ``"evaluation"``).
@@ -99,7 +177,11 @@ def report_errors(what: str) -> Callable[[F], F]:
             except Exception as err:
                 message = " ".join(str(err).split())  # one line, whatever the library wrote
                 log.error("%s failed (overrides: %s): %s: %s", what, _overrides(), type(err).__name__, message)
-                if os.environ.get("HYDRA_FULL_ERROR") == "1" or _multirun():
+                if _multirun():
+                    raise
+                if (launch := _hydra_folder()) is not None:
+                    _remove_launch_folder(*launch)
+                if os.environ.get("HYDRA_FULL_ERROR") == "1":
                     raise
                 sys.exit(1)
 
