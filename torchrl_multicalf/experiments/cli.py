@@ -18,12 +18,11 @@ import shutil
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 __all__ = ["ConfigError", "config_key", "continue_in", "report_errors"]
 
 log = logging.getLogger("torchrl_multicalf")
-F = TypeVar("F", bound=Callable[..., Any])
 
 
 class ConfigError(ValueError):
@@ -148,7 +147,7 @@ def continue_in(run_dir: str | os.PathLike) -> Path:
     return run_dir
 
 
-def report_errors(what: str) -> Callable[[F], F]:
+def report_errors(what: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Decorates a Hydra ``main``: an exception becomes one logged line and exit status 1.
 
     The line reads ``{what} failed (overrides: ...): {type}: {message}``. With ``HYDRA_FULL_ERROR=1`` in the
@@ -169,7 +168,7 @@ def report_errors(what: str) -> Callable[[F], F]:
         SystemExit: 1
     """
 
-    def decorate(main: F) -> F:
+    def decorate(main: Callable[..., Any]) -> Callable[..., Any]:
         @functools.wraps(main)
         def wrapper(*args: Any, **kwargs: Any) -> Any:
             try:
@@ -185,6 +184,6 @@ def report_errors(what: str) -> Callable[[F], F]:
                     raise
                 sys.exit(1)
 
-        return wrapper  # type: ignore[return-value]
+        return wrapper
 
     return decorate
