@@ -59,6 +59,11 @@ class MultiCALFStepFunction(nn.Module):
                 f"export needs branches that read one observation entry {observation_key!r}; these read "
                 f"{sorted(map(str, reads))}. Pass observation_key=, or wrap the branches so they read one key."
             )
+        if policy.goal_key is not None:
+            raise ValueError(
+                f"export does not carry the goal lock yet (goal_key={policy.goal_key!r}): the exported step would need "
+                "the flag as an input. Export a policy built without goal_key, and apply the lock in the caller."
+            )
         self.policy = policy
         self.observation_key = observation_key
         # the policy's own options object (not a copy of its fields), writing only use_base

@@ -14,6 +14,7 @@ from typing import Literal, NamedTuple
 import torch
 
 __all__ = [
+    "ACCEPTANCES",
     "COMPARATORS",
     "IMPROVEMENTS",
     "MultiCALFStep",
@@ -25,7 +26,9 @@ __all__ = [
 Improvement = Literal["relative", "paper"]
 IMPROVEMENTS: tuple[str, ...] = ("relative", "paper")
 #: The named comparators: the two improvement ratios, and the base critic scoring both actions.
-COMPARATORS: tuple[str, ...] = ("relative", "paper", "same_critic")
+COMPARATORS: tuple[str, ...] = ("relative", "paper", "same_critic", "calf")
+#: How a candidate's win and the coin combine: ``"and"`` (Multi-CALF: both needed) or ``"or"`` (the CALF wrapper).
+ACCEPTANCES: tuple[str, ...] = ("and", "or")
 #: A comparator callable: ``(value_base, value_alt, v_dagger_base, v_dagger_alt) -> margin``, the margin
 #: ``[*B, K]`` positive where candidate ``k`` beats the alternative, larger for a more preferred candidate.
 Comparator = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -37,6 +40,19 @@ def _check_nu(nu: float) -> None:
             "nu must be a finite float > 0 (the threshold for updating the best-seen values v†; Theorem 1 needs "
             f"nu > 0); got {nu!r}."
         )
+
+
+def _check_acceptance(acceptance: str, comparator, value_clip: float | None) -> None:
+    if acceptance not in ACCEPTANCES:
+        raise ValueError(f"acceptance must be one of {ACCEPTANCES}; got {acceptance!r}.")
+    if acceptance == "or" and (comparator != "calf" or value_clip is None):
+        raise ValueError(
+            "acceptance='or' accepts the base on its critic alone, so it needs the CALF comparison and an upper bound "
+            "on the base critic (comparator='calf', value_clip=...: then the critic acceptances are finitely many); "
+            f"got comparator={comparator!r}, value_clip={value_clip!r}."
+        )
+    if value_clip is not None and (isinstance(value_clip, bool) or not isinstance(value_clip, (int, float))):
+        raise ValueError(f"value_clip must be a float or None; got {value_clip!r}.")
 
 
 def _check_commit(commit: int) -> None:
@@ -198,8 +214,12 @@ class MultiCALFStep(NamedTuple):
     next_commit_choice: torch.Tensor | None = None
 
 
-def _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps):
+def _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps, nu=0.0):
     """``[*B, K]``: how much each candidate beats the alternative (positive: it does)."""
+    if comparator == "calf":  # the CALF wrapper: the base improved on its own v† by nu (>= nu wins, so 0 wins too)
+        # sign(d - nu) is exact in floating point (Sterbenz: d - nu is exact where d is near nu), so the next float up
+        # makes d == nu a positive margin; the CALF wrapper compares the base with its own best-seen value only
+        return torch.nextafter(value_base - v_dagger_base - nu, value_base.new_full((), float("inf")))
     if comparator == "same_critic":
         if value_base_at_alt is None:
             raise ValueError(
@@ -219,7 +239,7 @@ def _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, valu
     return r_base - r_alt
 
 
-def _choose(margin, eligible, rho, uniform, finite_alt):
+def _choose(margin, eligible, rho, uniform, finite_alt, acceptance="and"):
     """The best eligible candidate (ties: the lower index), whether it is accepted, and whether it was eligible.
 
     The one decision of the rule, for K >= 1 candidates (``margin`` and ``eligible`` ``[*B, K]``; the rest
@@ -228,12 +248,15 @@ def _choose(margin, eligible, rho, uniform, finite_alt):
     kernels on the per-step path.
     """
     if margin.shape[-1] == 1:  # NaN margins are never > 0, so no masking is needed either
-        return None, (uniform < rho) & (margin > 0) & eligible & finite_alt, eligible
-    margin = torch.where(eligible & (margin == margin), margin, float("-inf"))
-    best = margin.argmax(-1, keepdim=True)
-    eligible_best = eligible.gather(-1, best)
-    use_base = (uniform < rho) & (margin.gather(-1, best) > 0) & eligible_best & finite_alt
-    return best, use_base, eligible_best
+        best, best_margin, eligible_best = None, margin, eligible
+    else:
+        margin = torch.where(eligible & (margin == margin), margin, float("-inf"))
+        best = margin.argmax(-1, keepdim=True)
+        best_margin, eligible_best = margin.gather(-1, best), eligible.gather(-1, best)
+    coin = uniform < rho
+    wins = best_margin > 0
+    accepted = coin & wins if acceptance == "and" else coin | wins
+    return best, accepted & eligible_best & finite_alt, eligible_best
 
 
 def multicalf_step(
@@ -260,6 +283,9 @@ def multicalf_step(
     commit: int = 1,
     commit_left: torch.Tensor | None = None,
     commit_choice: torch.Tensor | None = None,
+    acceptance: str = "and",
+    value_clip: float | None = None,
+    in_goal: torch.Tensor | None = None,
 ) -> MultiCALFStep:
     r"""One full step of Algorithm 1 for a batch of envs, episode starts included.
 
@@ -289,6 +315,15 @@ def multicalf_step(
     ``(value_base, value_alt, v_dagger_base, v_dagger_alt) -> margin`` of shape ``[*B, K]`` (positive
     where the candidate wins) is the user's own. The guarantee does not depend on it: the candidate
     still acts only with probability :math:`\rho_t`.
+
+    **The CALF wrapper's rule** (``comparator="calf"``, ``acceptance="or"``, ``value_clip``): a single base
+    critic, clipped above at ``value_clip``, accepts the base where it improved on its own best-seen value by
+    ``nu`` (:math:`V_b - v^\dagger_b \ge \nu`, no coin), *or* where the coin falls (:math:`U_t < \rho_t`);
+    the alternative's value is not compared (its non-finiteness does not block the base). ``acceptance="and"``
+    needs both (Multi-CALF's combination, with the CALF comparison). Its guarantee is the CALF argument:
+    :math:`v^\dagger_b` rises by at least :math:`\nu` at each critic acceptance and is bounded by
+    ``value_clip``, so critic acceptances are finitely many, and coin acceptances are by Borel-Cantelli.
+    ``in_goal`` (bool ``[*B, 1]``, optional) is the goal lock: where it is set the alternative acts.
 
     **Commitment.** With ``commit=k > 1`` an accepted base action (the coin fell and the candidate
     won) commits the rule to that candidate for the next ``k - 1`` steps: it acts there without a
@@ -336,10 +371,15 @@ def multicalf_step(
         _check_improvement(improvement)
         _check_comparator(comparator)
         _check_commit(commit)
+        _check_acceptance(acceptance, comparator, value_clip)
+        if in_goal is not None:
+            _check_shapes((*value_base.shape[:-1], 1), in_goal=in_goal)
         if commit > 1:
             if commit_left is None or commit_choice is None:
                 raise ValueError(f"commit={commit} needs the commit_left and commit_choice state ([*batch, 1] int64).")
             _check_shapes((*value_base.shape[:-1], 1), commit_left=commit_left, commit_choice=commit_choice)
+    if value_clip is not None:  # an upper bound on the base critic (NaN stays NaN)
+        value_base = torch.where(value_base > value_clip, value_clip, value_base)
     finite_base, finite_alt = _finite(value_base), _finite(value_alt)
     step = torch.where(is_init, 0, step)
     base_count = torch.where(is_init, 0, base_count)
@@ -349,16 +389,20 @@ def multicalf_step(
     if callable(uniform):  # coins keyed by the post-reset counters (see MultiCALFRule's seed=)
         uniform = uniform(step, value_base_init if num_bases == 1 else value_base_init[..., :1])
     rho = rho_fn(step)  # float64 for this package's schedules: compared with the coin in float64
-    margin = _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps)
+    margin = _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps, nu)
     eligible = finite_base & (value_base >= value_base_init) if monotone_guard else finite_base
-    best, use_base, eligible_best = _choose(margin, eligible, rho, uniform, finite_alt)
+    if in_goal is not None:  # the goal lock: inside the goal set the alternative acts
+        eligible = eligible & ~in_goal
+    # the CALF comparison does not read the alternative's value, so its non-finiteness does not block the base
+    alt_ok = torch.ones_like(finite_alt) if comparator == "calf" else finite_alt
+    best, use_base, eligible_best = _choose(margin, eligible, rho, uniform, alt_ok, acceptance)
     next_commit_left = next_commit_choice = None
     if commit > 1:
         assert commit_left is not None and commit_choice is not None
         commit_left = torch.where(is_init, 0, commit_left)
         # a committed step: the committed candidate acts if its value (and the alternative's) is finite and, with
         # monotone_guard, it has not fallen below its V(S_0); otherwise the commitment ends and the rule decides
-        held = eligible & finite_alt if num_bases == 1 else eligible.gather(-1, commit_choice) & finite_alt
+        held = eligible & alt_ok if num_bases == 1 else eligible.gather(-1, commit_choice) & alt_ok
         committed = (commit_left > 0) & held
         accepted = use_base & ~committed
         chosen = torch.zeros_like(commit_choice) if best is None else best

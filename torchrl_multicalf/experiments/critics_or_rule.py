@@ -38,7 +38,8 @@ NUM_ENVS = 30
 ENV_SEED = 3
 CONFIRM_SEED, CONFIRM_EPISODES = 4, 100
 MAX_STEPS = 1000
-PAPER = {"p_relax": 0.8, "decay": 0.99, "nu": 0.01, "improvement": "relative", "monotone_guard": False}
+#: The paper's setting (``when_it_pays.md``).
+P_RELAX, DECAY, NU = 0.8, 0.99, 0.01
 
 
 @dataclass(frozen=True)
@@ -53,8 +54,8 @@ class Arm:
 
     def relax(self) -> GeometricRelax:
         if self.budget is not None:
-            return GeometricRelax.for_budget(self.budget, p_relax=PAPER["p_relax"])
-        return GeometricRelax(p_relax=PAPER["p_relax"], decay=PAPER["decay"])
+            return GeometricRelax.for_budget(self.budget, p_relax=P_RELAX)
+        return GeometricRelax(p_relax=P_RELAX, decay=DECAY)
 
 
 #: The registered arms (the oracle is computed from the first two).
@@ -84,9 +85,9 @@ def _policy(arm: Arm, base, alt) -> Any:
             *base,
             *alt,
             relax=arm.relax(),
-            nu=PAPER["nu"],
-            improvement=PAPER["improvement"],
-            monotone_guard=PAPER["monotone_guard"],
+            nu=NU,
+            improvement="relative",
+            monotone_guard=False,
             generator=torch.Generator().manual_seed(0),
             commit=arm.commit,
         )

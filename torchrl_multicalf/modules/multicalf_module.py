@@ -72,6 +72,9 @@ class MultiCALFModule(TensorDictModuleBase):
         action_key (NestedKey): action entry of both actors and of the output. Defaults to ``"action"``.
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
+        goal_key (NestedKey, optional): the goal lock: a bool ``[*batch, 1]`` entry, set where the state is inside
+            the goal set, where the alternative then always acts (the CALF wrapper's rule has it). Defaults to
+            ``None`` (no lock).
         diagnostics (sequence of str, optional): which of
             :data:`~torchrl_multicalf.keys.DIAGNOSTIC_KEYS` to write. Defaults to all of them. Each
             one is an entry that the env's transforms, ``step_mdp`` and a rollout's final stack carry
@@ -123,6 +126,7 @@ class MultiCALFModule(TensorDictModuleBase):
         is_init_key: NestedKey = "is_init",
         state_key: NestedKey = "multicalf",
         diagnostics: Sequence[str] | None = None,
+        goal_key: NestedKey | None = None,
         **option_fields: Any,
     ) -> None:
         super().__init__()
@@ -151,6 +155,7 @@ class MultiCALFModule(TensorDictModuleBase):
         self.alt_actor = alt_actor
         self.alt_value = alt_value
         self.is_init_key = unravel_key(is_init_key)
+        self.goal_key = None if goal_key is None else unravel_key(goal_key)
         self.state_key = state_key
         self._bases = [
             TensorDictBranch(f"base{k}" if many else "base", a, v, action_key=action_key)
@@ -162,7 +167,8 @@ class MultiCALFModule(TensorDictModuleBase):
         self._names = [{**b.describe("base"), **self._alt.describe()} for b in self._bases]
         state_in = [self._key(name) for name in self.rule.state_keys]
         branch_keys = [k for b in self._bases for k in b.in_keys]
-        self.in_keys = list(dict.fromkeys([*branch_keys, *self._alt.in_keys, self.is_init_key, *state_in]))
+        goal = [] if self.goal_key is None else [self.goal_key]
+        self.in_keys = list(dict.fromkeys([*branch_keys, *self._alt.in_keys, self.is_init_key, *goal, *state_in]))
         self.out_keys = [
             self.action_key,
             *[self._key(n) for n in self.rule.diagnostics],
@@ -249,8 +255,24 @@ class MultiCALFModule(TensorDictModuleBase):
             )
         action_base, value_base, action_alt, value_alt = self.branches(tensordict, batch_shape=is_init.shape[:-1])
         value_at_alt = self.values_at(tensordict, action_alt) if self._at_alt else None
+        in_goal = None
+        if self.goal_key is not None:
+            in_goal = tensordict.get(self.goal_key, None)
+            if in_goal is None or in_goal.dtype != torch.bool or in_goal.shape != is_init.shape:
+                found = "nothing" if in_goal is None else f"{in_goal.dtype} of shape {list(in_goal.shape)}"
+                raise ValueError(
+                    f"MultiCALFModule: goal_key={self.goal_key!r} must hold a bool [*batch, 1] flag (set where the "
+                    f"state is inside the goal set: the alternative acts there); found {found}."
+                )
         action, diagnostics, next_state = self.rule(
-            action_base, action_alt, value_base, value_alt, is_init, state, value_base_at_alt=value_at_alt
+            action_base,
+            action_alt,
+            value_base,
+            value_alt,
+            is_init,
+            state,
+            value_base_at_alt=value_at_alt,
+            in_goal=in_goal,
         )
         tensordict.set(self.action_key, action)
         for name, value in diagnostics.items():

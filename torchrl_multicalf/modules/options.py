@@ -11,6 +11,7 @@ import torch
 from torchrl_multicalf.functional import (
     IMPROVEMENTS,
     Comparator,
+    _check_acceptance,
     _check_commit,
     _check_comparator,
     _check_improvement,
@@ -35,6 +36,8 @@ CONFIG_KEYS: tuple[str, ...] = (
     "seed",
     "coin_key",
     "commit",
+    "acceptance",
+    "value_clip",
 )
 
 
@@ -82,6 +85,15 @@ class MultiCALFOptions:
             ``monotone_guard``, ends it), each counted as a base action. Theorem 1 still holds: the
             acceptances are finitely many and each brings at most ``commit`` base actions (expected
             base actions at most ``commit * relax.total()``). Defaults to ``1`` (the paper's rule).
+        acceptance (str): how the candidate's win and the coin combine: ``"and"`` (Multi-CALF: the coin
+            and the comparison) or ``"or"`` (the CALF wrapper: either; needs ``comparator="calf"`` and
+            ``value_clip``). Defaults to ``"and"``.
+        value_clip (float, optional): an upper bound on the base critic's values (the CALF wrapper clips
+            at 0 on its control tasks). Defaults to ``None``.
+
+    ``comparator="calf"`` is the CALF wrapper's comparison: the base wins where its critic improved on
+    its own best-seen value by ``nu``; the alternative's value is not read. :meth:`calf_wrapper` builds
+    that rule as published (``acceptance="or"``, ``value_clip=0``).
 
     Examples:
         >>> options = MultiCALFOptions(nu=0.05, seed=3)
@@ -104,6 +116,8 @@ class MultiCALFOptions:
     generator: torch.Generator | None = None
     coin_key: Literal["state", "state_and_index"] = "state"
     commit: int = 1
+    acceptance: Literal["and", "or"] = "and"
+    value_clip: float | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__  # frozen: normalise once, here
@@ -138,6 +152,9 @@ class MultiCALFOptions:
         if self.seed is not None and self.generator is not None:
             raise ValueError("give seed (counter-based coins) or generator (drawn coins), not both.")
         _check_commit(self.commit)
+        _check_acceptance(self.acceptance, self.comparator, self.value_clip)
+        if self.value_clip is not None:
+            set_(self, "value_clip", float(self.value_clip))
         if self.coin_key not in COIN_KEYS:
             raise ValueError(f"coin_key must be one of {COIN_KEYS}; got {self.coin_key!r}.")
         if self.coin_key != "state" and self.seed is None:
@@ -209,7 +226,22 @@ class MultiCALFOptions:
             generator=generator,
             coin_key=get("coin_key", "state"),
             commit=int(get("commit", 1)),
+            acceptance=get("acceptance", "and"),
+            value_clip=get("value_clip"),
         )
+
+    @classmethod
+    def calf_wrapper(
+        cls, *, nu: float, relax: RelaxSchedule, value_clip: float = 0.0, **fields: Any
+    ) -> MultiCALFOptions:
+        """The CALF wrapper's rule (aidagroup/calf-wrapper) as options: ``comparator="calf"``, ``acceptance="or"``.
+
+        Examples:
+            >>> options = MultiCALFOptions.calf_wrapper(nu=0.015502, relax=GeometricRelax(1.0, 0.950002), seed=0)
+            >>> options.comparator, options.acceptance, options.value_clip
+            ('calf', 'or', 0.0)
+        """
+        return cls(relax=relax, nu=nu, comparator="calf", acceptance="or", value_clip=value_clip, **fields)
 
     def __repr__(self) -> str:
         comparator = (
@@ -218,6 +250,8 @@ class MultiCALFOptions:
         coins = f"seed={self.seed}" if self.seed is not None else self.coins
         key = "" if self.coin_key == "state" else f", coin_key={self.coin_key!r}"
         key += "" if self.commit == 1 else f", commit={self.commit}"
+        key += "" if self.acceptance == "and" else f", acceptance={self.acceptance!r}"
+        key += "" if self.value_clip is None else f", value_clip={self.value_clip}"
         return (
             f"MultiCALFOptions(relax={self.relax!r}, nu={self.nu}, improvement={self.improvement!r}, "
             f"comparator={comparator!r}, monotone_guard={self.monotone_guard}, coins={coins}{key})"

@@ -312,6 +312,7 @@ class MultiCALFRule(nn.Module):
         state: TensorDictBase,
         uniform: torch.Tensor | None = None,
         value_base_at_alt: torch.Tensor | None = None,
+        in_goal: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], TensorDict]:
         """One step for a batch of envs: ``(action, diagnostics, next_state)``.
 
@@ -352,6 +353,9 @@ class MultiCALFRule(nn.Module):
             commit=options.commit,
             commit_left=state.get("commit_left", None),
             commit_choice=state.get("commit_choice", None),
+            acceptance=options.acceptance,
+            value_clip=options.value_clip,
+            in_goal=in_goal,
         )
         available = {
             "use_base": out.use_base,
