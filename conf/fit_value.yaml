@@ -1,6 +1,7 @@
-# Fit the energy swing-up controller's value function on Pendulum-v1 by Monte-Carlo regression.
+# Fit a controller's value function by Monte-Carlo regression (here: the energy swing-up on Pendulum-v1).
 env:
   name: Pendulum-v1            # Gymnasium id
+  controller: energy_swing_up  # the controller whose value is fitted: energy_swing_up | cartpole_swing_up
   seed: 0                      # seed of the rollout envs
   num_envs: 64                 # episodes collected in parallel
   max_episode_steps: 200       # episode length (Pendulum-v1's TimeLimit)

@@ -1,10 +1,12 @@
-"""Fit the Pendulum energy controller's value function to its own discounted returns.
+"""Fit a controller's value function to its own discounted returns.
 
-Collects ``env.num_envs * env.rounds`` episodes of :class:`EnergySwingUpController` on
-``Pendulum-v1`` (its own start distribution), computes the discounted Monte-Carlo return of every
-visited state (truncated at the episode end), and regresses a small MLP on them. The result is a
-checkpoint with the MLP's weights and the fit statistics;
-:func:`torchrl_multicalf.agents.loaders.load_value` rebuilds the ``ValueOperator``. Run ``python scripts/fit_value.py``.
+Collects ``env.num_envs * env.rounds`` episodes of the controller ``env.controller`` (by default
+:class:`EnergySwingUpController` on ``Pendulum-v1``) from the env's own start distribution, computes the
+discounted Monte-Carlo return of every visited state (truncated at the episode end), and regresses a
+small MLP on them. The result is a checkpoint with the MLP's weights and the fit statistics;
+:func:`torchrl_multicalf.agents.loaders.load_value` rebuilds the ``ValueOperator``. Run
+``python scripts/fit_value.py`` (``--config-name fit_value_control_pendulum`` or
+``fit_value_control_cartpole``: the control tasks' fallback values, gamma 0.98).
 """
 
 from __future__ import annotations
@@ -18,10 +20,13 @@ from omegaconf import DictConfig
 
 from torchrl_multicalf.agents import make_ppo_value
 from torchrl_multicalf.agents.checkpoint import library_versions, save_checkpoint
-from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
+from torchrl_multicalf.controllers import CartPoleSwingUpController, EnergySwingUpController
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.experiments.cli import report_errors
 from torchrl_multicalf.experiments.training import config_to_dict
+
+#: The controllers ``env.controller`` names.
+CONTROLLERS = {"energy_swing_up": EnergySwingUpController, "cartpole_swing_up": CartPoleSwingUpController}
 
 
 def discounted_returns(reward: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -42,7 +47,10 @@ def main(cfg: DictConfig) -> None:
     env = make_gym_env(
         cfg.env.name, num_envs=cfg.env.num_envs, max_episode_steps=cfg.env.max_episode_steps, seed=cfg.env.seed
     )
-    ctrl = EnergySwingUpController()
+    if cfg.env.controller not in CONTROLLERS:
+        raise ValueError(f"env.controller must be one of {sorted(CONTROLLERS)}; got {cfg.env.controller!r}.")
+    ctrl = CONTROLLERS[cfg.env.controller]()
+    action_spec = env.action_spec_unbatched
     obs, ret = [], []
     with torch.no_grad():
         for _ in range(cfg.env.rounds):
@@ -84,8 +92,8 @@ def main(cfg: DictConfig) -> None:
             "env_id": cfg.env.name,
             "frames": int(n),
             "obs_dim": int(x.shape[-1]),
-            "action_low": torch.tensor([-2.0]),
-            "action_high": torch.tensor([2.0]),
+            "action_low": action_spec.space.low.to(torch.float32).clone(),
+            "action_high": action_spec.space.high.to(torch.float32).clone(),
             "network": {"hidden_sizes": list(cfg.network.hidden_sizes), "activation": cfg.network.activation},
             "weights": {"value": value.state_dict()},
             "fit": {

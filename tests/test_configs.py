@@ -24,6 +24,8 @@ def load(name: str):
 GROUPS = {
     "evaluate": ["env", "agents", "cache", "multicalf", "stats", "output", "policies", "num_threads"],
     "fit_value": ["env", "loss", "optim", "network", "checkpoint"],
+    "fit_value_control_cartpole": ["env", "loss", "optim", "network", "checkpoint"],
+    "fit_value_control_pendulum": ["env", "loss", "optim", "network", "checkpoint"],
     "ppo": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
     "td3": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
     "td3_guarded": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint", "multicalf"],

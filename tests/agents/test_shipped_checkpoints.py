@@ -47,12 +47,15 @@ def strings(obj, where=""):
 
 
 def test_every_shipped_checkpoint_is_checked():
-    assert len(EVERY_SHIPPED) == 50  # hopper-v5: td3, ppo and 46 ladder rungs; pendulum-v1: td3 and energy_value
+    # hopper-v5: td3, ppo and 46 ladder rungs; pendulum-v1: td3 and energy_value; the control tasks' fallback values
+    assert len(EVERY_SHIPPED) == 52
     assert {p.relative_to(SHIPPED.parent).as_posix() for p in EVERY_SHIPPED if "ladder" not in p.parts} == {
         "hopper-v5/td3.pt",
         "hopper-v5/ppo.pt",
         "pendulum-v1/td3.pt",
         "pendulum-v1/energy_value.pt",
+        "fallback_values/pendulum_energy_swing_up_value.pt",
+        "fallback_values/cartpole_swing_up_value.pt",
     }
 
 
