@@ -52,7 +52,7 @@ nitpick_ignore_regex = [
     (r"py:.*", r"(int|float|str|bool|dict|list|tuple|None|sequence|sequence of .*|callable)"),
     (r"py:.*", r"(collections|pathlib|abc|typing)\..*"),
     (r"py:.*", r"(TensorSpec|TensorDictModule|ProbabilisticActor|Reduce|Improvement|BatchMode|Comparator|Algo)"),
-    (r"py:.*", r"ValueEstimatorBase"),
+    (r"py:.*", r"(ValueEstimatorBase|InteractionType|RelaxSchedule)"),
     (r"py:.*", r"(BaseAlgorithm|VecNormalize|stable_baselines3)(\..*)?"),  # optional dependency, not documented here
 ]
 

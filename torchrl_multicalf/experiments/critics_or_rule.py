@@ -24,7 +24,7 @@ from torchrl_multicalf.experiments.stats import bootstrap_ci, paired_sign_flip_t
 __all__ = ["ARMS", "PAIRS", "Arm", "arm_result", "compare", "run_arm"]
 
 LADDER = Path("checkpoints/hopper-v5/ladder")
-#: The registered pairs (TD3 base, PPO alternative), in the page's order: three stable, three falling.
+#: The registered pairs, ``(group, TD3 base, PPO alternative)`` in the page's order: three stable, three falling.
 PAIRS: tuple[tuple[str, str, str], ...] = (
     ("stable", "td3_s1_00525000", "ppo_s2_00501760"),
     ("stable", "td3_s1_00450000", "ppo_s2_00800768"),

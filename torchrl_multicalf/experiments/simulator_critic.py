@@ -47,7 +47,7 @@ class SimulatorCritic(TensorDictModuleBase):
     (``tests/experiments/test_simulator_critic.py`` measures a difference below 1e-5 over 20 steps
     on Hopper-v5, and equal simulator states). Observation transforms in the env other than the
     float32 cast (normalisation, frame stacking) are not replayed: keep them inside the policy, as
-    :func:`~torchrl_multicalf.agents.loaders.load_ppo` does.
+    ``torchrl_multicalf.agents.loaders.load_ppo`` does.
 
     **Batching and cost.** One shadow per env of the (flattened) batch, up to ``max_shadows``, created
     at the first call; ``policy`` is called once per simulated step on the batch of envs still running, under
@@ -66,7 +66,7 @@ class SimulatorCritic(TensorDictModuleBase):
 
     Args:
         policy (TensorDictModuleBase): reads ``observation_key``, writes ``action_key`` (e.g. an actor of
-            :func:`~torchrl_multicalf.agents.loaders.load_td3` or ``load_ppo``).
+            ``torchrl_multicalf.agents.loaders.load_td3`` or ``load_ppo``).
         env_name (str): the Gymnasium id of the env, e.g. ``"Hopper-v5"`` (a MuJoCo env).
 
     Keyword Args:

@@ -180,7 +180,7 @@ class MultiCALFOptions:
 
     @property
     def coins(self) -> str:
-        """Where the coins come from: ``"seed"``, ``"generator"`` or ``"global"`` (the global RNG)."""
+        """The source of the coins, ``"seed"``, ``"generator"`` or ``"global"`` (the global RNG)."""
         if self.seed is not None:
             return "seed"
         return "generator" if self.generator is not None else "global"
@@ -196,7 +196,7 @@ class MultiCALFOptions:
         r"""The options of a config block (e.g. the ``multicalf`` block of ``conf/evaluate.yaml``).
 
         Reads ``p_relax`` with ``decay`` (:math:`\lambda`) or ``budget`` (expected base actions per
-        episode; it overrides ``decay``, :meth:`~torchrl_multicalf.GeometricRelax.for_budget`), ``nu``,
+        episode; it overrides ``decay``, :meth:`~torchrl_multicalf.schedules.GeometricRelax.for_budget`), ``nu``,
         ``improvement``, ``monotone_guard``, ``comparator``, ``coin_key``, ``commit`` and the coins: ``seed`` with
         ``coins`` = ``"seed"`` (counter-based, the default) or ``"generator"`` (a ``torch.Generator``
         seeded with it). Missing keys take the defaults; other keys are ignored (the block may hold
