@@ -57,8 +57,9 @@ def policy_guard_filter(guard_entries: Sequence[Any]) -> list[bool]:
       switching between ``DETERMINISTIC`` and ``RANDOM`` compiles again, as without the filter.
 
     Dynamo's guard names are not a public API: :func:`compile_settings` checks once per process
-    that this filter recognises them (:func:`~torchrl_multicalf.compile.filter_sees_the_compiled_object`) and otherwise keeps all
-    of Dynamo's guards, with a warning, rather than none on the policy.
+    that this filter recognises them
+    (:func:`~torchrl_multicalf.compile.filter_sees_the_compiled_object`) and otherwise keeps all of
+    Dynamo's guards, with a warning, rather than none on the policy.
 
     It drops the guards on the ``TensorDict`` classes and on the Python internals of the input
     ``TensorDict`` (its tensors stay guarded), on module-level globals and on class dictionaries.
@@ -107,12 +108,12 @@ class _Probe(nn.Module):
 
 @functools.cache
 def filter_sees_the_compiled_object() -> bool:
-    """Whether :func:`~torchrl_multicalf.policy_guard_filter` recognises Dynamo's guards on a compiled module on this torch.
+    """Whether :func:`~torchrl_multicalf.policy_guard_filter` recognises this torch's guards on a compiled module.
 
     Compiles a two-line module once per process (Dynamo's capture with eager kernels, well under a second) and
     checks that some of its guards are named as on ``self``. Dynamo's guard names are not a public API: where they
-    differ, the filter would keep no guard on a policy, so :func:`~torchrl_multicalf.compile_settings` falls back to all of Dynamo's
-    guards (with a warning) instead.
+    differ, the filter would keep no guard on a policy, so :func:`~torchrl_multicalf.compile_settings`
+    falls back to all of Dynamo's guards (with a warning) instead.
     """
     seen: list[Any] = []
 
