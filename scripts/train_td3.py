@@ -428,7 +428,7 @@ def main(cfg: DictConfig) -> None:
         scalars = run_dir / cfg.logger.exp_name / "scalars"
         curve = plot_learning_curve(scalars, run_dir / "learning_curve.png", title=f"TD3 on {cfg.env.name}")
     eval_env.close()
-    train_env.close()
+    train_env.close(raise_if_closed=False)  # the collector's shutdown closes a ParallelEnv itself
     log.info("%s", run_summary(run_dir, ckpt_path, frames, eval_history, learning_curve=curve))
 
 

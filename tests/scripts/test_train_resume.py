@@ -64,8 +64,10 @@ def interrupt_when_logging(proc, csv, sig, *, group=False):
         # conf/ppo.yaml's default collection: a MultiSyncCollector of 2 worker processes
         ("train_ppo.py", [*PPO_TINY, "env.normalizer=policy", "collector.workers=2"], 128),
         ("train_td3.py", TD3_TINY, 100),
+        # ParallelEnv workers (make_gym_env's batch_mode=parallel) are in the process group too
+        ("train_td3.py", [*TD3_TINY, "env.num_envs=2", "env.batch_mode=parallel"], 100),
     ],
-    ids=["ppo_workers", "td3"],
+    ids=["ppo_workers", "td3", "td3_parallel_env"],
 )
 def test_ctrl_c_to_the_process_group_saves_a_checkpoint(tmp_path, script, overrides, per_batch):
     run_dir = tmp_path / "run"

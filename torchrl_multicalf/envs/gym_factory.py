@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+import multiprocessing
+import signal
 import warnings
 from collections.abc import Sequence
 from typing import Literal
@@ -58,6 +60,19 @@ def _lean_gym_env(
             raw = gym.wrappers.DtypeObservation(raw, np.float32)
     env = GymWrapper(raw, device=device)
     return _with_simulator_state(env) if simulator_state else env
+
+
+def _in_worker(make_one: functools.partial) -> EnvBase:
+    """A ``ParallelEnv`` worker's env, built with SIGINT ignored in that worker process.
+
+    A terminal's Ctrl-C reaches the whole process group: the workers would die on it at once, and the
+    parent, which handles the interrupt itself (a training script writes its checkpoint first), would find
+    them dead at its next step. The parent process itself is left alone (``ParallelEnv`` may build one env
+    there for its specs).
+    """
+    if multiprocessing.parent_process() is not None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return make_one()
 
 
 def _lean_time_limit(env_name: str, max_episode_steps: int | None, gym_kwargs: dict) -> dict:
@@ -169,7 +184,8 @@ def make_gym_env(
     elif batch_mode == "serial":
         base = SerialEnv(num_envs, make_one, device=device)
     else:
-        base = ParallelEnv(num_envs, make_one, device=device, mp_start_method="spawn")
+        # the workers leave Ctrl-C to the parent (see _in_worker)
+        base = ParallelEnv(num_envs, functools.partial(_in_worker, make_one), device=device, mp_start_method="spawn")
     env: EnvBase = base
     if bookkeeping or extra_transforms:
         env = base if isinstance(base, TransformedEnv) else TransformedEnv(base)
