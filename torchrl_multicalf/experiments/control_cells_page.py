@@ -126,8 +126,9 @@ def cell_tables(cells: Mapping[str, dict[str, Any]], published: Mapping[tuple[st
                 "|---|---|---|---|---|",
             ]
             for method in ("fallback", "base"):
-                ours = cells.get(Cell(task, None if method == "fallback" else stage, method).name)
-                lines.append(f"| {method} | {_entry(published.get((task, stage, method)))} | {_entry(ours)} | | |")
+                ours = _entry(cells.get(Cell(task, None if method == "fallback" else stage, method).name))
+                published_entry = _entry(published.get((task, stage, method)))
+                lines.append(f"| {method} alone | {published_entry} | {ours} | {ours} | {ours} |")
             for mode in MODES:
                 row = [_entry(cells.get(Cell(task, stage, rule, mode).name)) for rule in MAIN_RULES]
                 lines.append(f"| {mode} | {_entry(published.get((task, stage, mode)))} | " + " | ".join(row) + " |")
