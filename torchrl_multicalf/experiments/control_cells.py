@@ -241,7 +241,8 @@ def make_cell_policy(
 ) -> MultiCALFModule:
     """The combined policy of a cell: ``MultiCALFModule(base, base value, fallback, fallback value, options=...)``.
 
-    With the rule's goal lock it reads ``"in_goal"`` (:class:`GoalFlag`). It writes the diagnostics
+    With the rule's goal lock it reads ``"in_goal"``
+    (:class:`~torchrl_multicalf.experiments.control_trials_env.GoalFlag`). It writes the diagnostics
     ``use_base`` and ``nonfinite``.
 
     Args:
@@ -266,7 +267,11 @@ def make_cell_policy(
 def make_trials_env(
     task: ControlTask | str, policy: TensorDictModuleBase | None = None, *, seeds: Sequence[int] | None = None
 ) -> EnvBase:
-    """The task's trials (:class:`ControlTrialsEnv`) with ``InitTracker``, :class:`GoalFlag` and the policy's primer.
+    """The task's trials as one env, with ``InitTracker``, the goal flag and the policy's primer.
+
+    The trials: :class:`~torchrl_multicalf.experiments.control_trials_env.ControlTrialsEnv`; the flag:
+    :class:`~torchrl_multicalf.experiments.control_trials_env.GoalFlag`; the primer: a
+    :class:`~torchrl_multicalf.MultiCALFModule`'s ``make_tensordict_primer()`` (none for a single policy).
 
     Examples:
         >>> env = make_trials_env("cartpole", seeds=[20260801, 20260802])
