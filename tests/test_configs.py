@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import inspect
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
-
-from torchrl_multicalf import GeometricRelax, MultiCALFModule
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 CONFIGS = sorted(p.stem for p in CONF.glob("*.yaml"))

@@ -296,7 +296,8 @@ class TestComparators:
 
     def test_unknown_comparator(self):
         bases, alt = candidates()
-        with pytest.raises(ValueError, match=r"comparator must be one of \('relative', 'paper', 'same_critic', 'calf'\)"):
+        expected = r"comparator must be one of \('relative', 'paper', 'same_critic', 'calf'\)"
+        with pytest.raises(ValueError, match=expected):
             MultiCALFModule(*bases[0], *alt, comparator="best")
         with pytest.raises(ValueError, match="disagree"):
             MultiCALFModule(*bases[0], *alt, comparator="relative", improvement="paper")
