@@ -96,7 +96,12 @@ GUARD_KEYS = {"enabled", "mode", "alternative", "base_reduce", "value", "goal_ce
 
 @pytest.mark.parametrize(
     "name, script_keys",
-    [("evaluate", set()), ("verify_guarantees", set()), ("td3_guarded", GUARD_KEYS), ("td3_guarded_linear", GUARD_KEYS)],
+    [
+        ("evaluate", set()),
+        ("verify_guarantees", set()),
+        ("td3_guarded", GUARD_KEYS),
+        ("td3_guarded_linear", GUARD_KEYS),
+    ],
 )
 def test_multicalf_keys_are_the_options_and_the_scripts(name, script_keys):
     from torchrl_multicalf.modules.options import CONFIG_KEYS, MultiCALFOptions
