@@ -66,3 +66,28 @@ def test_a_hopper_checkpoint_in_a_walker_env_names_both(loader):
     assert str(info.value) == message
     actor, _ = load(path, env=make_gym_env("Hopper-v5", num_envs=2))  # the right env passes
     assert actor is not None
+
+
+@pytest.mark.parametrize("loader, path", [("load_td3", "td3.pt"), ("load_ppo", "ppo.pt")])
+def test_a_wrong_observation_is_named_at_the_first_call(loader, path):
+    from tensordict import TensorDict
+
+    import torchrl_multicalf.agents.loaders as loaders
+
+    actor, value = getattr(loaders, loader)(f"checkpoints/hopper-v5/{path}")
+    good = TensorDict(observation=torch.zeros(4, 11), batch_size=[4])
+    assert actor(good.clone())["action"].shape == (4, 3)
+    for obs, got in (
+        (torch.zeros(4, 11, 1), r"\[4, 11, 1\] in torch.float32"),
+        (torch.zeros(4, 11).double(), "float64"),
+    ):
+        bad = TensorDict(observation=obs, batch_size=[4])
+        for module, role in ((actor, "actor"), (value, "critic")):
+            with pytest.raises(
+                ValueError,
+                match=(
+                    rf"the {role} of checkpoint .*{path}' \(trained on Hopper-v5\) takes .*\[\*batch, 11\] in float32; "
+                    rf"it got .*{got}"
+                ),
+            ):
+                module(bad.clone())

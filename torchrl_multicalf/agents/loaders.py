@@ -7,6 +7,7 @@ import os
 from typing import Any, Literal
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.data import Bounded
 from torchrl.envs import EnvBase, TransformedEnv
@@ -68,6 +69,38 @@ def _check_env(payload: dict, path: os.PathLike | str, env: EnvBase | None) -> N
             f"size {trained_act}); the env given, {_env_label(env)}, has observation size {obs} and action size "
             f"{act}. Load a checkpoint trained on this env, or build the env the checkpoint was trained on."
         )
+
+
+class _ObservationCheck:
+    """A forward pre-hook: the observation a loaded module is called with has the checkpoint's size and float32.
+
+    A hook, not a module in the chain, so the module's structure and state dict stay as they were; the check is on
+    static shapes and dtypes, so a compiled policy pays nothing for it.
+    """
+
+    def __init__(self, payload: dict, path: os.PathLike | str, role: str) -> None:
+        self.obs_dim, self.env_id, self.path, self.role = int(payload["obs_dim"]), payload["env_id"], str(path), role
+
+    def __call__(self, module, args, kwargs=None):
+        td = args[0] if args else None
+        if not isinstance(td, TensorDictBase):
+            return None
+        obs = td.get("observation", None)
+        if obs is None:
+            return None
+        if obs.dim() == 0 or obs.shape[-1] != self.obs_dim or obs.dtype != torch.float32:
+            raise ValueError(
+                f"the {self.role} of checkpoint {self.path!r} (trained on {self.env_id}) takes observations of "
+                f"shape [*batch, {self.obs_dim}] in float32; it got {list(obs.shape)} in {obs.dtype}. Build the env "
+                "with torchrl_multicalf.envs.make_gym_env (float32, no trailing dims), or cast and reshape the "
+                "observation."
+            )
+        return None
+
+
+def _checked(module: TensorDictModuleBase, payload: dict, path: os.PathLike | str, role: str) -> TensorDictModuleBase:
+    module.register_forward_pre_hook(_ObservationCheck(payload, path, role))
+    return module
 
 
 def _weights(payload: dict, path: os.PathLike | str, *names: str) -> list[dict]:
@@ -137,7 +170,8 @@ size 1. Load a checkpoint trained on this env, or build the env the checkpoint w
         _load_state(q, {k: v[i] for k, v in q_sd.items()}, path, f"critic {i}")
         critics.append(q)
     value = TwinQValue(critics, reduce=reduce)
-    return actor.to(device).eval(), value.to(device).eval()
+    actor, value = actor.to(device).eval(), value.to(device).eval()
+    return _checked(actor, payload, path, "actor"), _checked(value, payload, path, "critic")
 
 
 def load_ppo(
@@ -203,7 +237,8 @@ def load_ppo(
         value_parts.insert(0, ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"]))
     actor = TensorDictSequential(*actor_parts)
     value = TensorDictSequential(*value_parts, selected_out_keys=["state_value"])
-    return actor.to(device).eval(), value.to(device).eval()
+    actor, value = actor.to(device).eval(), value.to(device).eval()
+    return _checked(actor, payload, path, "actor"), _checked(value, payload, path, "critic")
 
 
 def load_agent(
