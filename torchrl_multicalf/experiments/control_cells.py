@@ -48,7 +48,7 @@ __all__ = [
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: The published modes and their budgets: the mean of :math:`\rho_t` over the horizon (0: ``p_relax = 0``).
+#: The published modes and their budgets, each the mean of :math:`\rho_t` over the horizon (0 means ``p_relax = 0``).
 MODES: dict[str, float] = {
     "conservative": 0.0,
     "guarded": 0.10,
@@ -64,7 +64,7 @@ FALLBACK_VALUES: dict[str, str] = {
     "pendulum": "checkpoints/fallback_values/pendulum_energy_swing_up_value.pt",
     "cartpole": "checkpoints/fallback_values/cartpole_swing_up_value.pt",
 }
-#: The component cells: the base alone (per stage) and the fallback alone (per task).
+#: The component cells, the base alone (per stage) and the fallback alone (per task).
 COMPONENTS: tuple[str, ...] = ("base", "fallback")
 #: The coins' seed of every combined cell (counter-based coins keyed by :math:`V_b(S_0)`).
 COIN_SEED = 0
@@ -94,7 +94,7 @@ class CellRule:
     acceptance: Literal["and", "or"]
 
 
-#: The registered rules: (a), (b), (c) and the ablations.
+#: The registered rules, (a), (b), (c) and the ablations.
 RULES: dict[str, CellRule] = {
     rule.name: rule
     for rule in (
