@@ -30,6 +30,7 @@ exclude_patterns = [
     "results/pairs/sweep.md",  # raw outputs kept beside the pages that include them
     "results/paper_like/*/results.md",
     "results/critics_or_rule/summary.md",  # included by results/critics_or_rule.md
+    "results/critics_or_rule/confirm/summary.md",
 ]
 html_theme = "furo"
 html_title = "torchrl-multicalf"

@@ -4,6 +4,8 @@ Each (pair, arm) result is kept as JSON under ``--out`` and not run again; ``--a
 substring), ``--pairs`` pairs by index (0-5). ``--table`` only writes ``summary.md`` from what is there.
 
     python scripts/critics_or_rule.py --out docs/results/critics_or_rule --arms TD3 PPO Multi-CALF budget commit
+
+``--confirm`` runs the given arms on the registered confirmation episodes (100, env seed 4) into ``OUT/confirm``.
 """
 
 from __future__ import annotations
@@ -15,7 +17,15 @@ from pathlib import Path
 
 import torch
 
-from torchrl_multicalf.experiments.critics_or_rule import ARMS, PAIRS, arm_result, compare, run_arm
+from torchrl_multicalf.experiments.critics_or_rule import (
+    ARMS,
+    CONFIRM_EPISODES,
+    CONFIRM_SEED,
+    PAIRS,
+    arm_result,
+    compare,
+    run_arm,
+)
 from torchrl_multicalf.experiments.stats import format_p
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -74,8 +84,16 @@ def main() -> None:
     parser.add_argument("--arms", nargs="*", default=None, help="arm names (substrings); default: every arm")
     parser.add_argument("--pairs", nargs="*", type=int, default=None, help="pair indices 0-5; default: all")
     parser.add_argument("--table", action="store_true", help="only write summary.md")
+    parser.add_argument(
+        "--confirm",
+        action="store_true",
+        help=f"the registered confirmation: {CONFIRM_EPISODES} episodes, env seed {CONFIRM_SEED}, into OUT/confirm",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
+    run_kwargs = {"num_envs": CONFIRM_EPISODES, "seed": CONFIRM_SEED} if args.confirm else {}
+    if args.confirm:
+        args.out = args.out / "confirm"
     if not args.table:
         arms = [a for a in ARMS if args.arms is None or any(s in a.name for s in args.arms)]
         pairs = [PAIRS[i] for i in (args.pairs if args.pairs is not None else range(len(PAIRS)))]
@@ -86,7 +104,7 @@ def main() -> None:
                 if path.exists():
                     continue
                 start = time.perf_counter()
-                result = run_arm(arm, td3, ppo, root=REPO_ROOT)
+                result = run_arm(arm, td3, ppo, root=REPO_ROOT, **run_kwargs)
                 result["seconds"] = time.perf_counter() - start
                 path.parent.mkdir(parents=True, exist_ok=True)
                 tmp = path.with_suffix(".tmp")
