@@ -141,7 +141,7 @@ def test_changing_a_setting_after_compiling_compiles_again():
     env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), policy.make_tensordict_primer()))
     compare_along_rollout(policy, env, ExplorationType.DETERMINISTIC, 6, compiled=compiled)
     graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
-    policy.rule.relax = GeometricRelax(0.0, 0.5)  # the base never acts now
+    policy.rule.options = policy.options.replace(relax=GeometricRelax(0.0, 0.5))  # the base never acts now
     with torch.no_grad():
         ro = env.rollout(6, compiled, break_when_any_done=False)
     assert not ro["multicalf", "use_base"].any()

@@ -68,7 +68,8 @@ def test_compiled_steps_follow_eager(pytree_registry, compile):
     torch._dynamo.reset()
     eager, compiled = build(False, policy_noise=0.2), build(compile, policy_noise=0.2)
     start = state(eager)
-    assert not any(td in SUPPORTED_NODES for td in PYTREE_REGISTERED_TDS)  # taken out by the compiled update
+    # a compiled update takes TensorDicts out of torch's pytree registry for its own calls only
+    assert all(td in SUPPORTED_NODES for td in PYTREE_REGISTERED_TDS)
     for i in range(10):
         sample = td3_batch(i)
         torch.manual_seed(100 + i)

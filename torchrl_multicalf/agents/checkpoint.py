@@ -83,7 +83,7 @@ def shipped_checkpoint(name: str) -> Path:
         Traceback (most recent call last):
         ...
         torchrl_multicalf.agents.checkpoint.CheckpointError: no shipped checkpoint 'hopper-v5/sac.pt'; the shipped \
-ones are hopper-v5/ppo.pt, hopper-v5/td3.pt, pendulum-v1/energy_value.pt, pendulum-v1/td3.pt (and the ladder, \
+ones are ... hopper-v5/ppo.pt, hopper-v5/td3.pt, pendulum-v1/energy_value.pt, pendulum-v1/td3.pt (and the ladder, \
 hopper-v5/ladder/*.pt).
     """
     if not SHIPPED_DIR.is_dir():
