@@ -13,10 +13,25 @@ __all__ = [
     "PER_CANDIDATE_STATE",
     "STATE_KEYS",
     "make_state_primer",
+    "select_diagnostics",
     "state_keys",
     "state_shape",
     "state_specs",
 ]
+
+
+def select_diagnostics(diagnostics=None) -> tuple[str, ...]:
+    """The chosen diagnostics in :data:`DIAGNOSTIC_KEYS` order (``None``: all); ``ValueError`` on unknown names.
+
+    Examples:
+        >>> select_diagnostics(["rho", "use_base"])
+        ('use_base', 'rho')
+    """
+    chosen = DIAGNOSTIC_KEYS if diagnostics is None else tuple(diagnostics)
+    unknown = [d for d in chosen if d not in DIAGNOSTIC_KEYS]
+    if unknown:
+        raise ValueError(f"diagnostics must be a subset of {DIAGNOSTIC_KEYS}; got unknown names {unknown}.")
+    return tuple(d for d in DIAGNOSTIC_KEYS if d in chosen)
 
 
 def state_keys(commit: int = 1) -> tuple[str, ...]:

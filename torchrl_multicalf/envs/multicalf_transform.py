@@ -12,7 +12,7 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 
-from torchrl_multicalf.keys import STATE_KEYS, state_specs
+from torchrl_multicalf.keys import STATE_KEYS, select_diagnostics, state_specs
 from torchrl_multicalf.modules.branch import TensorDictBranch, check_module
 from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.modules.rule import MultiCALFRule
@@ -146,14 +146,13 @@ class MultiCALFTransform(TensorDictPrimer):
             check_module(pair[0], f"more_bases[{k - 1}] actor")
             check_module(pair[1], f"more_bases[{k - 1}] value")
         num_bases = 1 + len(more_bases)
-        written = MultiCALFRule(diagnostics=diagnostics).diagnostics if diagnostics is not None else None
+        self_diagnostics = select_diagnostics(diagnostics)
         stale_keys = [unravel_key(k) for k in stale_keys]
         # the rule computes the choice whenever stale entries may need it, and the transform writes the chosen ones
-        computed = None if written is None else (*written, *(("choice",) if stale_keys else ()))
+        computed = (*self_diagnostics, *(("choice",) if stale_keys else ()))
         rule = MultiCALFRule(
             options, num_bases=num_bases, diagnostics=computed, owner="MultiCALFTransform", **option_fields
         )
-        self_diagnostics = rule.diagnostics if written is None else written
         specs = dict(state_specs(num_bases=num_bases, commit=rule.options.commit))
         scalar_dtype = {"use_base": torch.bool, "nonfinite": torch.bool, "choice": torch.int64}
         for name in self_diagnostics:

@@ -13,7 +13,7 @@ from tensordict.utils import unravel_key
 from torch import nn
 
 from torchrl_multicalf.functional import multicalf_step
-from torchrl_multicalf.keys import DIAGNOSTIC_KEYS, state_keys, state_shape
+from torchrl_multicalf.keys import select_diagnostics, state_keys, state_shape
 from torchrl_multicalf.modules.branch import TensorDictBranch
 from torchrl_multicalf.modules.options import MultiCALFOptions
 
@@ -154,13 +154,9 @@ class MultiCALFRule(nn.Module):
             )
         if isinstance(num_bases, bool) or not isinstance(num_bases, int) or num_bases < 1:
             raise ValueError(f"num_bases must be an int >= 1 (the number of base candidates); got {num_bases!r}.")
-        diagnostics = DIAGNOSTIC_KEYS if diagnostics is None else tuple(diagnostics)
-        unknown = [d for d in diagnostics if d not in DIAGNOSTIC_KEYS]
-        if unknown:
-            raise ValueError(f"diagnostics must be a subset of {DIAGNOSTIC_KEYS}; got unknown names {unknown}.")
         self.options = options
         self.num_bases = num_bases
-        self.diagnostics: tuple[str, ...] = tuple(d for d in DIAGNOSTIC_KEYS if d in diagnostics)
+        self.diagnostics: tuple[str, ...] = select_diagnostics(diagnostics)
         self.owner = owner
 
     # the options, readable on the rule (and on the module and transform that hold it)
