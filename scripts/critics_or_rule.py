@@ -6,12 +6,16 @@ substring), ``--pairs`` pairs by index (0-5). ``--table`` only writes ``summary.
     python scripts/critics_or_rule.py --out docs/results/critics_or_rule --arms TD3 PPO Multi-CALF budget commit
 
 ``--confirm`` runs the given arms on the registered confirmation episodes (100, env seed 4) into ``OUT/confirm``.
+``--diagnosis`` adds the critic diagnosis of each pair (``diagnosis.json``, table ``diagnosis.md``). Several
+processes may run the same command: each job is claimed by an exclusive ``.running`` file (left behind if a process
+is killed: delete it to run that job again).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -25,6 +29,7 @@ from torchrl_multicalf.experiments.critics_or_rule import (
     arm_result,
     compare,
     run_arm,
+    run_diagnosis,
 )
 from torchrl_multicalf.experiments.stats import format_p
 
@@ -63,7 +68,9 @@ def table(out: Path) -> str:
         for name, res in rows:
             r = arm_result(res)
             falls = "-" if name.startswith("oracle") else f"{100 * r['falls']:.0f}%"
-            budget = f"{r['base_actions']:.1f} / {r['budget']:.0f}" if "base_actions" in r else "-"
+            budget = "-"
+            if "base_actions" in r:
+                budget = f"{r['base_actions']:.1f} / " + ("-" if r["budget"] is None else f"{r['budget']:.0f}")
             if name in ("TD3", "PPO"):
                 cmp = ("better" if name == better_name else "-", "-", "-")
             else:
@@ -78,12 +85,52 @@ def table(out: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def diagnosis_table(out: Path) -> str:
+    lines = [
+        "| pair | steps | agreement | learned prefers base | simulated prefers base | corr. TD3 Q | corr. PPO V "
+        "| cost (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for group, td3, ppo in PAIRS:
+        path = out / f"{td3}__{ppo}" / "diagnosis.json"
+        if not path.exists():
+            lines.append(f"| {td3}, {ppo} ({group}) | not run | | | | | | |")
+            continue
+        d = json.loads(path.read_text())
+        lines.append(
+            f"| {td3}, {ppo} ({group}) | {d['steps']} | {100 * d['agreement']:.1f}% | "
+            f"{100 * d['learned_prefers_base']:.1f}% | {100 * d['simulated_prefers_base']:.1f}% | "
+            f"{d['corr_base']:+.2f} | {d['corr_alt']:+.2f} | {d['seconds']:.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def claim(path: Path) -> bool:
+    """True if this process may run the job whose result is ``path`` (not done, not claimed by another)."""
+    if path.exists():
+        return False
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.close(os.open(path.with_suffix(".running"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return False
+    return True
+
+
+def save(path: Path, result: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result))
+    tmp.replace(path)
+    path.with_suffix(".running").unlink()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "docs" / "results" / "critics_or_rule")
     parser.add_argument("--arms", nargs="*", default=None, help="arm names (substrings); default: every arm")
     parser.add_argument("--pairs", nargs="*", type=int, default=None, help="pair indices 0-5; default: all")
     parser.add_argument("--table", action="store_true", help="only write summary.md")
+    parser.add_argument("--diagnosis", action="store_true", help="also run the critic diagnosis of each pair")
     parser.add_argument(
         "--confirm",
         action="store_true",
@@ -101,20 +148,29 @@ def main() -> None:
         for group, td3, ppo in pairs:
             for arm in arms:
                 path = result_path(args.out, td3, ppo, arm.name)
-                if path.exists():
+                if not claim(path):
                     continue
                 start = time.perf_counter()
                 result = run_arm(arm, td3, ppo, root=REPO_ROOT, **run_kwargs)
                 result["seconds"] = time.perf_counter() - start
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(".tmp")
-                tmp.write_text(json.dumps(result))
-                tmp.replace(path)
+                save(path, result)
                 mean = sum(result["returns"]) / len(result["returns"])
                 print(f"  {td3} / {ppo} ({group}): {arm.name}: {mean:.1f} in {result['seconds']:.0f} s", flush=True)
+            path = args.out / f"{td3}__{ppo}" / "diagnosis.json"
+            if args.diagnosis and claim(path):
+                start = time.perf_counter()
+                result = run_diagnosis(td3, ppo, root=REPO_ROOT, **run_kwargs)
+                result["seconds"] = time.perf_counter() - start
+                save(path, result)
+                print(
+                    f"  {td3} / {ppo} ({group}): diagnosis: agreement {result['agreement']:.3f} "
+                    f"in {result['seconds']:.0f} s",
+                    flush=True,
+                )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.md").write_text(table(args.out))
-    print(f"wrote {args.out / 'summary.md'}")
+    (args.out / "diagnosis.md").write_text(diagnosis_table(args.out))
+    print(f"wrote {args.out / 'summary.md'} and diagnosis.md")
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.experiments.episode_index import EpisodeIndex
 from torchrl_multicalf.experiments.simulator_critic import SimulatorCritic
 from torchrl_multicalf.experiments.simulator_state import SIMULATOR_STATE_KEY
 from torchrl_multicalf.testing import ConstantActor, LinearValue
@@ -93,6 +94,19 @@ class TestSimulatorCritic:
             assert abs(out["return"][i].item() - real_return.item()) < 1e-5
         # the sum stops at the termination: neither the later rewards nor the critic at the horizon count
         assert torch.equal(critic(td.clone())["simulated_value"], out["return"].float())
+
+    def test_first_episode_key_simulates_first_episodes_only(self):
+        env = hopper(2, extra_transforms=[EpisodeIndex()])
+        critic = SimulatorCritic(PUSH, "Hopper-v5", horizon=5, gamma=1.0, first_episode_key="episode_index")
+        every = SimulatorCritic(PUSH, "Hopper-v5", horizon=5, gamma=1.0)
+        ro = env.rollout(40, PUSH, break_when_any_done=False)  # both fall within ~22 steps, then restart
+        index = ro["episode_index"].squeeze(-1)
+        assert index[:, 0].tolist() == [0, 0] and index[:, -1].tolist() == [1, 1]
+        value = critic(ro.clone())["simulated_value"].squeeze(-1)
+        reference = every(ro.clone())["simulated_value"].squeeze(-1)
+        first = index == 0
+        assert torch.equal(value[first], reference[first])
+        assert value[~first].isnan().all() and not reference.isnan().any()
 
     def test_bootstrap_when_the_episode_goes_on(self):
         env = hopper(2)

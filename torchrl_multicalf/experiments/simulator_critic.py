@@ -88,6 +88,11 @@ class SimulatorCritic(TensorDictModuleBase):
         state_key (NestedKey): the simulator state. Defaults to ``"simulator_state"``.
         step_count_key (NestedKey): the step in the episode (``StepCounter``'s). Defaults to ``"step_count"``.
         out_key (NestedKey): where :math:`\hat V` is written. Defaults to ``"simulated_value"``.
+        first_episode_key (NestedKey, optional): an
+            :class:`~torchrl_multicalf.experiments.episode_index.EpisodeIndex` entry; with it only the envs in
+            their first episode since ``env.reset()`` (index 0) are simulated, and the others are valued NaN
+            (not simulated: a study that counts first episodes only does not pay for the rest of a batched
+            rollout). Defaults to ``None`` (every env is simulated).
         exploration_type (InteractionType, optional): the policy acts under it in simulation;
             ``None`` keeps the caller's. Defaults to ``InteractionType.DETERMINISTIC``.
         max_shadows (int): the most simulator copies kept: a larger (flattened) batch, e.g. a whole
@@ -125,6 +130,7 @@ class SimulatorCritic(TensorDictModuleBase):
         state_key: NestedKey = SIMULATOR_STATE_KEY,
         step_count_key: NestedKey = "step_count",
         out_key: NestedKey = "simulated_value",
+        first_episode_key: NestedKey | None = None,
         exploration_type: InteractionType | None = InteractionType.DETERMINISTIC,
         max_shadows: int = 64,
     ) -> None:
@@ -165,6 +171,9 @@ class SimulatorCritic(TensorDictModuleBase):
             in_keys.append(self.step_count_key)
         if self.q_function:
             in_keys.append(self.action_key)
+        self.first_episode_key = None if first_episode_key is None else unravel_key(first_episode_key)
+        if self.first_episode_key is not None:
+            in_keys.append(self.first_episode_key)
         self.in_keys = in_keys
         self.out_keys = [unravel_key(out_key)]
         self._shadows: list[Any] = []
@@ -252,7 +261,11 @@ class SimulatorCritic(TensorDictModuleBase):
                 f"{self.env_name} (mjSTATE_INTEGRATION); got {state.dtype} of shape {tuple(state.shape)}. Was it "
                 "cast to float32 (a DoubleToFloat without in_keys), or written by another env?"
             )
-        for key, what in ((self.step_count_key, "the step count"), (self.action_key, "the action")):
+        for key, what in (
+            (self.step_count_key, "the step count"),
+            (self.action_key, "the action"),
+            (self.first_episode_key, "the episode index"),
+        ):
             if key in self.in_keys:
                 self._get(tensordict, key, what)
         flat = tensordict.select(*self.in_keys).reshape(-1)
@@ -275,6 +288,10 @@ class SimulatorCritic(TensorDictModuleBase):
         if self.max_episode_steps is not None:
             step_count = tensordict.get(self.step_count_key).reshape(n).cpu()
             remaining = remaining.clamp(max=(self.max_episode_steps - step_count).clamp(min=0))
+        skipped = torch.zeros(n, dtype=torch.bool)
+        if self.first_episode_key is not None:
+            skipped = tensordict.get(self.first_episode_key).reshape(n).cpu() != 0
+            remaining = torch.where(skipped, 0, remaining)
         returns = np.zeros(n, dtype=np.float64)
         steps = torch.zeros(n, dtype=torch.int64)
         ended = np.zeros(n, dtype=bool)
@@ -299,6 +316,7 @@ class SimulatorCritic(TensorDictModuleBase):
             steps[running] += 1
             discount *= self.gamma
             running = running[torch.from_numpy(~ended[rows]) & (steps[running] < remaining[running])]
+        returns[skipped.numpy()] = np.nan
         terminated = torch.from_numpy(ended)
         truncated = ~terminated & (steps < self.horizon)
         final_state = torch.from_numpy(np.stack([read_state(shadow) for shadow in shadows]))
