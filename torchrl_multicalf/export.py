@@ -20,7 +20,9 @@ __all__ = ["MultiCALFStepFunction", "export_policy"]
 class MultiCALFStepFunction(nn.Module):
     """One Multi-CALF step on plain tensors.
 
-    ``(observation, is_init, uniform, *state) -> (action, use_base, *next_state)``.
+    ``(observation, is_init, uniform, *state) -> (action, use_base, *next_state)``; for a policy with the goal
+    lock (``goal_key``), ``(observation, is_init, uniform, in_goal, *state)``, ``in_goal`` the bool ``[*batch, 1]``
+    flag the module reads from ``goal_key``.
 
     The state tensors are the rule's ``state_keys`` in that order
     (:data:`~torchrl_multicalf.keys.STATE_KEYS`, then ``commit_left`` and ``commit_choice`` with ``commit > 1``), each
@@ -59,11 +61,7 @@ class MultiCALFStepFunction(nn.Module):
                 f"export needs branches that read one observation entry {observation_key!r}; these read "
                 f"{sorted(map(str, reads))}. Pass observation_key=, or wrap the branches so they read one key."
             )
-        if policy.goal_key is not None:
-            raise ValueError(
-                f"export does not carry the goal lock yet (goal_key={policy.goal_key!r}): the exported step would need "
-                "the flag as an input. Export a policy built without goal_key, and apply the lock in the caller."
-            )
+        self.goal_lock = policy.goal_key is not None
         self.policy = policy
         self.observation_key = observation_key
         # the policy's own options object (not a copy of its fields), writing only use_base
@@ -75,6 +73,9 @@ class MultiCALFStepFunction(nn.Module):
         )
 
     def forward(self, observation: torch.Tensor, is_init: torch.Tensor, uniform: torch.Tensor, *state: torch.Tensor):
+        in_goal = None
+        if self.goal_lock:
+            in_goal, state = state[0], state[1:]
         batch = observation.shape[:-1]
         td = TensorDict({self.observation_key: observation}, batch_size=batch)
         action_base, value_base, action_alt, value_alt = self.policy.branches(td, batch_shape=batch)
@@ -89,15 +90,18 @@ class MultiCALFStepFunction(nn.Module):
             state_td,
             uniform=uniform,
             value_base_at_alt=value_at_alt,
+            in_goal=in_goal,
         )
         return (action, diagnostics["use_base"], *[next_state.get(name).clone() for name in self.rule.state_keys])
 
 
-def _example_inputs(observation: torch.Tensor, rule: MultiCALFRule) -> tuple[torch.Tensor, ...]:
+def _example_inputs(observation: torch.Tensor, step: MultiCALFStepFunction) -> tuple[torch.Tensor, ...]:
     # one tensor per input: export ties aliased example inputs together
     shape = (*observation.shape[:-1], 1)
-    zero = rule.zero_state(observation.shape[:-1], dtype=observation.dtype)
-    state = [zero.get(name) for name in rule.state_keys]
+    zero = step.rule.zero_state(observation.shape[:-1], dtype=observation.dtype)
+    state = [zero.get(name) for name in step.rule.state_keys]
+    if step.goal_lock:
+        state.insert(0, torch.zeros(shape, dtype=torch.bool))
     observation = observation.detach().clone(memory_format=torch.contiguous_format)
     return (observation, torch.ones(shape, dtype=torch.bool), torch.zeros(shape, dtype=observation.dtype), *state)
 
@@ -114,7 +118,8 @@ def export_policy(
     """Writes one Multi-CALF policy step as a ``torch.export`` program (``.pt2``).
 
     The program is a pure function with explicit state: inputs ``(observation, is_init, uniform,
-    *state)``, outputs ``(action, use_base, *next_state)``, the state in
+    *state)`` (``in_goal`` after ``uniform`` for a policy with ``goal_key``), outputs ``(action, use_base,
+    *next_state)``, the state in
     rule's ``state_keys`` order (see
     :class:`~torchrl_multicalf.export.MultiCALFStepFunction`). Load it with
     ``torch.export.load(path).module()`` in a process that imports only ``torch``; feed the next
@@ -157,7 +162,7 @@ def export_policy(
         ([-1.0, -1.0], [1, 1])
     """
     step = MultiCALFStepFunction(policy, observation_key=observation_key).eval()
-    inputs = _example_inputs(example_observation, step.rule)
+    inputs = _example_inputs(example_observation, step)
     with set_exploration_type(exploration_type), torch.no_grad():
         program = torch.export.export(step, inputs, strict=False)
     path = Path(path)

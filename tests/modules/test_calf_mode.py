@@ -6,14 +6,33 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from torchrl.envs import Compose, InitTracker, TransformedEnv
+from torchrl.data import Binary
+from torchrl.envs import Compose, InitTracker, Transform, TransformedEnv
 
-from torchrl_multicalf import GeometricRelax, MultiCALFModule, compile_policy, export_policy
+from torchrl_multicalf import GeometricRelax, MultiCALFModule, MultiCALFTransform, compile_policy, export_policy
 from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.modules.rule import MultiCALFRule
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 
 F32 = np.float32
+
+
+class GoalAfter(Transform):
+    """``in_goal`` is set from step ``k`` of each MockEnv episode on (its observation's first entry is the step)."""
+
+    def __init__(self, k: int) -> None:
+        super().__init__(in_keys=["observation"], out_keys=["in_goal"])
+        self.k = k
+
+    def _call(self, next_tensordict):
+        return next_tensordict.set("in_goal", next_tensordict["observation"][..., :1] >= self.k)
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        observation_spec["in_goal"] = Binary(n=1, shape=(*observation_spec.shape, 1), dtype=torch.bool)
+        return observation_spec
 
 
 def reference(values, coins, in_goal, is_init, *, nu, p, lam, clip, acceptance):
@@ -140,5 +159,45 @@ def test_calf_module_compiled_and_exported_agree(tmp_path, eager_random_numbers)
         )
         assert use_base.tolist() == use[:, t].tolist(), t
         assert action.tolist() == ro["action"][:, t].tolist(), t
-    with pytest.raises(ValueError, match="export does not carry the goal lock"):
-        export_policy(calf_policy(goal_key="in_goal"), ro["observation"][:, 0], tmp_path / "goal.pt2")
+
+
+def test_goal_locked_calf_module_compiled_and_exported_agree(tmp_path, eager_random_numbers):
+    policy = calf_policy(goal_key="in_goal")
+    goal = GoalAfter(4)  # the flag is set from step 4 of each episode on
+    env = TransformedEnv(MockEnv([5, 9, 7]), Compose(InitTracker(), goal, policy.make_tensordict_primer()))
+    ro = env.rollout(16, policy, break_when_any_done=False)
+    use, in_goal = ro["multicalf", "use_base"], ro["in_goal"]
+    assert in_goal.any() and not in_goal.all()
+    assert not use[in_goal].any() and use[~in_goal].any()  # the lock holds, and the base still acts outside it
+    env_c = TransformedEnv(MockEnv([5, 9, 7]), Compose(InitTracker(), GoalAfter(4), policy.make_tensordict_primer()))
+    assert torch.equal(
+        env_c.rollout(16, compile_policy(policy), break_when_any_done=False)["multicalf", "use_base"], use
+    )
+    step = torch.export.load(export_policy(policy, ro["observation"][:, 0], tmp_path / "goal.pt2")).module()
+    state = [policy.rule.zero_state(torch.Size([3])).get(n) for n in policy.rule.state_keys]
+    for t in range(16):
+        action, use_base, *state = step(
+            ro["observation"][:, t], ro["is_init"][:, t], ro["multicalf", "uniform"][:, t], in_goal[:, t], *state
+        )
+        assert use_base.tolist() == use[:, t].tolist(), t
+        assert action.tolist() == ro["action"][:, t].tolist(), t
+
+
+def test_goal_locked_calf_transform_matches_the_module(eager_random_numbers):
+    module = calf_policy(goal_key="in_goal")
+    ro = TransformedEnv(MockEnv([5, 9, 7]), Compose(InitTracker(), GoalAfter(4), module.make_tensordict_primer()))
+    ro = ro.rollout(16, module, break_when_any_done=False)
+    transform = MultiCALFTransform(
+        module.alt_actor, module.base_value, module.alt_value, options=module.rule.options, goal_key="in_goal"
+    )
+    env = TransformedEnv(MockEnv([5, 9, 7]), Compose(InitTracker(), GoalAfter(4), transform))
+    got = env.rollout(16, module.base_actor, break_when_any_done=False)
+    use = got["next", "multicalf", "use_base"]
+    assert torch.equal(use, ro["multicalf", "use_base"])
+    assert torch.equal(got["action"], ro["action"])
+    assert not use[got["in_goal"]].any()
+    with pytest.raises(ValueError, match="MultiCALFTransform: goal_key=.*'missing'.* found nothing"):
+        bad = MultiCALFTransform(
+            module.alt_actor, module.base_value, module.alt_value, options=module.rule.options, goal_key="missing"
+        )
+        TransformedEnv(MockEnv([5, 9, 7]), Compose(InitTracker(), bad)).rollout(2, module.base_actor)

@@ -90,6 +90,10 @@ class MultiCALFTransform(TensorDictPrimer):
             (the combined policy is the policy), or weight the loss with ``("next", state_key, "use_base")``.
         action_key (NestedKey): the action entry. Defaults to ``"action"``.
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
+        goal_key (NestedKey, optional): the goal lock, as in :class:`~torchrl_multicalf.MultiCALFModule`: a bool
+            ``[*batch, 1]`` entry of the observation the action is taken in (e.g. written by an env transform),
+            set where the state is inside the goal set; there the alternative's action is executed. Defaults to
+            ``None`` (no lock).
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
         diagnostics (sequence of str, optional): which diagnostics to write. Defaults to all.
         **option_fields: the options one by one (``relax``, ``nu``, ``seed``, ...), when ``options`` is
@@ -128,6 +132,7 @@ class MultiCALFTransform(TensorDictPrimer):
         more_bases: Sequence[tuple[TensorDictModuleBase, TensorDictModuleBase]] = (),
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
+        goal_key: NestedKey | None = None,
         state_key: NestedKey = "multicalf",
         diagnostics: Sequence[str] | None = None,
         stale_keys: Sequence[NestedKey] = STALE_KEYS,
@@ -167,6 +172,7 @@ class MultiCALFTransform(TensorDictPrimer):
         self.alt_value = alt_value
         self.action_key = unravel_key(action_key)
         self.is_init_key = unravel_key(is_init_key)
+        self.goal_key = None if goal_key is None else unravel_key(goal_key)
         self.state_key = state_key
         self._prefix = state_key if isinstance(state_key, tuple) else (state_key,)
         # the decision travels from the inverse pass to _step under a key of this transform's own
@@ -264,7 +270,14 @@ class MultiCALFTransform(TensorDictPrimer):
             )
             value_at_alt = self.rule.values_at(self._at_alt, tensordict, action_alt) if self._at_alt else None
             action, diagnostics, next_state = self.rule(
-                action_base, action_alt, value_base, value_alt, is_init, state, value_base_at_alt=value_at_alt
+                action_base,
+                action_alt,
+                value_base,
+                value_alt,
+                is_init,
+                state,
+                value_base_at_alt=value_at_alt,
+                in_goal=self.rule.goal_flag(tensordict, self.goal_key, is_init),
             )
             try:
                 proposal.copy_(action)

@@ -255,15 +255,7 @@ class MultiCALFModule(TensorDictModuleBase):
             )
         action_base, value_base, action_alt, value_alt = self.branches(tensordict, batch_shape=is_init.shape[:-1])
         value_at_alt = self.values_at(tensordict, action_alt) if self._at_alt else None
-        in_goal = None
-        if self.goal_key is not None:
-            in_goal = tensordict.get(self.goal_key, None)
-            if in_goal is None or in_goal.dtype != torch.bool or in_goal.shape != is_init.shape:
-                found = "nothing" if in_goal is None else f"{in_goal.dtype} of shape {list(in_goal.shape)}"
-                raise ValueError(
-                    f"MultiCALFModule: goal_key={self.goal_key!r} must hold a bool [*batch, 1] flag (set where the "
-                    f"state is inside the goal set: the alternative acts there); found {found}."
-                )
+        in_goal = self.rule.goal_flag(tensordict, self.goal_key, is_init)
         action, diagnostics, next_state = self.rule(
             action_base,
             action_alt,

@@ -261,6 +261,20 @@ class MultiCALFRule(nn.Module):
         values = [branch.value_at(tensordict, action) for branch in branches]
         return values[0] if len(values) == 1 else torch.cat(values, -1)
 
+    def goal_flag(self, tensordict: TensorDictBase, goal_key: NestedKey | None, like: torch.Tensor):
+        """The goal lock's flag read from ``goal_key`` (``None`` without a lock), checked to be bool and shaped as
+        ``like`` (``is_init``, ``[*batch, 1]``): ``ValueError`` naming ``goal_key`` otherwise."""
+        if goal_key is None:
+            return None
+        in_goal = tensordict.get(goal_key, None)
+        if in_goal is None or in_goal.dtype != torch.bool or in_goal.shape != like.shape:
+            found = "nothing" if in_goal is None else f"{in_goal.dtype} of shape {list(in_goal.shape)}"
+            raise ValueError(
+                f"{self.owner}: goal_key={goal_key!r} must hold a bool [*batch, 1] flag (set where the state is "
+                f"inside the goal set: the alternative acts there); found {found}."
+            )
+        return in_goal
+
     def zero_state(self, batch_shape: torch.Size, device=None, dtype=torch.float32) -> TensorDict:
         """The per-env state at zero (what the primer writes at reset): ``[*batch, K]`` or ``[*batch, 1]`` each."""
         return TensorDict(
