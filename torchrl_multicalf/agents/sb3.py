@@ -8,7 +8,6 @@ import pickle
 from typing import TYPE_CHECKING, Any, Literal
 
 import torch
-from gymnasium import spaces
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from tensordict.utils import NestedKey
 from torch import nn
@@ -134,6 +133,8 @@ def _algo_of(model: Any, sb3: Any) -> str:
 
 
 def _box_shape(space: Any, what: str) -> tuple[int, ...]:
+    from gymnasium import spaces  # SB3's spaces (SB3 needs Gymnasium)
+
     if not isinstance(space, spaces.Box) or len(space.shape) != 1:
         raise ValueError(
             f"a Multi-CALF branch needs a flat (1-D) Box {what} space; the model's {what}_space is {space}."

@@ -1,13 +1,16 @@
 """Multi-CALF env transforms, env factories and the control tasks' envs.
 
-Importing this package registers the cart-pole swing-up with Gymnasium as
-``torchrl_multicalf/CartPoleSwingUp-v0`` (horizon 1000); the env's module is imported only when
-``gymnasium.make`` builds one.
+Where Gymnasium is installed (the ``experiments`` extra), importing this package registers the cart-pole
+swing-up with it as ``torchrl_multicalf/CartPoleSwingUp-v0`` (horizon 1000); the env's module is imported only
+when ``gymnasium.make`` builds one. :func:`make_gym_env` is imported on first use, so the package itself needs
+no Gymnasium (the core: :class:`MultiCALFTransform`).
 """
 
-import gymnasium as gym
+from __future__ import annotations
 
-from torchrl_multicalf.envs.gym_factory import make_gym_env
+import importlib.util
+from typing import Any
+
 from torchrl_multicalf.envs.multicalf_transform import MultiCALFTransform
 
 __all__ = ["CARTPOLE_SWING_UP_ID", "MultiCALFTransform", "make_gym_env"]
@@ -15,9 +18,21 @@ __all__ = ["CARTPOLE_SWING_UP_ID", "MultiCALFTransform", "make_gym_env"]
 #: The Gymnasium id of :class:`~torchrl_multicalf.envs.cartpole_swing_up.CartPoleSwingUpEnv`.
 CARTPOLE_SWING_UP_ID = "torchrl_multicalf/CartPoleSwingUp-v0"
 
-if CARTPOLE_SWING_UP_ID not in gym.registry:
-    gym.register(
-        id=CARTPOLE_SWING_UP_ID,
-        entry_point="torchrl_multicalf.envs.cartpole_swing_up:CartPoleSwingUpEnv",
-        max_episode_steps=1000,
-    )
+if importlib.util.find_spec("gymnasium") is not None:
+    import gymnasium as gym
+
+    if CARTPOLE_SWING_UP_ID not in gym.registry:
+        gym.register(
+            id=CARTPOLE_SWING_UP_ID,
+            entry_point="torchrl_multicalf.envs.cartpole_swing_up:CartPoleSwingUpEnv",
+            max_episode_steps=1000,
+        )
+
+
+def __getattr__(name: str) -> Any:
+    # make_gym_env needs Gymnasium: imported when first asked for, not with the package
+    if name == "make_gym_env":
+        from torchrl_multicalf.envs.gym_factory import make_gym_env
+
+        return make_gym_env
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
