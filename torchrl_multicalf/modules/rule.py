@@ -9,7 +9,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import unravel_key
+from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 
 from torchrl_multicalf.functional import multicalf_step
