@@ -31,9 +31,12 @@ exclude_patterns = [
     "results/paper_like/*/results.md",
     "results/critics_or_rule/summary.md",  # included by results/critics_or_rule.md
     "results/critics_or_rule/confirm/summary.md",
+    "results/critics_or_rule/diagnosis.md",
 ]
 html_theme = "furo"
 html_title = "torchrl-multicalf"
+html_static_path = ["_static"]
+html_css_files = ["tables.css"]
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
 autodoc_default_options = {"members": True, "show-inheritance": False}

@@ -46,3 +46,10 @@ def test_readme_usage_block_imports_only_what_it_uses():
     }
     used = {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)}
     assert imported - used == set()
+
+
+def test_the_docs_landing_page_shows_the_readme_example():
+    # the landing page's quickstart is the README's example, which the test above runs
+    readme = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)[0]
+    landing = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "index.md").read_text(), flags=re.S)
+    assert landing == [readme]

@@ -35,6 +35,7 @@ from torchrl_multicalf.experiments.control_cells_page import (
     TABLE_END,
     Cell,
     cell_tables,
+    gain_figure,
     load_cells,
     read_published,
     registered_cells,
@@ -128,8 +129,12 @@ def write_tables(page: Path, cells: Path, published: Path) -> None:
         raise SystemExit(f"{page} has no table markers ({TABLE_BEGIN!r} ... {TABLE_END!r}); add them first.")
     head, rest = text.split(TABLE_BEGIN, 1)
     _, tail = rest.split(TABLE_END, 1)
-    tables = cell_tables(load_cells(cells), read_published(published))
+    loaded = load_cells(cells)
+    tables = cell_tables(loaded, read_published(published))
     page.write_text(f"{head}{TABLE_BEGIN}\n\n{tables}\n{TABLE_END}{tail}")
+    figure = page.with_suffix("") / "gains.png"
+    gain_figure(loaded).savefig(figure, dpi=110)
+    print(f"wrote {page} and {figure}")
 
 
 def main() -> None:

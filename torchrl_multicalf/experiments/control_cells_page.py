@@ -13,7 +13,16 @@ import numpy as np
 
 from torchrl_multicalf.experiments.control_cells import MODES, CellOutcome, paired_difference
 
-__all__ = ["TABLE_BEGIN", "TABLE_END", "Cell", "cell_tables", "load_cells", "read_published", "registered_cells"]
+__all__ = [
+    "TABLE_BEGIN",
+    "TABLE_END",
+    "Cell",
+    "cell_tables",
+    "gain_figure",
+    "load_cells",
+    "read_published",
+    "registered_cells",
+]
 
 #: The markers between which ``scripts/control_tasks/run_cells.py`` writes the tables into the page.
 TABLE_BEGIN = "<!-- control cells: begin (written by scripts/control_tasks/run_cells.py) -->"
@@ -145,3 +154,53 @@ def cell_tables(cells: Mapping[str, dict[str, Any]], published: Mapping[tuple[st
                 lines.append(f"| {mode} | " + " | ".join(row) + " |")
             lines.append("")
     return "\n".join(lines)
+
+
+#: The rules the page's figure shows: Multi-CALF (relative), the same with the goal lock, the CALF wrapper's rule and
+#: the CALF rule with the coin required.
+FIGURE_RULES = ("multicalf_relative", "multicalf_relative_lock", "calf", "calf_and")
+
+
+def gain_figure(cells: Mapping[str, dict[str, Any]], rules: tuple[str, ...] = FIGURE_RULES) -> Any:
+    """The page's figure: per task and stage, each rule's paired gain over the better component by budget mode,
+    with its bootstrap 95% CI (a ``matplotlib.figure.Figure``; the object API, so no backend is chosen).
+
+    A filled marker is a cell whose every trial reached the goal; an open one, a cell that missed it on some.
+    """
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(12, 6), layout="constrained")
+    axes = figure.subplots(2, 3, sharex=True)
+    x = np.arange(len(MODES))
+    width = 0.8 / len(rules)
+    for row, task in enumerate(("pendulum", "cartpole")):
+        for col, stage in enumerate(STAGES):
+            ax = axes[row, col]
+            better = _better(cells, task, stage)
+            ax.axhline(0.0, color="black", linewidth=0.8)
+            ax.set_title(f"{task}, {stage} (vs {'?' if better is None else better[0]})", fontsize=10)
+            for k, rule in enumerate(rules):
+                for i, mode in enumerate(MODES):
+                    cell = cells.get(Cell(task, stage, rule, mode).name)
+                    if cell is None or better is None:
+                        continue
+                    d = paired_difference(CellOutcome.from_dict(cell).returns, CellOutcome.from_dict(better[1]).returns)
+                    goal = bool(np.all(cell["goal"]))
+                    xi = x[i] - 0.4 + width * (k + 0.5)
+                    color = f"C{k}"
+                    ax.errorbar(
+                        xi,
+                        d["mean"],
+                        yerr=[[d["mean"] - d["ci95"][0]], [d["ci95"][1] - d["mean"]]],
+                        fmt="o",
+                        color=color,
+                        markerfacecolor=color if goal else "white",
+                        markersize=4,
+                        capsize=2,
+                        label=rule if (i == 0 and row == 0 and col == 0) else None,
+                    )
+            ax.set_xticks(x, MODES, rotation=45, ha="right", fontsize=8)
+            if col == 0:
+                ax.set_ylabel("return gain per trial")
+    figure.legend(loc="outside upper center", ncol=len(rules), fontsize=9)
+    return figure
