@@ -91,25 +91,55 @@ def test_every_key_is_commented():
 
 
 # the guarded training's own keys beside the rule's (scripts/train_td3.py reads them)
-GUARD_KEYS = {"enabled", "mode", "alternative", "base_reduce", "value", "goal_center", "goal_half_widths"}
+GUARD_KEYS = ["enabled", "mode", "alternative", "value", "base_reduce", "goal_center", "goal_half_widths"]
+_GUARDED = [*GUARD_KEYS[:5], "p_relax", "decay", "nu", "coins", "seed", *GUARD_KEYS[5:]]
+
+#: Every config's ``multicalf`` block, its keys in order (``None``: the config has no block).
+MULTICALF_KEYS = {
+    "evaluate": ["p_relax", "decay", "budget", "nu", "improvement", "monotone_guard", "coins", "seed"],
+    "fit_value": None,
+    "fit_value_control_cartpole": None,
+    "fit_value_control_pendulum": None,
+    "ppo": None,
+    "td3": None,
+    "td3_guarded": _GUARDED,
+    "td3_guarded_linear": _GUARDED,
+    "verify_guarantees": ["p_relax", "decay", "nu", "improvement", "coins", "seed"],
+}
 
 
-@pytest.mark.parametrize(
-    "name, script_keys",
-    [
-        ("evaluate", set()),
-        ("verify_guarantees", set()),
-        ("td3_guarded", GUARD_KEYS),
-        ("td3_guarded_linear", GUARD_KEYS),
-    ],
-)
-def test_multicalf_keys_are_the_options_and_the_scripts(name, script_keys):
+def test_every_config_has_its_multicalf_keys_listed():
+    assert sorted(MULTICALF_KEYS) == CONFIGS
+
+
+def test_guard_keys_are_read_by_the_guarded_training():
+    import re
+
+    source = (CONF.parent / "scripts" / "train_td3.py").read_text()
+    assert [k for k in GUARD_KEYS if not re.search(rf"\bm\.{k}\b", source)] == []  # m = cfg.multicalf there
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_multicalf_keys_are_the_options_and_the_scripts(name):
     from torchrl_multicalf.modules.options import CONFIG_KEYS, MultiCALFOptions
 
-    m = load(name).multicalf
-    assert set(m) - set(CONFIG_KEYS) <= script_keys, set(m) - set(CONFIG_KEYS) - script_keys
+    cfg = load(name)
+    if MULTICALF_KEYS[name] is None:
+        assert "multicalf" not in cfg
+        return
+    m = cfg.multicalf
+    assert list(m) == MULTICALF_KEYS[name]
+    # what the rule does not read is exactly what the guarded training script reads, and nothing else
+    script_keys = [k for k in m if k not in CONFIG_KEYS]
+    assert script_keys == (GUARD_KEYS if name.startswith("td3_guarded") else [])
     options = MultiCALFOptions.from_mapping(m)
-    assert options.nu == m.nu and options.relax.p_relax == m.p_relax
+    assert options.relax.p_relax == m.p_relax and options.nu == m.nu
+    if m.get("budget") is None:
+        assert options.relax.decay == m.decay
+    if "improvement" in m:
+        assert options.improvement == m.improvement
+    if "monotone_guard" in m:
+        assert options.monotone_guard is m.monotone_guard
     assert options.coins == m.coins  # one name, one meaning: multicalf.coins says what multicalf.seed seeds
     assert (options.seed if m.coins == "seed" else options.generator.initial_seed()) == m.seed
 

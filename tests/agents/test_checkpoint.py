@@ -119,8 +119,19 @@ class TestForeignCheckpoints:
     def test_matching_checks_pass(self):
         from torchrl_multicalf.agents.loaders import load_ppo
 
-        actor, _ = load_ppo("checkpoints/hopper-v5/ppo.pt", env_id="Hopper-v5", obs_dim=11, action_dim=3)
-        assert actor is not None
+        path = "checkpoints/hopper-v5/ppo.pt"
+        actor, value = load_ppo(path, env_id="Hopper-v5", obs_dim=11, action_dim=3)
+        # the checks pass and change nothing: the modules hold exactly the checkpoint's statistics and weights
+        payload = read_checkpoint(path, algo="ppo")
+        norm, weights = payload["obs_norm"], payload["weights"]
+        for module, name in ((actor, "actor"), (value, "value")):
+            expected = {"module.0.loc": norm["loc"], "module.0.scale": norm["scale"]}
+            expected |= {f"module.1.{k}": v for k, v in weights[name].items()}
+            got = module.state_dict()
+            assert list(got) == list(expected), name
+            for key, tensor in expected.items():
+                assert torch.equal(got[key], tensor), (name, key)
+        assert actor.in_keys == value.in_keys == ["observation"] and value.out_keys == ["state_value"]
 
     def test_sha256_argument(self, tmp_path):
         import shutil

@@ -237,8 +237,17 @@ class TestFromSB3:
     def test_vec_normalize_without_norm_obs(self, trained):
         model = trained("td3", "Pendulum-v1")
         venv = VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")]), norm_obs=False)
-        actor, _ = from_sb3(model, vec_normalize=venv)
-        assert isinstance(actor, TensorDictModule)  # only rewards were normalised: nothing to apply
+        actor, value = from_sb3(model, vec_normalize=venv)
+        # only rewards were normalised: nothing to apply, so both are the plain branch, without a normaliser step
+        assert type(actor) is TensorDictModule and type(value) is TwinQValue
+        assert actor.in_keys == ["observation"] and actor.out_keys == ["action"]
+        assert value.in_keys == ["action", "observation"] and value.out_keys == ["state_action_value"]
+        obs = observations("Pendulum-v1")
+        td = run(actor, value, obs)
+        assert set(td.keys()) == {"observation", "action", "state_action_value"}  # no "observation_normalized"
+        expected, _ = model.predict(obs, deterministic=True)  # on the raw observations
+        torch.testing.assert_close(td["action"], torch.from_numpy(expected), **TOL)
+        torch.testing.assert_close(td["state_action_value"], sb3_value(model, obs), **TOL)
 
     def test_matching_specs_accepted(self, trained):
         env = make_gym_env("Pendulum-v1", num_envs=2)

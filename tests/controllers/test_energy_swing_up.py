@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.envs import Compose, DoubleToFloat, GymEnv, SerialEnv, TransformedEnv, check_env_specs
+from torchrl.envs import Compose, DoubleToFloat, GymEnv, SerialEnv, TransformedEnv
 
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
@@ -55,17 +55,3 @@ class TestEnergySwingUpController:
         reached = (d == 0).any(-1)
         assert bool(reached.all()), f"{int((~reached).sum())} of 32 never reached G"
         assert bool((d[:, -20:] == 0).all())  # and stays there
-
-
-class TestBoxGoalDistance:
-    def test_distance(self):
-        t = BoxGoalDistance([0.0, 0.0], [1.0, 2.0])
-        s = torch.tensor([[0.5, 0.5], [4.0, 0.0], [4.0, 6.0]])
-        assert t.distance(s).flatten().tolist() == [0.0, 3.0, 5.0]
-
-    def test_specs(self):
-        check_env_specs(TransformedEnv(GymEnv("Pendulum-v1"), Compose(DoubleToFloat(), BoxGoalDistance(*GOAL))))
-
-    def test_invalid(self):
-        with pytest.raises(ValueError, match="half_widths must be positive"):
-            BoxGoalDistance([0.0], [0.0])

@@ -181,4 +181,14 @@ def test_generator_runs_in_multiprocess_collector():
     )
     batch = next(iter(collector))
     collector.shutdown()
-    assert batch["multicalf", "uniform"].gt(0).all()
+    # each worker runs exactly as one process does with a copy of the seed-0 generator one draw ahead: the
+    # worker's SyncDataCollector calls the policy once on a fake input to find its output keys
+    for i, n in enumerate((3, 5)):
+        ref_policy = _seeded_policy(generator=torch.Generator().manual_seed(0))
+        torch.rand((), generator=ref_policy.rule.generator)
+        ref = _mock_env_with_primer(n, ref_policy).rollout(10, ref_policy, break_when_any_done=False)
+        worker = batch[i]
+        for key in ref.keys(True, True):
+            assert torch.equal(worker[key], ref[key]), (i, key)
+    stream = torch.rand(11, generator=torch.Generator().manual_seed(0))[1:]
+    assert batch["multicalf", "uniform"].squeeze(-1).tolist() == [stream.tolist()] * 2  # the same coins in both
