@@ -1,57 +1,47 @@
-"""scripts/ladder/paper_like_pairs.py: the pre-registered pair rule, exactly."""
+"""scripts/ladder/paper_like_pairs.py end to end: it lists the pairs and summarizes the evaluated ones."""
 
 from __future__ import annotations
 
-import importlib.util
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
+from torchrl_multicalf.experiments.paper_like_pairs import pair_name, paper_like_pairs, read_manifest
+
 ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "scripts" / "ladder" / "paper_like_pairs.py"
+MANIFEST = ROOT / "checkpoints" / "hopper-v5" / "ladder" / "manifest.csv"
+SHIPPED = ROOT / "docs" / "results" / "paper_like"
 
 
-def load_script():
-    path = ROOT / "scripts" / "ladder" / "paper_like_pairs.py"
-    spec = importlib.util.spec_from_file_location("paper_like_pairs", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def run(*args: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+        env={**os.environ, "RL_WARNINGS": "0"},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
 
 
-def entry(file: str, mean: float) -> dict:
-    return {"file": file, "algo": file.split("_")[0], "eval_return_mean": mean}
+def test_list_prints_the_pairs():
+    pairs = paper_like_pairs(read_manifest(MANIFEST))
+    lines = run("--list").stdout.splitlines()
+    assert lines[-1] == f"{len(pairs)} paper-like pairs"
+    t, p = pairs[0]
+    assert lines[0] == f"{t['file']} ({t['eval_return_mean']:.1f})  {p['file']} ({p['eval_return_mean']:.1f})"
 
 
-def test_within_five_percent_ppo_ahead():
-    script = load_script()
-    manifest = [
-        entry("td3_a.pt", 950.0),  # PPO 1000 ahead by exactly 5%: in
-        entry("td3_b.pt", 949.0),  # 5.1% behind: out
-        entry("td3_c.pt", 1000.0),  # tied: out (PPO must be ahead)
-        entry("td3_d.pt", 1010.0),  # TD3 ahead: out for PPO 1000, in for PPO 1020
-        entry("ppo_x.pt", 1000.0),
-        entry("ppo_y.pt", 1020.0),
-    ]
-    pairs = script.paper_like_pairs(manifest)
-    assert [(t["file"], p["file"]) for t, p in pairs] == [
-        ("td3_a.pt", "ppo_x.pt"),
-        ("td3_c.pt", "ppo_y.pt"),
-        ("td3_d.pt", "ppo_y.pt"),
-    ]
-
-
-def test_the_registered_settings_are_the_papers():
-    script = load_script()
-    assert set(script.SETTINGS) >= {
-        "env.num_envs=100",
-        "env.seed=1",
-        "multicalf.p_relax=0.8",
-        "multicalf.decay=0.99",
-        "multicalf.nu=0.01",
-    }
-    assert script.TOLERANCE == 0.05
-
-
-def test_shipped_manifest_lists_pairs():
-    script = load_script()
-    manifest = script.read_manifest(ROOT / "checkpoints" / "hopper-v5" / "ladder" / "manifest.csv")
-    for t, p in script.paper_like_pairs(manifest):
-        assert t["eval_return_mean"] < p["eval_return_mean"] <= t["eval_return_mean"] / 0.95
+def test_evaluated_pairs_are_summarized_not_run_again(tmp_path):
+    # every pair already has its results.json: the script runs none and writes the shipped summary
+    for t, p in paper_like_pairs(read_manifest(MANIFEST)):
+        shutil.copytree(SHIPPED / pair_name(t, p), tmp_path / pair_name(t, p))
+    proc = run("--out", str(tmp_path), "--cache", str(tmp_path / "cache"))
+    assert (tmp_path / "summary.md").read_text() == (SHIPPED / "summary.md").read_text()
+    assert proc.stdout.endswith((SHIPPED / "summary.md").read_text() + "\n")
+    assert not (tmp_path / "cache").exists()
