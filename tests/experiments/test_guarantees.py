@@ -58,6 +58,15 @@ class TestReachingTimes:
         assert got == reaching_times_loop(d.tolist(), d_star)
         assert -1 in got and 0 in got and len(set(got)) > 5  # every kind of episode was drawn
 
+    def test_nan_distance_is_outside_the_goal(self):
+        nan = float("nan")
+        d = torch.tensor([[0.0, nan, 0.0], [0.0, 0.0, nan], [nan, 0.0, 0.0]])
+        assert reaching_times(d, 0.5).tolist() == [2, -1, 1]
+
+    def test_no_time_steps(self):
+        with pytest.raises(ValueError, match=r"goal_distance must have at least one time step; got shape \[2, 0\]"):
+            reaching_times(torch.zeros(2, 0), 0.5)
+
 
 class TestEmpiricalCdf:
     def test_docstring_example(self):

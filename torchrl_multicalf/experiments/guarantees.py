@@ -11,7 +11,8 @@ def reaching_times(goal_distance: torch.Tensor, d_star: float) -> torch.Tensor:
     r"""Per episode, the first step :math:`T` after which :math:`d_G(x_t) \le d^*` for every later step.
 
     Theorem 2 (C2)'s reaching time, observed over a finite horizon: episodes that are above
-    :math:`d^*` at their last step get ``-1`` (not reached within the horizon).
+    :math:`d^*` at their last step get ``-1`` (not reached within the horizon). A NaN distance counts as outside
+    the goal set (a state whose distance is unknown is not a reached one).
 
     Args:
         goal_distance (torch.Tensor): :math:`d_G(x_t)`, shape ``[N, T]`` (``t = 0..T-1``).
@@ -21,8 +22,12 @@ def reaching_times(goal_distance: torch.Tensor, d_star: float) -> torch.Tensor:
         >>> d = torch.tensor([[3.0, 0.5, 2.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 2.0]])
         >>> reaching_times(d, 0.5).tolist()
         [3, 1, -1]
+        >>> reaching_times(torch.tensor([[0.0, float("nan"), 0.0]]), 0.5).tolist()
+        [2]
     """
-    above = goal_distance > d_star
+    if goal_distance.shape[-1] == 0:
+        raise ValueError(f"goal_distance must have at least one time step; got shape {list(goal_distance.shape)}.")
+    above = ~(goal_distance <= d_star)  # NaN is above
     t = torch.arange(goal_distance.shape[-1], device=goal_distance.device).expand_as(above)
     last_above = torch.where(above, t, torch.full_like(t, -1)).amax(-1)
     times = last_above + 1
