@@ -180,11 +180,6 @@ class TestMakeTD3QValue:
         q = make_td3_qvalue(3, 2, hidden_sizes=(4,), observation_key="obs", action_key="act")
         assert q.in_keys == ["act", "obs"]
 
-    @pytest.mark.xfail(
-        reason="package bug: ValueOperator names its output 'state_value' when no in_key is called 'action', so "
-        "make_td3_qvalue(action_key='act') does not write 'state_action_value' as its docstring says",
-        strict=True,
-    )
     def test_custom_action_key_still_writes_state_action_value(self):
         q = make_td3_qvalue(3, 2, hidden_sizes=(4,), action_key="act")
         assert q.out_keys == ["state_action_value"]

@@ -108,7 +108,7 @@ def make_td3_qvalue(
         activation_class=_activation(activation),
         device=device,
     )
-    return ValueOperator(module=mlp, in_keys=[action_key, observation_key])
+    return ValueOperator(module=mlp, in_keys=[action_key, observation_key], out_keys=["state_action_value"])
 
 
 def make_td3_exploration(
