@@ -30,7 +30,7 @@ __all__ = [
     "write_summary",
 ]
 
-#: The pre-registered evaluation (``docs/results/when_it_pays.md``): do not change after seeing results.
+#: The pre-registered evaluation (``docs/results/when_it_pays.md``), not to be changed after seeing results.
 SETTINGS = (
     "env.num_envs=100",
     "env.seed=1",
@@ -45,10 +45,10 @@ SETTINGS = (
 )
 #: How far behind the PPO mean a TD3 mean may be, as a fraction of the PPO mean.
 TOLERANCE = 0.05
-#: The paper's Table 1 (Hopper-v5, 1000 steps): mean +/- std.
+#: The paper's Table 1 (Hopper-v5, 1000 steps), mean and std per policy.
 PAPER = {"TD3": (1632.0, 6.2), "PPO": (1684.0, 7.1), "Multi-CALF": (1719.0, 54.0)}
 
-#: The per-policy columns of ``summary.csv``: suffix and the ``results.json`` row field it comes from.
+#: The per-policy columns of ``summary.csv``, each a suffix and the ``results.json`` row field it comes from.
 _POLICY_FIELDS = (
     ("mean", "mean_return"),
     ("std", "std_return"),
