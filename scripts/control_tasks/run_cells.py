@@ -124,13 +124,13 @@ def run_one(cell: Cell, components: dict[tuple[str, str], tuple]) -> dict:
 
 
 def write_tables(page: Path, cells: Path, published: Path) -> None:
+    loaded = load_cells(cells)
+    tables = cell_tables(loaded, read_published(published))  # slow: the page is read only afterwards
     text = page.read_text()
     if TABLE_BEGIN not in text or TABLE_END not in text:
         raise SystemExit(f"{page} has no table markers ({TABLE_BEGIN!r} ... {TABLE_END!r}); add them first.")
     head, rest = text.split(TABLE_BEGIN, 1)
     _, tail = rest.split(TABLE_END, 1)
-    loaded = load_cells(cells)
-    tables = cell_tables(loaded, read_published(published))
     page.write_text(f"{head}{TABLE_BEGIN}\n\n{tables}\n{TABLE_END}{tail}")
     figure = page.with_suffix("") / "gains.png"
     gain_figure(loaded).savefig(figure, dpi=110)
