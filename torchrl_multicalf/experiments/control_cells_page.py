@@ -173,6 +173,7 @@ def gain_figure(cells: Mapping[str, dict[str, Any]], rules: tuple[str, ...] = FI
     axes = figure.subplots(2, 3, sharex=True)
     x = np.arange(len(MODES))
     width = 0.8 / len(rules)
+    labelled: set[str] = set()
     for row, task in enumerate(("pendulum", "cartpole")):
         for col, stage in enumerate(STAGES):
             ax = axes[row, col]
@@ -197,10 +198,12 @@ def gain_figure(cells: Mapping[str, dict[str, Any]], rules: tuple[str, ...] = FI
                         markerfacecolor=color if goal else "white",
                         markersize=4,
                         capsize=2,
-                        label=rule if (i == 0 and row == 0 and col == 0) else None,
+                        label=None if rule in labelled else rule,
                     )
+                    labelled.add(rule)
             ax.set_xticks(x, MODES, rotation=45, ha="right", fontsize=8)
             if col == 0:
                 ax.set_ylabel("return gain per trial")
-    figure.legend(loc="outside upper center", ncol=len(rules), fontsize=9)
+    if labelled:
+        figure.legend(loc="outside upper center", ncol=len(rules), fontsize=9)
     return figure
