@@ -102,3 +102,15 @@ print(matplotlib.get_backend(), "matplotlib.pyplot" in sys.modules, out.stat().s
 """
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert proc.stdout.split() == ["pdf", "False", "True"]
+
+
+def test_repo_relative(tmp_path):
+    from torchrl_multicalf.experiments.training import repo_relative
+
+    (tmp_path / "repo" / "checkpoints").mkdir(parents=True)
+    inside = tmp_path / "repo" / "checkpoints" / "a.pt"
+    assert repo_relative(inside, tmp_path / "repo") == "checkpoints/a.pt"
+    assert repo_relative(tmp_path / "repo" / "x" / ".." / "b.pt", tmp_path / "repo") == "b.pt"
+    outside = tmp_path / "elsewhere" / "a.pt"
+    assert repo_relative(outside, tmp_path / "repo") == str(outside)  # as given, not resolved
+    assert repo_relative("rel/a.pt", "/nonexistent-root") == "rel/a.pt"

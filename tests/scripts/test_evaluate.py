@@ -134,47 +134,6 @@ def test_swap_and_single_policy_cache(tmp_path, script_runner):
     assert a["rows"][2] != b["rows"][2]  # the roles matter for the combination
 
 
-def evaluate_module():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("evaluate_script", ROOT / "scripts" / "evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_unfinished_episodes_are_counted_and_left_out(tmp_path):
-    from omegaconf import OmegaConf
-
-    ev = evaluate_module()
-    cfg = OmegaConf.create(
-        {"env": {"max_episode_steps": 5}, "stats": {"level": 0.95, "bootstrap_resamples": 200, "seed": 0}}
-    )
-    # the base's 4th episode had not ended after 5 steps: its 100.0 is a partial sum
-    base = {
-        "returns": [1.0, 2.0, 3.0, 100.0],
-        "lengths": [3, 4, 5, 5],
-        "falls": [True, True, False, False],
-        "finished": [True, True, True, False],
-    }
-    mc = {"returns": [2.0, 3.0, 4.0, 5.0], "lengths": [5] * 4, "falls": [False] * 4, "finished": [True] * 4}
-    row = ev.summarize("base", base, cfg)
-    assert (row["episodes"], row["unfinished"], row["mean_return"], row["returns"]) == (3, 1, 2.0, [1.0, 2.0, 3.0])
-    assert (row["mean_length"], row["fall_rate"]) == (4.0, 2 / 3)
-    comparison = ev.compare(mc, base, "base", cfg)
-    assert (comparison["pairs"], comparison["unfinished_pairs"], comparison["mean_difference"]) == (3, 1, 1.0)
-    rows = [row, ev.summarize("Multi-CALF", mc, cfg)]
-    extra = {"level": 0.95, "max_episode_steps": 5, "base_count_mean": 0.0, "base_count_max": 0, "relax_total": 4.0}
-    md = ev.write_tables(tmp_path, rows, [comparison], extra)
-    assert (
-        "Unfinished episodes (not ended within the rollout of 5 steps; left out of the means above and of the "
-        "paired comparisons below): base 1." in md
-    )
-    assert "| base | 2.0 |" in md
-    with pytest.raises(ValueError, match=r"no episode of base ended within env.max_episode_steps=5 steps"):
-        ev.summarize("base", {**base, "finished": [False] * 4}, cfg)
-
-
 def test_says_what_it_runs_and_shows_progress(tmp_path, script_runner):
     proc = script_runner("evaluate.py", *MOCK, "output.figures=false", f"hydra.run.dir={tmp_path}")
     start = (

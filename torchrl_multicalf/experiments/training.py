@@ -33,6 +33,7 @@ __all__ = [
     "open_logger",
     "plot_learning_curve",
     "quiet_third_party_warnings",
+    "repo_relative",
     "resolve_path",
     "run_summary",
     "worker_init",
@@ -60,6 +61,18 @@ def resolve_path(path: str | os.PathLike, root: str | os.PathLike) -> Path:
     """
     p = Path(path)
     return p if p.is_absolute() else Path(root) / p
+
+
+def repo_relative(path: str | os.PathLike, root: str | os.PathLike) -> str:
+    """``path`` relative to ``root`` (the repository) when inside it, else as given: results files must not hold
+    this machine's paths.
+
+    Examples:
+        >>> repo_relative("/repo/checkpoints/a.pt", "/repo"), repo_relative("/elsewhere/a.pt", "/repo")
+        ('checkpoints/a.pt', '/elsewhere/a.pt')
+    """
+    resolved, root = Path(path).resolve(), Path(root).resolve()
+    return resolved.relative_to(root).as_posix() if resolved.is_relative_to(root) else str(path)
 
 
 def open_logger(
