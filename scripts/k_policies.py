@@ -8,7 +8,8 @@ two-policy (K = 1) Multi-CALF of the same comparator.
 
 The linear system (LQR alternative, bases steering to wrong points, ``scripts/verify_guarantees.py``'s stress case)
 and Pendulum-v1 (energy controller; bases the shipped TD3 and the stress-case controller): goal-reaching rates with
-Clopper-Pearson intervals for each comparator that the bases' critics allow and each K.
+Clopper-Pearson intervals for each comparator that the bases' critics allow and each K. The policies, envs and
+summaries are those of the guarantee checks (:mod:`torchrl_multicalf.experiments.guarantee_checks`).
 
 Run from the repository root: ``python scripts/k_policies.py --out docs/results/k_policies`` (``--only hopper``,
 ``linear`` or ``pendulum`` runs one part).
@@ -17,7 +18,6 @@ Run from the repository root: ``python scripts/k_policies.py --out docs/results/
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -32,6 +32,13 @@ from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpControlle
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_stats
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
+from torchrl_multicalf.experiments.guarantee_checks import (
+    goal_summary,
+    linear_components,
+    linear_rollout,
+    pendulum_bases,
+    pendulum_rollout,
+)
 from torchrl_multicalf.experiments.pair_map import verdict
 from torchrl_multicalf.experiments.stats import bootstrap_ci, clopper_pearson, format_p, paired_sign_flip_test
 
@@ -43,14 +50,6 @@ NU, COIN_SEED = 0.01, 0
 HOPPER_EPISODES, HOPPER_SEED = 30, 2
 COMPARATORS = ("relative", "paper", "same_critic")
 KS = (1, 2, 3)
-
-
-def _verify_guarantees():
-    """The linear-system and Pendulum builders of ``scripts/verify_guarantees.py`` (one source for both reports)."""
-    spec = importlib.util.spec_from_file_location("verify_guarantees", REPO_ROOT / "scripts" / "verify_guarantees.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 #: Fixed at registration (2026-12-15) from the manifest then: the best PPO file, and the TD3 files ranked by mean.
@@ -154,44 +153,28 @@ def hopper(out: Path) -> str:
 
 
 def goal_rates(out: Path, task: str) -> str:
-    vg = _verify_guarantees()
     cfg = OmegaConf.load(REPO_ROOT / "conf" / "verify_guarantees.yaml")
     cfg.env.num_envs, cfg.pendulum.num_envs = 400, 256
     rows = []
     if task == "linear":
-        lqr, _, alt, _ = vg.build(cfg)
+        lqr, _, alt, _ = linear_components(cfg)
         targets = ([1.0, 0.0], [0.0, 1.0], [-1.0, 0.0])
         candidates = [(lqr.controller(target=c), lqr.value(center=c)) for c in targets]
         comparators, ks = ("relative", "paper"), KS
 
         def rollout(policy, primer=None):
-            return vg.run(cfg, policy, primer)
-
-        def summary(name, ro, relax=None):
-            return vg.summarize(name, ro, cfg, relax)[0]
+            return linear_rollout(cfg, policy, primer)
     else:
         alt = (EnergySwingUpController(), load_value(REPO_ROOT / cfg.pendulum.value))
-        candidates = list(vg.pendulum_bases(cfg, REPO_ROOT).values())  # [TD3, the stress-case controller]
+        candidates = list(pendulum_bases(cfg, REPO_ROOT).values())  # [TD3, the stress-case controller]
         comparators, ks = ("relative", "paper"), (1, 2)
         goal = BoxGoalDistance(list(cfg.pendulum.goal_center), list(cfg.pendulum.goal_half_widths))
 
         def rollout(policy, primer=None):
-            extra = [goal.clone()] + ([primer] if primer is not None else [])
-            env = make_gym_env(
-                "Pendulum-v1",
-                num_envs=cfg.pendulum.num_envs,
-                max_episode_steps=cfg.pendulum.horizon,
-                seed=cfg.pendulum.seed,
-                extra_transforms=extra,
-                gym_kwargs={"max_episode_steps": cfg.pendulum.horizon},
-            )
-            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-                ro = env.rollout(cfg.pendulum.horizon, policy, break_when_any_done=False)
-            env.close()
-            return ro
+            return pendulum_rollout(cfg, policy, goal, primer)
 
-        def summary(name, ro, relax=None):
-            return vg.summarize(name, ro, cfg, relax)[0]
+    def summary(name, ro, relax=None):
+        return goal_summary(name, ro, cfg, relax)[0]
 
     rows.append(summary("alternative alone", rollout(alt[0])))
     for comparator in comparators:

@@ -16,4 +16,11 @@ guarantee checks (:class:`~torchrl_multicalf.experiments.linear_system.LinearSys
 Gymnasium MuJoCo envs (:class:`~torchrl_multicalf.experiments.simulator_state.SimulatorState`, which writes the
 simulator state each step, :class:`~torchrl_multicalf.experiments.simulator_critic.SimulatorCritic`, which values
 a policy by simulating it from there, and :class:`~torchrl_multicalf.experiments.lookahead.LookaheadSelector`).
+
+The scripts' own logic lives here too, so that each script only reads its config and calls it: the evaluation's
+paired comparisons, episode cache and files (:mod:`~torchrl_multicalf.experiments.paired_comparison`,
+:mod:`~torchrl_multicalf.experiments.episode_cache`, :mod:`~torchrl_multicalf.experiments.evaluation_report`), the
+aggregation of a sweep (:mod:`~torchrl_multicalf.experiments.aggregation`), the guarantee checks
+(:mod:`~torchrl_multicalf.experiments.guarantee_checks`, :mod:`~torchrl_multicalf.experiments.guarantee_report`)
+and the paper-like pairs of the ladder (:mod:`~torchrl_multicalf.experiments.paper_like_pairs`).
 """
