@@ -93,7 +93,8 @@ def test_compiled_steps_follow_eager(pytree_registry, compile):
 
 @pytest.mark.parametrize("compile", [True, "critic", "dynamo"])
 def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry, compile):
-    # the eager actor (collection) between updates must not send the compiled steps back to Dynamo
+    # the eager actor (collection) between updates must not send the compiled steps back to Dynamo; then a second
+    # compiled update of the same class in the process updates its own networks
     update = build(compile, policy_noise=0.2)
     actor_call = TensorDict(observation=torch.zeros(1, 4), batch_size=[1])
     frames = torch._dynamo.utils.counters["frames"]
@@ -120,17 +121,13 @@ def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry, comp
     assert torch._dynamo.utils.counters["frames"]["ok"] == compiled_frames
     # and between its calls the user's process keeps TensorDicts in torch's pytree registry
     assert TensorDict in SUPPORTED_NODES
-
-
-@pytest.mark.parametrize("compile", [True, "dynamo"])
-def test_two_compiled_updates_in_one_process_update_their_own_networks(pytree_registry, compile):
-    first, second = build(compile), build(compile)
-    first.critic_step(td3_batch(0))
-    first.actor_step(td3_batch(0))
-    first_before, second_before = state(first), state(second)
-    second.critic_step(td3_batch(1))
-    second.actor_step(td3_batch(1))
-    assert all(torch.equal(v, first_before[k]) for k, v in state(first).items())
+    # a second compiled update in the same process steps its own networks and optimisers, not the first's
+    # (Dynamo caches per code object: the guards on the update object keep the two apart)
+    second = build(compile)
+    first_before, second_before = state(update), state(second)
+    second.critic_step(td3_batch(21))
+    second.actor_step(td3_batch(21))
+    assert all(torch.equal(v, first_before[k]) for k, v in state(update).items())
     moved = {k for k, v in state(second).items() if not torch.equal(v, second_before[k])}
     assert any(k.startswith("qvalue_network") for k in moved) and any(k.startswith("actor_network") for k in moved)
 

@@ -51,11 +51,10 @@ def test_ppo_compiled_anneals_and_resumes(ppo_compiled):
     assert (int(step_a), int(step_b)) == (16, 32)
 
 
-@pytest.mark.parametrize("compile_update", ["true", "critic", "dynamo"])
-def test_td3_compiled_trains_and_resumes(tmp_path, compile_update):
-    train_and_resume(
-        "train_td3.py", *TD3_TINY, f"optim.compile_update={compile_update}", root=tmp_path, frames=200, then=400
-    )
+def test_td3_compiled_trains_and_resumes(tmp_path):
+    # the default, optim.compile_update=critic, end to end; the script hands the option to TD3Update unchanged, and
+    # true / dynamo are tested there (tests/experiments/test_td3_update.py: compile once, follow eager, two updates)
+    train_and_resume("train_td3.py", *TD3_TINY, "optim.compile_update=critic", root=tmp_path, frames=200, then=400)
     a = read_checkpoint(tmp_path / "a" / "td3.pt", algo="td3")
     b = read_checkpoint(tmp_path / "b" / "td3.pt", algo="td3")
     assert (a["train_state"]["updates"], b["train_state"]["updates"]) == (200, 400)

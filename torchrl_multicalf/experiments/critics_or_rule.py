@@ -130,7 +130,9 @@ def _simulator_critic(actor, horizon: int, max_steps: int = MAX_STEPS, **kwargs:
 
 def simulator_policy(arm: Arm, base, alt, max_steps: int = MAX_STEPS) -> Any:
     """Arms 10-13: Multi-CALF at the paper's setting with simulator critics for both policies, or the lookahead
-    selector; both value each policy by :func:`_simulator_critic` of ``arm.horizon`` steps."""
+    selector; both value each policy by a
+    :class:`~torchrl_multicalf.experiments.simulator_critic.SimulatorCritic` of ``arm.horizon`` steps (undiscounted, no
+    learned critic at the horizon, cut at the env's time limit, first episodes only)."""
     if arm.horizon is None:
         raise ValueError(f"arm {arm.name!r} needs a horizon.")
     base_critic = _simulator_critic(base[0], arm.horizon, max_steps)
