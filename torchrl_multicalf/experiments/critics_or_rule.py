@@ -205,7 +205,7 @@ def run_arm(
     return out
 
 
-#: The critic diagnosis's horizon (registered: H = 100).
+#: H = 100, the horizon of the registered critic diagnosis.
 DIAGNOSIS_HORIZON = 100
 
 
