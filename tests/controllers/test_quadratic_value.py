@@ -47,9 +47,9 @@ class TestValue:
 
     def test_non_symmetric_P_acts_as_its_symmetric_part(self):
         x = torch.tensor([[1.0, 2.0], [-3.0, 0.5]])
-        skewed = QuadraticValue(torch.tensor([[1.0, 4.0], [0.0, 2.0]]))
-        symmetric = QuadraticValue(torch.tensor([[1.0, 2.0], [2.0, 2.0]]))
-        assert skewed.value(x).tolist() == symmetric.value(x).tolist() == [[-17.0], [-3.5]]
+        skewed = QuadraticValue(torch.tensor([[2.0, 1.0], [0.0, 2.0]]))
+        symmetric = QuadraticValue(torch.tensor([[2.0, 0.5], [0.5, 2.0]]))
+        assert skewed.value(x).tolist() == symmetric.value(x).tolist() == [[-12.0], [-17.0]]
 
     def test_is_the_noiseless_lqr_cost_to_go(self):
         # x0' P x0 = sum_t x_t' Q x_t + u_t' R u_t along x_{t+1} = (A - BK) x_t, Q = I, R = 0.1
@@ -103,5 +103,19 @@ class TestModule:
 
     def test_wrong_state_size_is_an_error(self):
         v = QuadraticValue(torch.tensor(P2))
-        with pytest.raises(RuntimeError, match=r"The size of tensor a \(3\) must match the size of tensor b \(2\)"):
+        message = r"observation's last dimension must be 2 \(P's size\); got shape \[4, 3\]"
+        with pytest.raises(ValueError, match=message):
             v.value(torch.zeros(4, 3))
+
+    @pytest.mark.parametrize(
+        ("P", "center", "message"),
+        [
+            ([[1.0, 0.0, 0.0]], None, r"P must be a square \[n, n\] matrix; got shape \[1, 3\]"),
+            ([[1.0, 2.0], [2.0, 2.0]], None, r"P must be positive definite .* got eigenvalues \[-0\.56"),
+            ([[1.0, 0.0], [0.0, 0.0]], None, r"P must be positive definite"),
+            ([[1.0, 0.0], [0.0, 1.0]], [1.0], r"center must have shape \[2\] \(P's size\); got \[1\]"),
+        ],
+    )
+    def test_bad_arguments_are_refused(self, P, center, message):
+        with pytest.raises(ValueError, match=message):
+            QuadraticValue(torch.tensor(P), center=None if center is None else torch.tensor(center))

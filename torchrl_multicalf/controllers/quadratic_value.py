@@ -18,7 +18,8 @@ class QuadraticValue(TensorDictModuleBase):
     system experiment. Its superlevel sets are bounded (Theorem 2's assumption A1).
 
     Args:
-        P (torch.Tensor): ``[n, n]`` positive definite.
+        P (torch.Tensor): ``[n, n]`` positive definite (its symmetric part, which is all the quadratic form
+            sees); ``ValueError`` otherwise, and for a ``center`` or an observation of another size.
 
     Keyword Args:
         center (torch.Tensor, optional): ``c``. Defaults to the origin.
@@ -44,8 +45,18 @@ class QuadraticValue(TensorDictModuleBase):
     ) -> None:
         super().__init__()
         P = torch.as_tensor(P, dtype=torch.float32)
+        if P.ndim != 2 or P.shape[0] != P.shape[1] or P.shape[0] == 0:
+            raise ValueError(f"P must be a square [n, n] matrix; got shape {list(P.shape)}.")
+        symmetric = (P.double() + P.double().T) / 2  # the quadratic form sees only P's symmetric part
+        if torch.linalg.cholesky_ex(symmetric).info != 0:
+            raise ValueError(
+                "P must be positive definite (its symmetric part; the value's superlevel sets are then bounded, "
+                f"Theorem 2's A1); got eigenvalues {torch.linalg.eigvalsh(symmetric).tolist()}."
+            )
         self.register_buffer("P", P)
         c = torch.zeros(P.shape[0]) if center is None else torch.as_tensor(center, dtype=torch.float32)
+        if c.shape != (P.shape[0],):
+            raise ValueError(f"center must have shape [{P.shape[0]}] (P's size); got {list(c.shape)}.")
         self.register_buffer("center", c)
         self.offset = float(offset)
         self.in_keys = [observation_key]
@@ -53,6 +64,11 @@ class QuadraticValue(TensorDictModuleBase):
 
     def value(self, x: torch.Tensor) -> torch.Tensor:
         """``-(x - c)' P (x - c) + offset`` (``forward`` without the tensordict)."""
+        if x.shape[-1:] != self.center.shape:
+            raise ValueError(
+                f"QuadraticValue: the observation's last dimension must be {self.center.shape[0]} (P's size); got "
+                f"shape {list(x.shape)}."
+            )
         e = x - self.center
         return -((e @ self.P) * e).sum(-1, keepdim=True) + self.offset
 
