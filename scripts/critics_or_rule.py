@@ -36,8 +36,14 @@ from torchrl_multicalf.experiments.stats import format_p
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+def pair_dir(out: Path, td3: str, ppo: str) -> Path:
+    return out / f"{td3}__{ppo}"
+
+
 def result_path(out: Path, td3: str, ppo: str, arm: str) -> Path:
-    return out / f"{td3}__{ppo}" / (arm.replace(" ", "_").replace("=", "").replace("(", "").replace(")", "") + ".json")
+    return pair_dir(out, td3, ppo) / (
+        arm.replace(" ", "_").replace("=", "").replace("(", "").replace(")", "") + ".json"
+    )
 
 
 def fmt_ci(ci) -> str:
@@ -92,7 +98,7 @@ def diagnosis_table(out: Path) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for group, td3, ppo in PAIRS:
-        path = out / f"{td3}__{ppo}" / "diagnosis.json"
+        path = pair_dir(out, td3, ppo) / "diagnosis.json"
         if not path.exists():
             lines.append(f"| {td3}, {ppo} ({group}) | not run | | | | | | |")
             continue
@@ -156,7 +162,7 @@ def main() -> None:
                 save(path, result)
                 mean = sum(result["returns"]) / len(result["returns"])
                 print(f"  {td3} / {ppo} ({group}): {arm.name}: {mean:.1f} in {result['seconds']:.0f} s", flush=True)
-            path = args.out / f"{td3}__{ppo}" / "diagnosis.json"
+            path = pair_dir(args.out, td3, ppo) / "diagnosis.json"
             if args.diagnosis and claim(path):
                 start = time.perf_counter()
                 result = run_diagnosis(td3, ppo, root=REPO_ROOT, **run_kwargs)
