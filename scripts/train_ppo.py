@@ -15,60 +15,30 @@ from __future__ import annotations
 
 import functools
 import logging
-import time
 import warnings
 from pathlib import Path
 
 import hydra
 import numpy as np
 import torch
-import tqdm
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
-from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-from torchrl.envs import ClipTransform, TransformedEnv, VecNorm
+from torchrl.envs import ClipTransform, VecNorm
 
-from torchrl_multicalf.agents import make_ppo_actor, make_ppo_loss, make_ppo_value
-from torchrl_multicalf.agents.checkpoint import (
-    CheckpointError,
-    library_versions,
-    read_checkpoint,
-    rng_state,
-    save_checkpoint,
-    set_rng_state,
-    write_snapshot,
-)
-from torchrl_multicalf.agents.observation_normalizer import ObservationNormalizer
-from torchrl_multicalf.agents.running_normalizer import RunningObservationNormalizer
+from torchrl_multicalf.agents.checkpoint import set_rng_state
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.experiments.cli import continue_in, report_errors
-from torchrl_multicalf.experiments.episode_tracker import EpisodeTracker
-from torchrl_multicalf.experiments.ppo_update import LOSS_KEYS, PPOUpdate
+from torchrl_multicalf.experiments.ppo_learner import PPOLearner
 from torchrl_multicalf.experiments.training import (
-    StopRequest,
-    check_env_id,
-    check_resumable,
-    config_to_dict,
-    eval_metrics,
-    evaluate_episodes,
-    evaluation_message,
-    log_metrics,
-    make_adam,
-    open_logger,
-    plot_learning_curve,
     quiet_third_party_warnings,
     resolve_path,
-    run_summary,
     worker_init,
 )
-from torchrl_multicalf.experiments.training_schedule import TrainingSchedule
+from torchrl_multicalf.experiments.training_loop import Resume, TrainingLoop, remaining_frames
 
-NORMALIZED = "observation_normalized"  # what the actor and value read when the policy normalises
 log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's train_*.log
 
 
@@ -138,38 +108,6 @@ def make_collector(cfg: DictConfig, train_env, policy, *, total_frames: int, see
     return collector
 
 
-def vecnorm_of(env) -> VecNorm | None:
-    if not isinstance(env, TransformedEnv):  # env.bookkeeping=false without VecNorm: no transforms at all
-        return None
-    for t in env.transform:
-        if isinstance(t, VecNorm):
-            return t
-    return None
-
-
-def frozen_norm(cfg: DictConfig, norm: VecNorm | RunningObservationNormalizer | None) -> dict | None:
-    """The statistics the checkpoint ships (``load_ppo`` puts them in front of the actor and the value)."""
-    if norm is None:
-        return None
-    if isinstance(norm, RunningObservationNormalizer):
-        loc, scale = norm.loc, norm.scale
-    else:
-        loc, scale = norm.loc["observation"], norm.scale["observation"]
-    return {
-        "loc": loc.detach().clone().float(),
-        "scale": scale.detach().clone().float(),
-        "clip": float(cfg.env.obs_clip),
-    }
-
-
-def eval_policy(actor, norm: dict | None):
-    """The actor as Multi-CALF will run it: raw observations, frozen normalisation in front."""
-    if norm is None:
-        return actor
-    normalizer = ObservationNormalizer(norm["loc"], norm["scale"], clip=norm["clip"], out_key="observation")
-    return TensorDictSequential(normalizer, actor)
-
-
 @hydra.main(config_path="../conf", config_name="ppo", version_base="1.3")
 @report_errors("training")
 def main(cfg: DictConfig) -> None:
@@ -178,22 +116,14 @@ def main(cfg: DictConfig) -> None:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     torch.manual_seed(cfg.env.seed)
     np.random.seed(cfg.env.seed)
-
-    frames, updates, eval_history = 0, 0, []
-    resume, ts = None, {}
+    resume = None
     if cfg.checkpoint.resume:
-        path = resolve_path(cfg.checkpoint.resume, get_original_cwd())
-        resume = read_checkpoint(path, algo="ppo")
-        check_env_id(resume, cfg.env.name, path)
-        ts = dict(check_resumable(resume, path))
-        # logs, checkpoints and snapshots continue in the run's own folder; no new run folder is left
-        run_dir = continue_in(path.resolve().parent)
-        frames, updates = resume["frames"], ts["updates"]
-        eval_history = list(ts.get("eval_history", []))
+        resume = Resume.read(resolve_path(cfg.checkpoint.resume, get_original_cwd()), algo="ppo", env_id=cfg.env.name)
+        run_dir = continue_in(resume.run_dir)  # logs, checkpoints and snapshots continue in the run's own folder
+    frames = resume.frames if resume is not None else 0
+    remaining = remaining_frames(cfg.collector.total_frames, frames)
 
     check_collection(cfg)
-    in_policy = bool(cfg.env.normalize_observation) and cfg.env.normalizer == "policy"
-    obs_key = NORMALIZED if in_policy else "observation"
     train_env = make_train_env(cfg, seed=cfg.env.seed + frames)
     eval_env = make_gym_env(
         cfg.env.name,
@@ -201,170 +131,25 @@ def main(cfg: DictConfig) -> None:
         max_episode_steps=cfg.env.max_episode_steps,
         seed=cfg.env.seed + 10_000,
     )
-    action_spec = train_env.action_spec_unbatched
-    obs_dim = train_env.observation_spec["observation"].shape[-1]
-    net = {"hidden_sizes": list(cfg.network.hidden_sizes), "activation": cfg.network.activation}
-    actor = make_ppo_actor(obs_dim, action_spec, observation_key=obs_key, **net)
-    value = make_ppo_value(obs_dim, observation_key=obs_key, **net)
-    normalizer = None
-    if in_policy:  # the statistics live in the collection policy; the trainer updates them per batch
-        normalizer = RunningObservationNormalizer(
-            obs_dim, decay=cfg.env.vecnorm_decay, eps=cfg.env.vecnorm_eps, clip=cfg.env.obs_clip, out_key=NORMALIZED
-        )
-    collect_policy = actor if normalizer is None else TensorDictSequential(normalizer, actor)
-    loss, gae = make_ppo_loss(
-        actor,
-        value,
-        gamma=cfg.loss.gamma,
-        gae_lambda=cfg.loss.gae_lambda,
-        clip_epsilon=cfg.loss.clip_epsilon,
-        critic_coeff=cfg.loss.critic_coeff,
-        entropy_coeff=cfg.loss.entropy_coeff,
-        loss_critic_type=cfg.loss.loss_critic_type,
+    learner = PPOLearner.from_config(
+        cfg,
+        train_env,
+        train_state=resume.train_state if resume is not None else None,
+        weights=resume.payload["weights"] if resume is not None else None,
     )
-    optim = make_adam(
-        loss.parameters(),
-        lr=cfg.optim.lr,
-        eps=cfg.optim.adam_eps,
-        fused=cfg.optim.fused,
-        state=ts["optim"] if resume is not None else None,
-    )
-    vecnorm = vecnorm_of(train_env)
-    norm = normalizer if normalizer is not None else vecnorm
     if resume is not None:
-        actor.load_state_dict(resume["weights"]["actor"])
-        value.load_state_dict(resume["weights"]["value"])
-        if vecnorm is not None and ts.get("vecnorm") is not None:
-            train_env.reset()
-            vecnorm.load_state_dict(ts["vecnorm"])
-        if normalizer is not None:
-            if ts.get("normalizer") is None:
-                raise CheckpointError(
-                    f"checkpoint {str(path)!r} was trained with env.normalizer=env (VecNorm statistics); resume it "
-                    "with env.normalizer=env."
-                )
-            normalizer.load_state_dict(ts["normalizer"])
-        set_rng_state(ts["rng"])
-
-    step = PPOUpdate(loss, optim, gae, max_grad_norm=cfg.optim.max_grad_norm, compile=cfg.optim.compile_update)
-    remaining = cfg.collector.total_frames - frames
-    if remaining <= 0:
-        raise ValueError(
-            f"checkpoint.resume already holds {frames} frames >= collector.total_frames="
-            f"{cfg.collector.total_frames}; raise collector.total_frames to train further."
-        )
-    collector = make_collector(cfg, train_env, collect_policy, total_frames=remaining, seed=cfg.env.seed + frames)
-    buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.collector.frames_per_batch),
-        sampler=SamplerWithoutReplacement(),
-        batch_size=cfg.loss.mini_batch_size,
+        set_rng_state(resume.train_state["rng"])
+    collector = make_collector(
+        cfg, train_env, learner.collect_policy, total_frames=remaining, seed=cfg.env.seed + frames
     )
-    minibatches = cfg.collector.frames_per_batch // cfg.loss.mini_batch_size
-    total_updates = (cfg.collector.total_frames // cfg.collector.frames_per_batch) * cfg.loss.ppo_epochs * minibatches
-
-    logger = open_logger(
-        cfg.logger.backend,
-        cfg.logger.exp_name,
-        run_dir,
-        state=ts.get("logger"),
-        wandb_kwargs=cfg.logger.get("wandb_kwargs"),
+    # sync_weights: the workers' policies (and the running normaliser's statistics) follow the learner's
+    loop = TrainingLoop.from_config(
+        cfg, collector, learner, eval_env=eval_env, run_dir=run_dir, resume=resume, sync_weights=True
     )
-    pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=frames, disable=not cfg.logger.progress_bar)
-    ckpt_path = resolve_path(cfg.checkpoint.path, run_dir)
-    schedule = TrainingSchedule.from_config(cfg, frames=frames)
-
-    snapshot_dir = resolve_path(cfg.checkpoint.snapshot_dir, run_dir)
-
-    def write_checkpoint(snapshot: bool = False) -> None:
-        payload = {
-            "algo": "ppo",
-            "env_id": cfg.env.name,
-            "frames": int(frames),
-            "obs_dim": int(obs_dim),
-            "action_low": action_spec.space.low.clone(),
-            "action_high": action_spec.space.high.clone(),
-            "network": net,
-            "weights": {"actor": actor.state_dict(), "value": value.state_dict()},
-            "obs_norm": frozen_norm(cfg, norm),
-            "config": config_to_dict(cfg),
-            "versions": library_versions(),
-            "train_state": {
-                "optim": optim.state_dict(),
-                "vecnorm": vecnorm.state_dict() if vecnorm is not None else None,
-                "normalizer": normalizer.state_dict() if normalizer is not None else None,
-                "updates": int(updates),
-                "rng": rng_state(),
-                "eval_history": eval_history,
-                "logger": logger.state_dict() if logger is not None else None,
-            },
-        }
-        if snapshot:
-            write_snapshot(snapshot_dir, payload)
-        else:
-            save_checkpoint(ckpt_path, payload)
-
-    episodes = EpisodeTracker()  # train/reward and train/episode_length, from the batches
-    t0, start_frames, last_eval = time.perf_counter(), frames, float("nan")
-    with StopRequest() as stop:
-        t_wait = time.perf_counter()
-        for batch in collector:
-            t_collected = time.perf_counter()
-            batch_frames = batch.numel()
-            frames += batch_frames
-            metrics: dict[str, float] = {}
-            metrics.update(episodes.metrics(batch))
-            if normalizer is not None:  # with the statistics the batch was collected with
-                batch.set(("next", NORMALIZED), normalizer.normalize(batch.get(("next", "observation"))))
-            t_train = time.perf_counter()
-            losses = []
-            for _ in range(cfg.loss.ppo_epochs):
-                batch = step.estimate(batch)
-                buffer.extend(batch.reshape(-1))
-                for _ in range(minibatches):
-                    if cfg.optim.anneal_lr:
-                        step.set_lr(cfg.optim.lr * max(0.0, 1.0 - updates / total_updates))
-                    updates += 1
-                    losses.append(step(buffer.sample()))
-            t_trained = time.perf_counter()
-            stacked = torch.stack(losses)
-            for key in LOSS_KEYS:
-                metrics[f"train/{key}"] = stacked[key].mean().item()
-            metrics["train/lr"] = step.lr
-            if normalizer is not None:  # then fold the batch in, and send weights and statistics to the workers
-                normalizer.update(batch.get("observation"))
-            collector.update_policy_weights_()
-            due = schedule.advance(frames, stop)
-            if due.evaluate:
-                # the collection policy already carries its normaliser (evaluation does not update it)
-                policy = collect_policy if normalizer is not None else eval_policy(actor, frozen_norm(cfg, vecnorm))
-                evaluation = eval_metrics(*evaluate_episodes(eval_env, policy, max_steps=cfg.env.max_episode_steps))
-                last_eval = evaluation["eval/reward"]
-                log.info(evaluation_message(frames, evaluation, cfg.logger.eval_episodes))
-                eval_history.append([frames, last_eval, evaluation["eval/reward_std"]])
-                metrics.update(evaluation)
-            metrics["time/fps"] = (frames - start_frames) / (time.perf_counter() - t0)
-            metrics["time/collect"] = t_collected - t_wait  # waiting for the collector's batch
-            metrics["time/train"] = t_trained - t_train  # the batch's gradient steps
-            log_metrics(logger, metrics, frames)
-            pbar.update(batch_frames)
-            pbar.set_postfix(fps=f"{metrics['time/fps']:.0f}", eval=f"{last_eval:.0f}")
-            if due.snapshot:
-                write_checkpoint(snapshot=True)
-            if due.checkpoint:
-                write_checkpoint()
-            if due.stop:
-                log.info(stop.message(frames, ckpt_path))
-                break
-            t_wait = time.perf_counter()
-    collector.shutdown()
-    pbar.close()
-    curve = None
-    if logger is not None and cfg.logger.backend == "csv":
-        scalars = run_dir / cfg.logger.exp_name / "scalars"
-        curve = plot_learning_curve(scalars, run_dir / "learning_curve.png", title=f"PPO on {cfg.env.name}")
+    loop.run()
     eval_env.close()
     train_env.close(raise_if_closed=False)  # the collector's shutdown closes a ParallelEnv itself
-    log.info("%s", run_summary(run_dir, ckpt_path, frames, eval_history, learning_curve=curve))
+    log.info("%s", loop.report(title=f"PPO on {cfg.env.name}"))
 
 
 if __name__ == "__main__":

@@ -39,95 +39,62 @@ def state(update: TD3Update) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in update.loss.state_dict().items()}
 
 
-def test_dynamo_capture_is_the_eager_update_bit_for_bit(pytree_registry):
-    # compile="dynamo": the graphs run eager kernels and draw eager torch's random numbers, so with the target
-    # smoothing noise on (no fallback_random needed) the weights, targets and losses are the eager ones exactly
-    torch._dynamo.reset()
-    eager, captured = build(False, policy_noise=0.2), build("dynamo", policy_noise=0.2)
-    frames = torch._dynamo.utils.counters["frames"]
-    before = frames["ok"]
-    losses = {"eager": [], "dynamo": []}
-    for name, update in (("eager", eager), ("dynamo", captured)):
-        torch.manual_seed(7)
-        for i in range(8):
-            losses[name].append(update.critic_step(td3_batch(i)))
-            if i % 2:
-                losses[name].append(update.actor_step(td3_batch(i)))
-    assert frames["ok"] > before  # both steps were captured
-    assert all(torch.equal(a, b) for a, b in zip(losses["eager"], losses["dynamo"], strict=True))
-    after_e, after_d = state(eager), state(captured)
-    assert set(after_e) == set(after_d)
-    for key, value in after_e.items():
-        assert torch.equal(after_d[key], value), key
-
-
-@pytest.mark.parametrize("compile", [True, "critic"])
-def test_compiled_steps_follow_eager(pytree_registry, compile):
-    # the target smoothing noise on: the inductor graphs draw eager torch's random numbers (TD3Update sets
-    # fallback_random itself), so the two runs see the same noise and differ by float rounding only
+@pytest.mark.parametrize("compile", [True, "critic", "dynamo"])
+def test_compiled_steps_follow_eager_and_compile_once(eager_random_numbers, pytree_registry, compile):
+    # One compiled and one eager update from the same weights, the target smoothing noise on, each step seeded
+    # alike: inductor's graphs draw eager torch's random numbers (TD3Update sets fallback_random itself), so the
+    # runs differ by float rounding only; "dynamo" runs eager kernels on the captured graphs: bit for bit. Between
+    # updates the eager actor (collection) runs and must not send the compiled steps back to Dynamo.
     torch._dynamo.reset()
     eager, compiled = build(False, policy_noise=0.2), build(compile, policy_noise=0.2)
     start = state(eager)
+    tol = {"rtol": 0.0, "atol": 0.0} if compile == "dynamo" else {"rtol": 0.0, "atol": 1e-6}
     # a compiled update takes TensorDicts out of torch's pytree registry for its own calls only
     assert all(td in SUPPORTED_NODES for td in PYTREE_REGISTERED_TDS)
-    for i in range(10):
+    actor_call = TensorDict(observation=torch.zeros(1, 4), batch_size=[1])
+    frames = torch._dynamo.utils.counters["frames"]
+
+    def both(i: int, *, collect: bool) -> None:
         sample = td3_batch(i)
         torch.manual_seed(100 + i)
         q_e = eager.critic_step(sample.clone())
         torch.manual_seed(100 + i)
+        before = frames["ok"]
         q_c = compiled.critic_step(sample.clone())
-        torch.testing.assert_close(q_c, q_e, rtol=0, atol=1e-6)
+        after_critic = frames["ok"]
+        torch.testing.assert_close(q_c, q_e, **tol)
         assert not q_c.requires_grad
-        if i % 2:
-            torch.testing.assert_close(
-                compiled.actor_step(sample.clone()), eager.actor_step(sample.clone()), rtol=0, atol=1e-6
-            )
+        torch.testing.assert_close(compiled.actor_step(sample.clone()), eager.actor_step(sample.clone()), **tol)
+        if i == 0:  # the first calls compile (with "critic" and "dynamo" the actor step is captured, eager kernels)
+            assert after_critic > before and frames["ok"] > after_critic
+        if collect:
+            with torch.no_grad():
+                compiled.loss.actor_network(actor_call.clone())
+
+    for i in range(6):
+        both(i, collect=True)
+    for i in range(6, 9):  # without eager calls between: with the registry scoped to each call this traces once more
+        both(i, collect=False)
+    compiled_frames = frames["ok"]
+    for i in range(9, 21):  # both patterns again: nothing compiles any more
+        both(i, collect=bool(i % 2))
+    assert frames["ok"] == compiled_frames
+    # and between its calls the user's process keeps TensorDicts in torch's pytree registry
+    assert TensorDict in SUPPORTED_NODES
     after_e, after_c = state(eager), state(compiled)
     assert set(after_c) == set(start)
     for key, value in after_e.items():  # critics, actor and the soft-updated targets
-        torch.testing.assert_close(after_c[key], value, rtol=0, atol=1e-5, msg=key)
+        torch.testing.assert_close(after_c[key], value, **(tol if compile == "dynamo" else {**tol, "atol": 1e-5}))
     moved = {k for k in start if not torch.equal(after_c[k], start[k])}
     assert any("target_actor" in k for k in moved) and any("target_qvalue" in k for k in moved)
     assert any(k.startswith("actor_network") for k in moved) and any(k.startswith("qvalue_network") for k in moved)
-
-
-@pytest.mark.parametrize("compile", [True, "critic", "dynamo"])
-def test_compiled_steps_compile_once(eager_random_numbers, pytree_registry, compile):
-    # the eager actor (collection) between updates must not send the compiled steps back to Dynamo; then a second
-    # compiled update of the same class in the process updates its own networks
-    update = build(compile, policy_noise=0.2)
-    actor_call = TensorDict(observation=torch.zeros(1, 4), batch_size=[1])
-    frames = torch._dynamo.utils.counters["frames"]
-    for i in range(6):
-        before = frames["ok"]
-        update.critic_step(td3_batch(i))
-        after_critic = frames["ok"]
-        update.actor_step(td3_batch(i))
-        if i == 0:  # the first calls compile (with "critic" and "dynamo" the actor step is captured, eager kernels)
-            assert after_critic > before
-            assert frames["ok"] > after_critic
-        with torch.no_grad():
-            update.loss.actor_network(actor_call.clone())
-    for i in range(6, 9):  # without eager calls between: with the registry scoped to each call this traces once more
-        update.critic_step(td3_batch(i))
-        update.actor_step(td3_batch(i))
-    compiled_frames = frames["ok"]
-    for i in range(9, 21):  # both patterns again: nothing compiles any more
-        update.critic_step(td3_batch(i))
-        update.actor_step(td3_batch(i))
-        if i % 2:
-            with torch.no_grad():
-                update.loss.actor_network(actor_call.clone())
-    assert torch._dynamo.utils.counters["frames"]["ok"] == compiled_frames
-    # and between its calls the user's process keeps TensorDicts in torch's pytree registry
-    assert TensorDict in SUPPORTED_NODES
     # a second compiled update in the same process steps its own networks and optimisers, not the first's
     # (Dynamo caches per code object: the guards on the update object keep the two apart)
     second = build(compile)
-    first_before, second_before = state(update), state(second)
+    first_before, second_before = state(compiled), state(second)
     second.critic_step(td3_batch(21))
     second.actor_step(td3_batch(21))
-    assert all(torch.equal(v, first_before[k]) for k, v in state(update).items())
+    assert all(torch.equal(v, first_before[k]) for k, v in state(compiled).items())
     moved = {k for k, v in state(second).items() if not torch.equal(v, second_before[k])}
     assert any(k.startswith("qvalue_network") for k in moved) and any(k.startswith("actor_network") for k in moved)
 

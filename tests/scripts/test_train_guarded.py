@@ -97,6 +97,7 @@ def test_replay_holds_the_executed_action(tmp_path, script_runner, mode):
         "logger.eval_interval=400",
         "checkpoint.interval=400",
         "checkpoint.save_buffer=true",
+        "optim.compile_update=false",  # what the replay holds does not depend on it (compiled: test_train_compiled)
         f"multicalf.mode={mode}",
         f"hydra.run.dir={tmp_path}",
     )
@@ -151,6 +152,7 @@ def test_linear_system_logs_the_worst_distance(tmp_path, script_runner, mode):
         "collector.init_random_frames=200",
         "logger.eval_interval=300",
         "checkpoint.save_buffer=true",
+        "optim.compile_update=false",
         *guard,
         f"hydra.run.dir={tmp_path}",
     )

@@ -38,7 +38,7 @@ def test_a_short_run_says_where_its_results_went_and_prints_no_warning(tmp_path,
     evaluation = f"evaluation at {FRAMES[algo]} frames: return {mean:.1f} +/- {std:.1f} (2 episodes)"
     last = proc.stdout.splitlines()[-4:]
     assert last[0].endswith(f"[__main__][INFO] - {summary[0]}") and last[1:] == summary[1:]
-    assert f"[__main__][INFO] - {evaluation}" in proc.stdout
+    assert f"[torchrl_multicalf.experiments.training_loop][INFO] - {evaluation}" in proc.stdout  # the loop logs it
     # Hydra's job log holds what the console shows (it was empty)
     log = (run / f"train_{algo}.log").read_text()
     assert evaluation in log and "\n".join(summary) in log

@@ -31,6 +31,7 @@ __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
     "CheckpointError",
+    "checkpoint_payload",
     "library_versions",
     "read_checkpoint",
     "rng_state",
@@ -102,25 +103,85 @@ hopper-v5/ladder/*.pt).
 
 
 def library_versions() -> dict[str, str]:
-    """Versions of the libraries a checkpoint depends on.
+    """Versions of the libraries a checkpoint depends on (Gymnasium's when it is installed: the experiment kit's).
 
     Examples:
         >>> sorted(library_versions())
         ['gymnasium', 'tensordict', 'torch', 'torchrl', 'torchrl_multicalf']
     """
-    import gymnasium
     import tensordict
     import torchrl
 
     import torchrl_multicalf
 
-    return {
+    versions = {
         "torch": str(torch.__version__),
         "torchrl": str(torchrl.__version__),
         "tensordict": str(tensordict.__version__),
-        "gymnasium": str(gymnasium.__version__),
         "torchrl_multicalf": str(torchrl_multicalf.__version__),
     }
+    try:
+        import gymnasium
+    except ImportError:  # a core install (no experiment kit)
+        return versions
+    return {**versions, "gymnasium": str(gymnasium.__version__)}
+
+
+def checkpoint_payload(
+    *,
+    algo: str,
+    env_id: str,
+    frames: int,
+    obs_dim: int,
+    action_low: torch.Tensor,
+    action_high: torch.Tensor,
+    network: dict[str, Any],
+    weights: dict[str, Any],
+    config: dict[str, Any],
+    train_state: dict[str, Any],
+    obs_norm: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The checkpoint layout of the module docstring, filled in: the one place it is assembled.
+
+    :class:`~torchrl_multicalf.experiments.training_loop.TrainingLoop` builds every checkpoint and snapshot of the
+    training scripts with it; :func:`read_checkpoint` and the loaders read it.
+
+    Keyword Args:
+        algo (str): ``"td3"`` or ``"ppo"``.
+        env_id (str): the env trained on.
+        frames (int): frames trained.
+        obs_dim (int): the observation size.
+        action_low (Tensor): the action space's lower bound.
+        action_high (Tensor): its upper bound.
+        network (dict): ``hidden_sizes`` and ``activation``.
+        weights (dict): ``actor`` and ``qvalue`` (TD3) or ``value`` (PPO) state dicts.
+        config (dict): the run's config.
+        train_state (dict): what resuming needs; empty for a weights-only file.
+        obs_norm (dict, optional): frozen observation statistics (``loc``, ``scale``, ``clip``). Defaults to ``None``.
+
+    Examples:
+        >>> p = checkpoint_payload(algo="td3", env_id="Pendulum-v1", frames=400, obs_dim=3,
+        ...     action_low=torch.tensor([-2.0]), action_high=torch.tensor([2.0]), network={}, weights={},
+        ...     config={}, train_state={})
+        >>> p["frames"], sorted(p["versions"])[:2], "train_state" in p
+        (400, ['gymnasium', 'tensordict'], False)
+    """
+    payload = {
+        "algo": algo,
+        "env_id": env_id,
+        "frames": int(frames),
+        "obs_dim": int(obs_dim),
+        "action_low": torch.as_tensor(action_low).clone(),
+        "action_high": torch.as_tensor(action_high).clone(),
+        "network": dict(network),
+        "weights": weights,
+        "obs_norm": obs_norm,
+        "config": config,
+        "versions": library_versions(),
+    }
+    if train_state:
+        payload["train_state"] = train_state
+    return payload
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
