@@ -26,6 +26,7 @@ from torchrl_multicalf.experiments.control_cells import (
     RULES,
     load_components,
     make_cell_policy,
+    published_fallback,
     relax_for,
     rule_options,
     run_cell,
@@ -85,12 +86,12 @@ def run_one(cell: Cell, components: dict[tuple[str, str], tuple]) -> dict:
     key = (cell.task, stage)
     if key not in components:
         components[key] = load_components(cell.task, stage)
-    base, _, fallback, _ = components[key]
+    base = components[key][0]
     settings: dict = {}
     if cell.rule == "base":
         outcome = run_cell(cell.task, base, acting="base")
-    elif cell.rule == "fallback":
-        outcome = run_cell(cell.task, fallback, acting="fallback")
+    elif cell.rule == "fallback":  # at the published precision (the cart-pole: bit for bit)
+        outcome = run_cell(cell.task, published_fallback(cell.task), acting="fallback")
     else:
         if cell.mode is None:
             raise ValueError(f"the combined cell {cell.name} needs a mode.")

@@ -155,9 +155,23 @@ class TestCartPoleSwingUpEnv:
     def test_reset_draw(self):
         env = CartPoleSwingUpEnv()
         env.reset(seed=20260801)
-        half = np.array([1.0, 1.0, PI, 1.0])
-        expected = np.array([0.0, 0.0, PI, 0.0]) + np.random.default_rng(20260801).uniform(-half, half)
-        assert np.array_equal(env.state, expected)
+        # as published: a float64 draw between float32 bounds, added to a float32 centre (float32 pi both times)
+        half = np.array([1.0, 1.0, PI, 1.0], dtype=np.float32)
+        draw = np.random.default_rng(20260801).uniform(-half, half)
+        expected = np.array([0.0, 0.0, PI, 0.0], dtype=np.float32) + draw
+        assert env.state.dtype == np.float64 and np.array_equal(env.state, expected)
+        float64_pi = np.array([0.0, 0.0, PI, 0.0]) + draw
+        assert not np.array_equal(env.state, float64_pi)  # the float32 pi is visible in the start state
+
+    def test_a_float64_force_keeps_its_precision(self):
+        env = CartPoleSwingUpEnv()
+        env.reset(seed=0)
+        start = env.state.copy()
+        env.step(np.array([2.3], dtype=np.float64))
+        assert np.array_equal(env.state, cartpole_swing_up_step(start, 2.3))
+        env.state = start.copy()
+        env.step(np.array([2.3], dtype=np.float32))  # a float32 force converts exactly
+        assert np.array_equal(env.state, cartpole_swing_up_step(start, float(np.float32(2.3))))
 
     def test_seeding_reproducible(self):
         def episode(seed):

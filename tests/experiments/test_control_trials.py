@@ -1,4 +1,4 @@
-"""The published fallbacks per trial: Pendulum bit for bit, the cart-pole to float32 precision where not chaotic."""
+"""The published fallbacks per trial, bit for bit: Pendulum, and the cart-pole at the published precision."""
 
 from __future__ import annotations
 
@@ -22,25 +22,6 @@ DATA = Path(__file__).parent / "data"
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "control_tasks"
 SHIPPED_TASKS = ["cartpole", "pendulum"]
 PUBLISHED_MEAN = {"pendulum": -373.282558083171, "cartpole": -762.5787818908691}  # main_results.csv, 100 trials
-
-#: The published cart-pole trials that ours misses by more than 7e-4, with the measured miss rounded up.
-#: The first three are chaotic under this controller: a 1e-7 relative change of the start state changes
-#: their return by 0.17 to 11, so a float32-level difference anywhere in the published arithmetic
-#: (which we could not pin down: see docs/results/control_tasks.md) shows there. The other eight
-#: differ by a few float32 ulps of a return of 600 to 2200.
-CARTPOLE_KNOWN_MISSES = {
-    20260816: 2.34,
-    20260844: 0.86,
-    20260845: 0.15,
-    20260827: 0.0097,
-    20260853: 0.0018,
-    20260818: 0.0018,
-    20260811: 0.0015,
-    20260839: 0.0015,
-    20260820: 0.0014,
-    20260826: 0.0013,
-    20260830: 0.0010,
-}
 
 
 def published_pendulum() -> np.ndarray:
@@ -74,22 +55,28 @@ class TestPublishedFallbacks:
         run_trials(TASKS["pendulum"], policy)
         assert len(ties) == 200 and sum(ties) == 0
 
-    def test_cartpole_per_trial(self):
+    def test_cartpole_bit_for_bit(self):
+        # the published precision: float32 controller arithmetic, the offset and the clip in float64 (the published
+        # brake's np.where promotes there), float64 dynamics from a float64 draw around float32 [0, 0, pi, 0]
         seeds, published = published_cartpole()
-        out = run_trials(TASKS["cartpole"], CartPoleSwingUpController())
+        out = run_trials(TASKS["cartpole"], CartPoleSwingUpController(action_dtype=torch.float64))
         assert np.array_equal(out.seeds[:64], seeds)
-        miss = np.abs(out.returns[:64].astype(np.float64) - published.astype(np.float64))
-        misses = {int(s): float(d) for s, d in zip(seeds, miss, strict=True) if d > 7e-4}
-        assert misses.keys() == CARTPOLE_KNOWN_MISSES.keys()
-        assert all(misses[s] <= bound for s, bound in CARTPOLE_KNOWN_MISSES.items()), misses
-        assert int((miss == 0).sum()) >= 7 and float(np.median(miss)) <= 1e-4
-        assert out.mean_return == pytest.approx(PUBLISHED_MEAN["cartpole"], abs=0.023)  # measured 0.0225
+        assert np.array_equal(out.returns[:64], published)
+        assert out.mean_return == PUBLISHED_MEAN["cartpole"]
         assert out.goal.all()  # published goal rate: 100%
+
+    def test_cartpole_float32_force_is_close(self):
+        # the default controller (a float32 force, what a TorchRL action spec takes): 35 of the 64 published
+        # trials exactly, the largest miss 0.096 on a chaotic trial (measured)
+        seeds, published = published_cartpole()
+        out = run_trials(TASKS["cartpole"], CartPoleSwingUpController(), seeds=seeds)
+        miss = np.abs(out.returns.astype(np.float64) - published.astype(np.float64))
+        assert int((miss == 0).sum()) == 35 and float(miss.max()) == 0.095703125
 
     def test_cartpole_batch_is_the_env(self):
         # run_trials steps all trials on one [N, 4] state; each must be its gym.make env's own episode
         seeds = [20260816, 20260801, 20260844]  # two chaotic trials: any difference would grow
-        ctrl = CartPoleSwingUpController()
+        ctrl = CartPoleSwingUpController(action_dtype=torch.float64)
         batched = run_trials(TASKS["cartpole"], ctrl, seeds=seeds)
         for i, seed in enumerate(seeds):
             env = gym.make(TASKS["cartpole"].env_id)
@@ -160,10 +147,16 @@ class TestShippedStages:
     @pytest.mark.parametrize("task", SHIPPED_TASKS)
     @pytest.mark.parametrize("stage", ["Low", "Mid", "High"])
     def test_stage_reproduces_its_registration(self, task, stage):
-        registered = json.loads((SHIPPED / task / "stages.json").read_text())["stages"][stage]
+        stages = json.loads((SHIPPED / task / "stages.json").read_text())
+        registered = stages["stages"][stage]
         path = SHIPPED / task / f"ppo_{stage.lower()}_{registered['selected_steps']}_steps.zip"
         assert verify_sha256(path) is True
         actor, _ = from_sb3(path, algo="ppo")
         out = run_trials(TASKS[task], actor)
-        assert out.mean_return == registered["selected_return"]
-        assert float(out.goal.mean()) == registered["selected_goal_rate"]
+        if task == "cartpole":  # selected before the env drew its start states as published: kept, re-measured
+            now = stages["published_reset"]["stages"][stage]
+            assert now["steps"] == registered["selected_steps"]
+            expected = (now["return"], now["goal_rate"])
+        else:
+            expected = (registered["selected_return"], registered["selected_goal_rate"])
+        assert (out.mean_return, float(out.goal.mean())) == expected

@@ -32,7 +32,11 @@ class CartPoleSwingUpController(TensorDictModuleBase):
     brake :math:`u = -10\,\mathrm{sign}(\dot x)` replaces it. The force sent is
     :math:`\mathrm{clip}(u + 2.3, -10, 10)`. The design and every constant are the published
     fallback of the CALF wrapper's cart-pole (see ``docs/results/control_tasks.md``); the
-    arithmetic is float32, as published.
+    arithmetic is in the observation's dtype (float32), as published, up to the offset and the clip: the published
+    controller's brake promotes its force to float64 there (NumPy's ``where`` of Python floats), and
+    ``action_dtype=torch.float64`` does the same, which reproduces the published trials bit for bit on the
+    env's float64 dynamics. The default keeps the observation's dtype, what a TorchRL env's float32 action spec
+    takes.
 
     Keyword Args:
         energy_gain (float): :math:`k_E`. Defaults to ``2.2``.
@@ -52,6 +56,8 @@ class CartPoleSwingUpController(TensorDictModuleBase):
         pole_mass (float): the env's pole mass :math:`m`. Defaults to ``0.1``.
         half_length (float): the env's pole half-length :math:`l`. Defaults to ``0.5``.
         g (float): the env's gravity. Defaults to ``9.8``.
+        action_dtype (torch.dtype, optional): the dtype of the offset, the clip and the force; ``torch.float64``
+            is the published precision. Defaults to ``None`` (the observation's dtype).
         observation_key (NestedKey): the ``[x, x_dot, cos, sin, theta_dot]`` input. Defaults to ``"observation"``.
         action_key (NestedKey): the force, shape ``[..., 1]``. Defaults to ``"action"``.
 
@@ -62,6 +68,9 @@ class CartPoleSwingUpController(TensorDictModuleBase):
         ...                     [1.0, 5.0, -1.0, 0.0, 0.0]])  # fast and far out: the brake, plus the offset
         >>> ctrl(TensorDict(observation=obs, batch_size=[2]))["action"].flatten().tolist()
         [2.299999952316284, -7.699999809265137]
+        >>> CartPoleSwingUpController(action_dtype=torch.float64)(TensorDict(observation=obs, batch_size=[2]))[
+        ...     "action"].flatten().tolist()   # the published precision: the offset added in float64
+        [2.3, -7.7]
     """
 
     def __init__(
@@ -82,6 +91,7 @@ class CartPoleSwingUpController(TensorDictModuleBase):
         pole_mass: float = 0.1,
         half_length: float = 0.5,
         g: float = 9.8,
+        action_dtype: torch.dtype | None = None,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
     ) -> None:
@@ -112,6 +122,9 @@ class CartPoleSwingUpController(TensorDictModuleBase):
         self.offset, self.max_force = offset, max_force
         self.cart_mass, self.pole_mass, self.half_length, self.g = cart_mass, pole_mass, half_length, g
         self.inertia = 4.0 / 3.0 * pole_mass * half_length**2
+        if action_dtype is not None and not (isinstance(action_dtype, torch.dtype) and action_dtype.is_floating_point):
+            raise TypeError(f"action_dtype must be a floating torch.dtype or None; got {action_dtype!r}.")
+        self.action_dtype = action_dtype
         self.in_keys = [observation_key]
         self.out_keys = [action_key]
 
@@ -138,6 +151,8 @@ class CartPoleSwingUpController(TensorDictModuleBase):
         u = (1 - w) * u_energy + w * u_pd
         brake = (x_dot.abs() > self.brake_speed) & (x.abs() > self.brake_position)
         u = torch.where(brake, -self.brake_force * torch.sign(x_dot), u)
+        if self.action_dtype is not None:
+            u = u.to(self.action_dtype)
         return (u + self.offset).clamp(-self.max_force, self.max_force)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

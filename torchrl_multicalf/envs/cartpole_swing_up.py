@@ -26,8 +26,10 @@ X_LIMIT = 7.5  # the track: x is clipped here, and an outward x_dot is zeroed
 X_DOT_LIMIT = 12.0
 THETA_DOT_LIMIT = 15.0
 X_COST_LIMIT = 5.0  # the reward's position term saturates here
-RESET_CENTER = np.array([0.0, 0.0, math.pi, 0.0])
-RESET_HALF_WIDTH = np.array([1.0, 1.0, math.pi, 1.0])
+# float32, as published: the start state adds float64 uniform draws to float32 [0, 0, pi, 0] between float32 bounds
+# (float32 pi is 8.7e-8 above pi; the chaotic trials' returns show the difference)
+RESET_CENTER = np.array([0.0, 0.0, math.pi, 0.0], dtype=np.float32)
+RESET_HALF_WIDTH = np.array([1.0, 1.0, math.pi, 1.0], dtype=np.float32)
 
 
 def cartpole_swing_up_step(state: np.ndarray, force: np.ndarray | float) -> np.ndarray:
@@ -119,7 +121,8 @@ class CartPoleSwingUpEnv(gym.Env[np.ndarray, np.ndarray]):
     force in :math:`[-10, 10]`. The episode never terminates; registered as
     ``torchrl_multicalf/CartPoleSwingUp-v0`` it is truncated after 1000 steps (20 s). A reset draws
     :math:`[0, 0, \pi, 0] + U(-[1, 1, \pi, 1], [1, 1, \pi, 1])` from the env's ``np_random``: any
-    angle, near the centre, slowly moving.
+    angle, near the centre, slowly moving (the centre and the bounds are float32, :math:`\pi` included, and the
+    draw float64, as published). The force is applied in float64: a float64 action keeps its precision.
 
     Keyword Args:
         render_mode (None): no rendering. Defaults to ``None``.
@@ -171,7 +174,7 @@ class CartPoleSwingUpEnv(gym.Env[np.ndarray, np.ndarray]):
             The observation, the reward of the state reached, ``terminated`` (always ``False``),
             ``truncated`` (``False``: the horizon is the ``TimeLimit`` of the registered id) and an empty info dict.
         """
-        force = np.asarray(action, dtype=np.float32).reshape(-1)
+        force = np.asarray(action, dtype=np.float64).reshape(-1)  # a float32 force converts exactly
         if force.shape != (1,):
             raise ValueError(f"the action must hold one force; got shape {np.shape(action)}.")
         self.state = cartpole_swing_up_step(self.state, force[0])

@@ -41,6 +41,7 @@ __all__ = [
     "make_cell_policy",
     "make_trials_env",
     "paired_difference",
+    "published_fallback",
     "relax_for",
     "rule_options",
     "run_cell",
@@ -233,6 +234,23 @@ def load_components(
     return base_actor, base_value, fallback, load_value(value_path)
 
 
+def published_fallback(task: ControlTask | str) -> TensorDictModuleBase:
+    """The task's fallback controller at the published precision: the cart-pole's force in float64
+    (:class:`~torchrl_multicalf.controllers.CartPoleSwingUpController` with ``action_dtype=torch.float64``), which
+    reproduces the published trials bit for bit; the Pendulum's energy controller as it is. The fallback-alone
+    cells run it; inside a combination the fallback acts in float32, the dtype of the trials env's action spec.
+
+    Examples:
+        >>> published_fallback("cartpole").action_dtype
+        torch.float64
+    """
+    from torchrl_multicalf.controllers import CartPoleSwingUpController, EnergySwingUpController
+
+    if _task(task).name == "cartpole":
+        return CartPoleSwingUpController(action_dtype=torch.float64)
+    return EnergySwingUpController()
+
+
 def make_cell_policy(
     rule: CellRule | str,
     task: ControlTask | str,
@@ -376,10 +394,9 @@ def run_cell(
         seeds (sequence of int, optional): the trials' seeds. Defaults to ``None`` (the published ones).
 
     Examples:
-        >>> from torchrl_multicalf.controllers import CartPoleSwingUpController
-        >>> out = run_cell("cartpole", CartPoleSwingUpController(), acting="fallback", seeds=[20260801, 20260803])
-        >>> out.returns.tolist(), out.goal.tolist(), out.fallback_steps.tolist()   # as run_trials gives them
-        ([-706.8968505859375, -323.3179626464844], [True, True], [1000, 1000])
+        >>> out = run_cell("cartpole", published_fallback("cartpole"), acting="fallback", seeds=[20260801, 20260803])
+        >>> out.returns.tolist(), out.goal.tolist(), out.fallback_steps.tolist()   # the published trials
+        ([-706.8967895507812, -323.3180236816406], [True, True], [1000, 1000])
     """
     task = _task(task)
     combined = isinstance(policy, MultiCALFModule)

@@ -5,12 +5,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
+import torch
+
 from torchrl_multicalf.envs import CARTPOLE_SWING_UP_ID
 
 if TYPE_CHECKING:
     import gymnasium as gym
 
-__all__ = ["TASKS", "ControlTask", "LinearSchedule", "make_base_ppo"]
+__all__ = ["TASKS", "ControlTask", "LinearSchedule", "make_base_ppo", "trial_actions"]
 
 TaskName = Literal["pendulum", "cartpole"]
 Stage = Literal["Low", "Mid", "High"]
@@ -141,3 +144,17 @@ def make_base_ppo(task: ControlTask, env: gym.Env, **kwargs: Any) -> Any:
     if task.final_learning_rate is not None:
         lr = LinearSchedule(1e-3, task.final_learning_rate)
     return PPO("MlpPolicy", env, learning_rate=lr, seed=task.train_seed, **task.ppo_kwargs, **kwargs)
+
+
+def trial_actions(action: torch.Tensor, n: int) -> np.ndarray:
+    """A policy's actions for ``n`` trials as the envs take them: ``[n, action_dim]``, float64 when the policy gave
+    float64 (the published precision of the cart-pole fallback's force), float32 otherwise.
+
+    Examples:
+        >>> trial_actions(torch.tensor([[2.3], [1.0]], dtype=torch.float64), 2).dtype
+        dtype('float64')
+        >>> trial_actions(torch.tensor([2.3, 1.0]), 2).tolist()
+        [[2.299999952316284], [1.0]]
+    """
+    dtype = torch.float64 if action.dtype == torch.float64 else torch.float32
+    return action.detach().to(dtype).cpu().numpy().reshape(n, -1)

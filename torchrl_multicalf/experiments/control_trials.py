@@ -18,7 +18,7 @@ from torchrl_multicalf.envs.cartpole_swing_up import (
     cartpole_swing_up_reward,
     cartpole_swing_up_step,
 )
-from torchrl_multicalf.experiments.control_tasks import ControlTask
+from torchrl_multicalf.experiments.control_tasks import ControlTask, trial_actions
 
 __all__ = ["TrialResults", "run_trials"]
 
@@ -72,7 +72,7 @@ def _as_policy(policy: TensorDictModuleBase | Policy) -> Policy:
 def _actions(policy: Policy, observation: np.ndarray) -> np.ndarray:
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         action = policy(torch.from_numpy(observation))
-    return action.detach().to(torch.float32).cpu().numpy().reshape(observation.shape[0], -1)
+    return trial_actions(action, observation.shape[0])
 
 
 def _cartpole_trials(policy: Policy, seeds: Sequence[int], horizon: int) -> tuple[np.ndarray, np.ndarray]:
@@ -140,9 +140,10 @@ def run_trials(
     Examples:
         >>> from torchrl_multicalf.controllers import CartPoleSwingUpController
         >>> from torchrl_multicalf.experiments.control_tasks import TASKS
-        >>> out = run_trials(TASKS["cartpole"], CartPoleSwingUpController(), seeds=[20260801, 20260803])
+        >>> ctrl = CartPoleSwingUpController(action_dtype=torch.float64)   # the published precision
+        >>> out = run_trials(TASKS["cartpole"], ctrl, seeds=[20260801, 20260803])
         >>> out.returns.tolist(), out.goal.tolist()   # published: -706.89679, -323.31802
-        ([-706.8968505859375, -323.3179626464844], [True, True])
+        ([-706.8967895507812, -323.3180236816406], [True, True])
     """
     act = _as_policy(policy)
     seeds = task.seeds if seeds is None else tuple(int(s) for s in seeds)

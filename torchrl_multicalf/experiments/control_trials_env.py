@@ -18,7 +18,7 @@ from torchrl_multicalf.envs.cartpole_swing_up import (
     cartpole_swing_up_reward,
     cartpole_swing_up_step,
 )
-from torchrl_multicalf.experiments.control_tasks import ControlTask
+from torchrl_multicalf.experiments.control_tasks import ControlTask, trial_actions
 
 __all__ = ["ControlTrialsEnv", "GoalFlag", "in_goal_box"]
 
@@ -201,7 +201,7 @@ class ControlTrialsEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = len(self.seeds)
-        action = tensordict.get("action").detach().to(torch.float32).cpu().numpy().reshape(n, -1)
+        action = trial_actions(tensordict.get("action"), n)
         if self._step_count >= self.task.horizon:
             raise RuntimeError(f"the trials ran their horizon of {self.task.horizon} steps; reset the env first.")
         if self.task.name == "cartpole":
