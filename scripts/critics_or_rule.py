@@ -175,6 +175,9 @@ def main() -> None:
                 )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.md").write_text(table(args.out))
+    if args.confirm:  # the registration confirms arms; the diagnosis is of the 30-episode runs
+        print(f"wrote {args.out / 'summary.md'}")
+        return
     (args.out / "diagnosis.md").write_text(diagnosis_table(args.out))
     print(f"wrote {args.out / 'summary.md'} and diagnosis.md")
 
