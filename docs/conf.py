@@ -57,7 +57,8 @@ nitpick_ignore_regex = [
     (r"py:.*", r"(int|float|str|bool|dict|list|tuple|None|sequence|sequence of .*|callable)"),
     (r"py:.*", r"(collections|pathlib|abc|typing)\..*"),
     (r"py:.*", r"(TensorSpec|TensorDictModule|ProbabilisticActor|Reduce|Improvement|BatchMode|Comparator|Algo)"),
-    (r"py:.*", r"(ValueEstimatorBase|InteractionType|RelaxSchedule)"),
+    (r"py:.*", r"(ValueEstimatorBase|InteractionType|RelaxSchedule|TensorDictReplayBuffer|VecNorm)"),
+    (r"py:.*", r"RunningObservationNormalizer"),  # an annotation's short name; the class is documented
     (r"py:.*", r"(BaseAlgorithm|VecNormalize|stable_baselines3)(\..*)?"),  # optional dependency, not documented here
 ]
 

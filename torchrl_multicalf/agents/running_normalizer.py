@@ -11,7 +11,7 @@ __all__ = ["RunningObservationNormalizer"]
 
 
 class RunningObservationNormalizer(ObservationNormalizer):
-    r"""An :class:`ObservationNormalizer` whose ``loc`` and ``scale`` follow running statistics.
+    r"""A :class:`~torchrl_multicalf.agents.observation_normalizer.ObservationNormalizer` on running statistics.
 
     ``VecNorm`` keeps its statistics in the env, so each worker of a multi-process collector would
     normalise with its own. This module keeps them in the policy instead: the collector's workers run it

@@ -236,7 +236,8 @@ def load_components(
 
 def published_fallback(task: ControlTask | str) -> TensorDictModuleBase:
     """The task's fallback controller at the published precision: the cart-pole's force in float64
-    (:class:`~torchrl_multicalf.controllers.CartPoleSwingUpController` with ``action_dtype=torch.float64``), which
+    (:class:`~torchrl_multicalf.controllers.cartpole_swing_up.CartPoleSwingUpController` with
+    ``action_dtype=torch.float64``), which
     reproduces the published trials bit for bit; the Pendulum's energy controller as it is. The fallback-alone
     cells run it; inside a combination the fallback acts in float32, the dtype of the trials env's action spec.
 

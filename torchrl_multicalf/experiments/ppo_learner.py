@@ -58,8 +58,8 @@ def frozen_norm(norm: VecNorm | RunningObservationNormalizer | None, *, clip: fl
 
 
 class PPOLearner:
-    """PPO (``ClipPPOLoss``, ``GAE``) on each collected batch, for :class:`~torchrl_multicalf.experiments.
-    training_loop.TrainingLoop`.
+    """PPO (``ClipPPOLoss``, ``GAE``) on each collected batch, for a
+    :class:`~torchrl_multicalf.experiments.training_loop.TrainingLoop`.
 
     Per batch: ``ppo_epochs`` epochs, each estimating the advantages afresh and taking ``minibatches`` steps on
     minibatches drawn without replacement, with the learning rate annealed linearly to 0 over ``total_updates``
@@ -137,7 +137,7 @@ class PPOLearner:
         self.buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(), batch_size=mini_batch_size
         )
-        #: what the collector runs: the actor, behind the running normaliser when the policy normalises
+        #: The policy the collector runs (the actor, behind the running normaliser when the policy normalises).
         self.collect_policy = actor if normalizer is None else TensorDictSequential(normalizer, actor)
 
     @classmethod

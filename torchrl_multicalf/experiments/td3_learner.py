@@ -101,8 +101,8 @@ def guard_metrics(batch: TensorDictBase, relax=None) -> dict[str, float]:
 
 
 class TD3Learner:
-    """TD3 (``TD3Loss``, ``SoftUpdate``) learning from a replay buffer, for :class:`~torchrl_multicalf.experiments.
-    training_loop.TrainingLoop`.
+    """TD3 (``TD3Loss``, ``SoftUpdate``) learning from a replay buffer, for a
+    :class:`~torchrl_multicalf.experiments.training_loop.TrainingLoop`.
 
     Each collected batch goes into the replay buffer; once ``init_random_frames`` frames are in, each batch buys
     ``updates_per_batch`` critic steps on fresh samples, with an actor step (and the target update) on every

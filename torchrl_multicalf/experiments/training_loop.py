@@ -1,10 +1,10 @@
 """The one training loop of TD3 and PPO: collect, learn, log, evaluate, snapshot, checkpoint, stop on a signal.
 
-The algorithms differ in what they do with a collected batch (a :class:`~torchrl_multicalf.experiments.td3_learner.
-TD3Learner` fills its replay buffer and samples from it, a :class:`~torchrl_multicalf.experiments.ppo_learner.
-PPOLearner` estimates advantages and runs its epochs) and in what their checkpoints hold; everything around that is
-:class:`TrainingLoop`, and the checkpoint layout is assembled in one place,
-:func:`~torchrl_multicalf.agents.checkpoint.checkpoint_payload`.
+The algorithms differ in what they do with a collected batch (a
+:class:`~torchrl_multicalf.experiments.td3_learner.TD3Learner` fills its replay buffer and samples from it, a
+:class:`~torchrl_multicalf.experiments.ppo_learner.PPOLearner` estimates advantages and runs its epochs) and in
+what their checkpoints hold; everything around that is :class:`TrainingLoop`, and the checkpoint layout is assembled
+in one place, :func:`~torchrl_multicalf.agents.checkpoint.checkpoint_payload`.
 
 Why not :class:`torchrl.trainers.Trainer`: our checkpoints are a documented ``weights_only`` format that the
 loaders, the ladder and the snapshots read (``Trainer`` writes its own state, through a legacy backend that TorchRL
