@@ -27,7 +27,6 @@ from omegaconf import DictConfig
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import ClipTransform, VecNorm
 
-from torchrl_multicalf.agents.checkpoint import set_rng_state
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.experiments.cli import continue_in, report_errors
@@ -138,7 +137,7 @@ def main(cfg: DictConfig) -> None:
         weights=resume.payload["weights"] if resume is not None else None,
     )
     if resume is not None:
-        set_rng_state(resume.train_state["rng"])
+        resume.restore_rng()
     collector = make_collector(
         cfg, train_env, learner.collect_policy, total_frames=remaining, seed=cfg.env.seed + frames
     )

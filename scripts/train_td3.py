@@ -38,7 +38,6 @@ from torchrl.collectors import Collector
 
 from torchrl_multicalf import MultiCALFModule, MultiCALFTransform, TwinQValue
 from torchrl_multicalf.agents import load_value
-from torchrl_multicalf.agents.checkpoint import set_rng_state
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.experiments.cli import config_key, continue_in, report_errors
@@ -156,7 +155,7 @@ def main(cfg: DictConfig) -> None:
     learner = TD3Learner.from_config(cfg, train_env, train_state=ts, bookkeeping=not lean)
     policy, learner.relax = make_guard(cfg, learner.explore, learner.loss, train_env)
     if resume is not None:
-        set_rng_state(resume.train_state["rng"])
+        resume.restore_rng()
     guarded_module = isinstance(policy, MultiCALFModule)
     collector = Collector(
         train_env,

@@ -156,6 +156,16 @@ class TestResume:
         r = Resume.read(path, algo="td3", env_id="Pendulum-v1")
         assert (r.frames, r.updates, r.eval_history, r.run_dir) == (800, 80, [], tmp_path.resolve())
 
+    def test_restore_rng_puts_the_states_back(self, tmp_path):
+        from torchrl_multicalf.agents.checkpoint import rng_state
+
+        state = rng_state()
+        expected = torch.rand(3)
+        r = Resume.read(self.write(tmp_path, updates=1, rng=state), algo="td3", env_id="Pendulum-v1")
+        torch.rand(5)
+        r.restore_rng()
+        assert torch.equal(torch.rand(3), expected)
+
     def test_weights_only_is_refused(self, tmp_path):
         with pytest.raises(CheckpointError, match="is a weights-only checkpoint"):
             Resume.read(self.write(tmp_path), algo="td3", env_id="Pendulum-v1")

@@ -16,8 +16,6 @@ from torchrl_multicalf.experiments.training import make_adam
 
 __all__ = ["TD3Learner", "guard_metrics", "replay_state", "restore_replay"]
 
-COMPILE_CHOICES = (True, False, "critic", "dynamo")  # optim.compile_update
-
 
 def replay_state(replay_buffer: TensorDictReplayBuffer) -> dict[str, Any]:
     """The filled part of a replay buffer and its writer's cursor, as plain tensors (``weights_only``-safe).
@@ -171,6 +169,9 @@ class TD3Learner:
         """The actor, twin critic, loss, optimisers, update and buffer of ``conf/td3.yaml``'s keys for ``env``,
         restored from a checkpoint's ``train_state`` when given (``bookkeeping``: the env writes the standard
         transforms' entries, see :func:`restore_replay`); ``learner.explore`` is the exploring actor."""
+        compile_update = cfg.optim.compile_update  # checked before anything is built
+        if not (isinstance(compile_update, bool) or compile_update in ("critic", "dynamo")):
+            raise ValueError(f"optim.compile_update must be true, false, critic or dynamo; got {compile_update!r}.")
         action_spec = env.action_spec_unbatched
         obs_dim = env.observation_spec["observation"].shape[-1]
         network = {"hidden_sizes": list(cfg.network.hidden_sizes), "activation": cfg.network.activation}
@@ -200,9 +201,6 @@ class TD3Learner:
             if ts.get("replay") is not None:
                 path = str(cfg.checkpoint.resume)
                 restore_replay(replay_buffer, ts["replay"], bookkeeping=bookkeeping, path=path)
-        compile_update = cfg.optim.compile_update
-        if not any(compile_update is c or (isinstance(c, str) and compile_update == c) for c in COMPILE_CHOICES):
-            raise ValueError(f"optim.compile_update must be true, false, critic or dynamo; got {compile_update!r}.")
         learner = cls(
             TD3Update(loss, updater, opt_actor, opt_critic, compile=compile_update),
             replay_buffer,

@@ -33,6 +33,7 @@ from torchrl_multicalf.agents.checkpoint import (
     read_checkpoint,
     rng_state,
     save_checkpoint,
+    set_rng_state,
     write_snapshot,
 )
 from torchrl_multicalf.experiments.episode_tracker import EpisodeTracker
@@ -145,6 +146,11 @@ class Resume:
             updates=int(ts["updates"]),
             eval_history=list(ts.get("eval_history", [])),
         )
+
+    def restore_rng(self) -> None:
+        """Puts back the torch, NumPy and Python RNG states of the checkpoint: call it after everything is built,
+        right before collecting, so the resumed run draws what the uninterrupted one would have."""
+        set_rng_state(self.train_state["rng"])
 
 
 class TrainingLoop:
