@@ -4,11 +4,14 @@ Rows (each as env steps/s and as a ratio to the first):
 
 * ``gymnasium vector, zero actions``: Gymnasium's own ``SyncVectorEnv`` of N ``Hopper-v5`` envs stepped with zero
   actions (NumPy in, NumPy out): what any evaluation of N episodes costs at least here;
-* ``make_gym_env, random actions``: our evaluation env (``make_gym_env(num_envs=N)``, the standard transforms) in a
-  TorchRL rollout with random actions: the TorchRL env's own cost;
-* ``TD3 alone``, ``PPO alone``, ``Multi-CALF``: ``scripts/evaluate.py``'s three policies (the shipped Hopper
+* ``serial: random actions``: the evaluation env before 2026-12-18 (``make_gym_env(num_envs=N,
+  batch_mode="serial")``: a ``SerialEnv`` of ``GymEnv``, the standard transforms) in a TorchRL rollout with random
+  actions: the TorchRL env's own cost;
+* ``serial: TD3 alone``, ``PPO alone``, ``Multi-CALF``: ``scripts/evaluate.py``'s three policies (the shipped Hopper
   checkpoints, deterministic actions, the paper's setting) as that script rolls them out
-  (``deterministic_rollout`` on ``make_gym_env``).
+  (``deterministic_rollout`` on ``make_gym_env``);
+* ``vector: ...``: the same four on ``batch_mode="vector"`` (:class:`~torchrl_multicalf.envs.gym_batch_env.GymBatchEnv`,
+  the evaluation env since 2026-12-18; equal to ``serial`` bit for bit).
 
 Every row steps N envs for ``--steps`` steps (finished episodes reset), one torch thread, after one untimed warm-up
 step. Run ``python benchmarks/bench_evaluate.py`` (N = 30 and 100) on an otherwise idle machine; ``--rounds R``
@@ -49,8 +52,9 @@ def gymnasium_vector(n: int, steps: int) -> float:
     return n * steps / elapsed
 
 
-def torchrl_rollout(n: int, steps: int, policy=None, primer=None) -> float:
-    env = make_gym_env(ENV_ID, num_envs=n, seed=0, extra_transforms=[primer] if primer is not None else [])
+def torchrl_rollout(n: int, steps: int, policy=None, primer=None, *, batch_mode: str = "vector") -> float:
+    extra = [primer] if primer is not None else []
+    env = make_gym_env(ENV_ID, num_envs=n, seed=0, batch_mode=batch_mode, extra_transforms=extra)
     env.rollout(1, policy, break_when_any_done=False)
     start = time.perf_counter()
     if policy is None:
@@ -75,18 +79,17 @@ def main() -> None:
     options = MultiCALFOptions.from_mapping(paper)
     print(f"torch {torch.__version__}, gymnasium {gym.__version__}, one thread, {args.steps} steps per row")
     for n in args.num_envs:
-        rows = {
-            "gymnasium vector, zero actions": lambda n=n: gymnasium_vector(n, args.steps),
-            "make_gym_env, random actions": lambda n=n: torchrl_rollout(n, args.steps),
-            "TD3 alone": lambda n=n: torchrl_rollout(n, args.steps, base[0]),
-            "PPO alone": lambda n=n: torchrl_rollout(n, args.steps, alt[0]),
-        }
+        rows = {"gymnasium vector, zero actions": lambda n=n: gymnasium_vector(n, args.steps)}
+        for mode in ("serial", "vector"):
 
-        def multicalf(n=n) -> float:
-            policy = MultiCALFModule(*base, *alt, options=options)
-            return torchrl_rollout(n, args.steps, policy, policy.make_tensordict_primer())
+            def multicalf(n=n, mode=mode) -> float:
+                policy = MultiCALFModule(*base, *alt, options=options)
+                return torchrl_rollout(n, args.steps, policy, policy.make_tensordict_primer(), batch_mode=mode)
 
-        rows["Multi-CALF"] = multicalf
+            rows[f"{mode}: random actions"] = lambda n=n, mode=mode: torchrl_rollout(n, args.steps, batch_mode=mode)
+            rows[f"{mode}: TD3 alone"] = lambda n=n, mode=mode: torchrl_rollout(n, args.steps, base[0], batch_mode=mode)
+            rows[f"{mode}: PPO alone"] = lambda n=n, mode=mode: torchrl_rollout(n, args.steps, alt[0], batch_mode=mode)
+            rows[f"{mode}: Multi-CALF"] = multicalf
         rates: dict[str, list[float]] = {name: [] for name in rows}
         for r in range(args.rounds):
             order = list(rows) if r % 2 == 0 else list(reversed(rows))

@@ -4,7 +4,7 @@ env:
   seed: 0                      # seed of the batched eval env: every policy sees the same initial states
   max_episode_steps: 1000      # episode horizon (StepCounter truncation)
   num_envs: 30                 # episodes per policy = sub-envs of one batched env (one episode each)
-  batch_mode: serial           # serial | parallel
+  batch_mode: vector           # vector (one process, fastest; equal to serial bit for bit) | serial | parallel
 agents:
   base: checkpoints/hopper-v5/td3.pt   # base policy checkpoint (TD3 or PPO); relative to the repository root
   alt: checkpoints/hopper-v5/ppo.pt    # alternative policy checkpoint (TD3 or PPO)

@@ -17,6 +17,7 @@ from torchrl.envs import (
 )
 
 from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.envs.gym_batch_env import GymBatchEnv
 from torchrl_multicalf.keys import make_state_primer
 from torchrl_multicalf.testing import ConstantActor
 
@@ -84,13 +85,23 @@ class TestMakeGymEnv:
         assert env.batch_size == torch.Size([2])
         env.close(raise_if_closed=False)
 
+    def test_vector(self):
+        env = make_gym_env("Pendulum-v1", num_envs=3, batch_mode="vector")
+        assert type(env.base_env) is GymBatchEnv
+        assert [type(t) for t in env.transform] == [DoubleToFloat, StepCounter, InitTracker, RewardSum]
+
+    @pytest.mark.parametrize("kwargs", [{"bookkeeping": False}, {"simulator_state": True}])
+    def test_vector_refuses_lean_and_simulator_state(self, kwargs):
+        with pytest.raises(ValueError, match=r"batch_mode='vector' runs with the standard transforms"):
+            make_gym_env("Pendulum-v1", num_envs=2, batch_mode="vector", **kwargs)
+
     @pytest.mark.parametrize("num_envs", [0, -1, 2.0, "2"])
     def test_invalid_num_envs(self, num_envs):
         with pytest.raises(ValueError, match=rf"num_envs must be a positive int; got {num_envs!r}\."):
             make_gym_env("Pendulum-v1", num_envs=num_envs)
 
     def test_invalid_batch_mode(self):
-        with pytest.raises(ValueError, match=r"batch_mode must be 'serial' or 'parallel'; got 'threads'\."):
+        with pytest.raises(ValueError, match=r"batch_mode must be 'serial', 'parallel' or 'vector'; got 'threads'\."):
             make_gym_env("Pendulum-v1", num_envs=2, batch_mode="threads")  # type: ignore[arg-type]
 
 

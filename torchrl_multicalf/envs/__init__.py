@@ -13,7 +13,7 @@ from typing import Any
 
 from torchrl_multicalf.envs.multicalf_transform import MultiCALFTransform
 
-__all__ = ["CARTPOLE_SWING_UP_ID", "MultiCALFTransform", "make_gym_env"]
+__all__ = ["CARTPOLE_SWING_UP_ID", "GymBatchEnv", "MultiCALFTransform", "make_gym_env"]
 
 #: The Gymnasium id of :class:`~torchrl_multicalf.envs.cartpole_swing_up.CartPoleSwingUpEnv`.
 CARTPOLE_SWING_UP_ID = "torchrl_multicalf/CartPoleSwingUp-v0"
@@ -30,9 +30,13 @@ if importlib.util.find_spec("gymnasium") is not None:
 
 
 def __getattr__(name: str) -> Any:
-    # make_gym_env needs Gymnasium: imported when first asked for, not with the package
+    # make_gym_env and GymBatchEnv need Gymnasium: imported when first asked for, not with the package
     if name == "make_gym_env":
         from torchrl_multicalf.envs.gym_factory import make_gym_env
 
         return make_gym_env
+    if name == "GymBatchEnv":
+        from torchrl_multicalf.envs.gym_batch_env import GymBatchEnv
+
+        return GymBatchEnv
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

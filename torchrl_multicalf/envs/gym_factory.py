@@ -26,12 +26,14 @@ from torchrl.envs import (
     TransformedEnv,
 )
 
+from torchrl_multicalf.envs.gym_batch_env import GymBatchEnv
+
 __all__ = ["BOOKKEEPING_KEYS", "make_gym_env"]
 
 #: The entries the standard transforms write (at the root and under ``"next"``), which ``bookkeeping=False`` omits.
 BOOKKEEPING_KEYS: tuple[str, ...] = ("step_count", "is_init", "episode_reward")
 
-BatchMode = Literal["serial", "parallel"]
+BatchMode = Literal["serial", "parallel", "vector"]
 
 
 def _with_simulator_state(env: EnvBase) -> EnvBase:
@@ -131,8 +133,12 @@ def make_gym_env(
 
     Keyword Args:
         num_envs (int): number of sub-envs. ``1`` gives an unbatched env. Defaults to ``1``.
-        batch_mode (str): ``"serial"`` (:class:`~torchrl.envs.SerialEnv`, best on few cores) or
-            ``"parallel"`` (:class:`~torchrl.envs.ParallelEnv`). Defaults to ``"serial"``.
+        batch_mode (str): ``"serial"`` (:class:`~torchrl.envs.SerialEnv` of ``GymEnv``), ``"parallel"``
+            (:class:`~torchrl.envs.ParallelEnv`, one process per sub-env) or ``"vector"``
+            (:class:`~torchrl_multicalf.envs.gym_batch_env.GymBatchEnv`: the sub-envs stepped in one loop of this
+            process under one TorchRL env, equal to ``"serial"`` bit for bit and about 3x faster on Hopper-v5 at
+            30 envs, ``benchmarks/bench_evaluate.py``; with the standard transforms and without
+            ``simulator_state`` only). Defaults to ``"serial"``.
         max_episode_steps (int or None): truncation horizon enforced by ``StepCounter`` (by
             Gymnasium's ``TimeLimit`` with ``bookkeeping=False``). Defaults to ``1000``.
         seed (int or None): seed passed to ``env.set_seed``. Defaults to ``None`` (unseeded).
@@ -161,13 +167,18 @@ def make_gym_env(
     """
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be a positive int; got {num_envs!r}.")
-    if batch_mode not in ("serial", "parallel"):
-        raise ValueError(f"batch_mode must be 'serial' or 'parallel'; got {batch_mode!r}.")
+    if batch_mode not in ("serial", "parallel", "vector"):
+        raise ValueError(f"batch_mode must be 'serial', 'parallel' or 'vector'; got {batch_mode!r}.")
     if not isinstance(bookkeeping, bool):
         raise TypeError(f"bookkeeping must be a bool; got {bookkeeping!r}.")
     if not isinstance(simulator_state, bool):
         raise TypeError(f"simulator_state must be a bool; got {simulator_state!r}.")
     gym_kwargs = dict(gym_kwargs or {})
+    if batch_mode == "vector" and num_envs > 1 and (simulator_state or not bookkeeping):
+        raise ValueError(
+            "batch_mode='vector' runs with the standard transforms and without the simulator state; got "
+            f"bookkeeping={bookkeeping}, simulator_state={simulator_state} (use batch_mode='serial')."
+        )
     # an unbatched env gets SimulatorState as its first transform (a nested TransformedEnv would be unwrapped)
     per_sub_env = simulator_state and num_envs > 1
     if bookkeeping:
@@ -183,6 +194,8 @@ def make_gym_env(
             base = _with_simulator_state(base)
     elif batch_mode == "serial":
         base = SerialEnv(num_envs, make_one, device=device)
+    elif batch_mode == "vector":
+        base = GymBatchEnv(env_name, num_envs, gym_kwargs=gym_kwargs, device=device)
     else:
         # the workers leave Ctrl-C to the parent (see _in_worker)
         base = ParallelEnv(num_envs, functools.partial(_in_worker, make_one), device=device, mp_start_method="spawn")
