@@ -30,7 +30,7 @@ from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents import load_agent, load_td3, load_value
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_stats
+from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_mask, first_episode_stats
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.guarantee_checks import (
     goal_summary,
@@ -39,8 +39,7 @@ from torchrl_multicalf.experiments.guarantee_checks import (
     pendulum_bases,
     pendulum_rollout,
 )
-from torchrl_multicalf.experiments.pair_map import verdict
-from torchrl_multicalf.experiments.stats import bootstrap_ci, clopper_pearson, format_p, paired_sign_flip_test
+from torchrl_multicalf.experiments.k_policies import goal_rates_markdown, hopper_markdown
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 LADDER = REPO_ROOT / "checkpoints" / "hopper-v5" / "ladder"
@@ -71,19 +70,11 @@ def hopper_rollout(policy, primer=None) -> dict[str, list]:
     returns, _, _ = first_episode_stats(ro)
     out = {"returns": returns.tolist(), "falls": first_episode_falls(ro).tolist()}
     if primer is not None:
-        from torchrl_multicalf.experiments.evaluation import first_episode_mask
-
         alive = first_episode_mask(ro["next", "done"]).squeeze(-1)
         choice = ro["multicalf", "choice"].squeeze(-1)
         out["base_count"] = ((choice < policy.num_bases) & alive).sum(-1).tolist()
         out["choice_share"] = [float(((choice == k) & alive).sum() / alive.sum()) for k in range(policy.num_bases + 1)]
     return out
-
-
-def paired(a: list[float], b: list[float]) -> dict:
-    x, y = torch.tensor(a, dtype=torch.float64), torch.tensor(b, dtype=torch.float64)
-    lo, hi = bootstrap_ci(x - y, level=0.95, resamples=10_000, seed=0)
-    return {"mean": float((x - y).mean()), "ci_low": lo, "ci_high": hi, "p": paired_sign_flip_test(x, y)}
 
 
 def hopper(out: Path) -> str:
@@ -95,7 +86,6 @@ def hopper(out: Path) -> str:
     for row, base in zip(base_rows, bases, strict=True):
         singles[Path(row["file"]).stem] = hopper_rollout(base[0])
         print(f"{row['file']}: {torch.tensor(singles[Path(row['file']).stem]['returns']).mean():.1f}", flush=True)
-    best = max(singles, key=lambda k: sum(singles[k]["returns"]))
     runs = {}
     for comparator in COMPARATORS:
         for k in KS:
@@ -104,49 +94,12 @@ def hopper(out: Path) -> str:
             )
             runs[(comparator, k)] = hopper_rollout(policy, policy.make_tensordict_primer())
             print(f"{comparator} K={k}: {torch.tensor(runs[(comparator, k)]['returns']).mean():.1f}", flush=True)
-    lines = [
+    header = (
         f"Alternative: `{Path(alt_row['file']).stem}`; candidates in order: "
         + ", ".join(f"`{Path(r['file']).stem}`" for r in base_rows)
-        + f". {HOPPER_EPISODES} episodes, env seed {HOPPER_SEED}, lambda 0.99, p_relax 0.8, nu 0.01, coin seed 0.",
-        "",
-        "| single policy | mean return | 95% CI | falls |",
-        "|---|---|---|---|",
-    ]
-    for name, r in singles.items():
-        ret = torch.tensor(r["returns"], dtype=torch.float64)
-        lo, hi = bootstrap_ci(ret, level=0.95, resamples=10_000, seed=0)
-        lines.append(
-            f"| {name}{' (best)' if name == best else ''} | {ret.mean():.1f} | [{lo:.1f}, {hi:.1f}] | "
-            f"{sum(r['falls']) / len(r['falls']):.0%} |"
-        )
-    lines += [
-        "",
-        "| comparator | K | mean return | falls | vs best single [95% CI], p | verdict | vs K = 1 [95% CI], p "
-        "| base actions / budget | share of steps per candidate |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    table = []
-    for (comparator, k), r in runs.items():
-        vs_best = paired(r["returns"], singles[best]["returns"])
-        vs_one = paired(r["returns"], runs[(comparator, 1)]["returns"]) if k > 1 else None
-        ret = torch.tensor(r["returns"], dtype=torch.float64)
-        one = (
-            "-"
-            if vs_one is None
-            else (f"{vs_one['mean']:+.1f} [{vs_one['ci_low']:+.1f}, {vs_one['ci_high']:+.1f}], {format_p(vs_one['p'])}")
-        )
-        shares = " / ".join(f"{s:.1%}" for s in r["choice_share"])
-        lines.append(
-            f"| {comparator} | {k} | {ret.mean():.1f} | {sum(r['falls']) / len(r['falls']):.0%} | "
-            f"{vs_best['mean']:+.1f} [{vs_best['ci_low']:+.1f}, {vs_best['ci_high']:+.1f}], {format_p(vs_best['p'])} | "
-            f"{verdict(vs_best['ci_low'], vs_best['ci_high'], vs_best['p'], len(r['returns']))} | {one} | "
-            f"{sum(r['base_count']) / len(r['base_count']):.1f} / {RELAX.total():.0f} | {shares} |"
-        )
-        table.append(
-            {"comparator": comparator, "K": k, "mean": float(ret.mean()), "vs_best": vs_best, "vs_k1": vs_one, **r}
-        )
-    lines += ["", "Share of steps: candidates 0..K-1, then the alternative (alive steps of the first episode)."]
-    md = "\n".join(lines) + "\n"
+        + f". {HOPPER_EPISODES} episodes, env seed {HOPPER_SEED}, lambda 0.99, p_relax 0.8, nu 0.01, coin seed 0."
+    )
+    md, best, table = hopper_markdown(singles, runs, header=header, budget=RELAX.total())
     (out / "hopper.md").write_text(md)
     (out / "hopper.json").write_text(json.dumps({"singles": singles, "runs": table, "best": best}, indent=2))
     return md
@@ -190,19 +143,7 @@ def goal_rates(out: Path, task: str) -> str:
             s = summary(f"Multi-CALF, {comparator}, K={k}", rollout(policy, policy.make_tensordict_primer()), RELAX)
             rows.append(s)
             print(f"{task} {comparator} K={k}: {s['reached_G']}/{s['episodes']}", flush=True)
-    lines = [
-        "| policy | reached G | rate | 95% Clopper-Pearson | base actions mean / max | budget |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lo, hi = clopper_pearson(r["reached_G"], r["episodes"], level=0.95)
-        counts = f"{r['base_count_mean']:.1f} / {r['base_count_max']}" if "base_count_mean" in r else "-"
-        budget = f"{r['relax_total']:.0f}" if "relax_total" in r else "-"
-        lines.append(
-            f"| {r['policy']} | {r['reached_G']}/{r['episodes']} | {r['rate']:.3f} | [{lo:.3f}, {hi:.3f}] "
-            f"| {counts} | {budget} |"
-        )
-    md = "\n".join(lines) + "\n"
+    md = goal_rates_markdown(rows)
     (out / f"{task}.md").write_text(md)
     keep = [{k: v for k, v in r.items() if not isinstance(v, list)} for r in rows]
     (out / f"{task}.json").write_text(json.dumps(keep, indent=2))
