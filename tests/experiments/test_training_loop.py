@@ -111,11 +111,12 @@ class TestTrainingLoop:
     def test_a_stop_request_checkpoints_after_the_batch_and_leaves(self, tmp_path):
         learner = Counting(stop_after=1)
         loop = make_loop(tmp_path, learner, eval_interval=100)
+        before = signal.getsignal(signal.SIGINT)
         assert loop.run() == 4
         assert learner.frames_seen == [4]
         ckpt = read_checkpoint(tmp_path / "td3.pt", algo="td3")
         assert ckpt["frames"] == 4 and ckpt["train_state"]["updates"] == 1
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back
+        assert signal.getsignal(signal.SIGINT) is before  # the handler it found is put back
 
     def test_a_resumed_loop_counts_on(self, tmp_path):
         learner = Counting()
