@@ -1,4 +1,4 @@
-"""Hydra multirun sweeps (joblib and submitit_local launchers) and scripts/aggregate.py end to end."""
+"""Hydra multirun sweeps (joblib, submitit_local and Ray launchers) and scripts/aggregate.py end to end."""
 
 from __future__ import annotations
 
@@ -103,6 +103,35 @@ def test_submitit_local_launcher(tmp_path):
     assert [j["status"] for j in result.jobs] == ["ok", "ok"]
     assert [j["multicalf.decay"] for j in result.jobs] == [0.5, 0.9]
     assert run_aggregate(str(sweep)).returncode == 0
+
+
+def _job_results(sweep: Path) -> list[dict]:
+    """Each job's ``results.json``, in job order (they hold no paths or timings for the mock env)."""
+    jobs = sorted((p for p in sweep.iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
+    return [json.loads((job / "results.json").read_text()) for job in jobs]
+
+
+def test_ray_launcher_gives_the_joblib_results(tmp_path):
+    # conf/hydra/launcher/ray_cluster.yaml with address null: the plugin starts a local Ray instance in the
+    # driver, as `hydra.launcher.ray.init.address=auto` joins one started by `ray start` (docs/sweeps.md)
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="the ray extra: pip install -e '.[ray]'")
+    sweeps = {"ray": tmp_path / "ray", "joblib": tmp_path / "joblib"}
+    grid = ("multicalf.p_relax=0.5,0.8", "multicalf.seed=3")
+    ray = multirun(
+        *grid,
+        "hydra/launcher=ray_cluster",
+        "+hydra.launcher.ray.init.num_cpus=2",
+        "+hydra.launcher.ray.init.include_dashboard=false",
+        f"hydra.sweep.dir={sweeps['ray']}",
+    )
+    assert ray.returncode == 0, ray.stderr[-3000:]
+    joblib = multirun(*grid, "hydra/launcher=local", f"hydra.sweep.dir={sweeps['joblib']}")
+    assert joblib.returncode == 0, joblib.stderr[-3000:]
+    on_ray, on_joblib = _job_results(sweeps["ray"]), _job_results(sweeps["joblib"])
+    assert len(on_ray) == 2 and on_ray == on_joblib
+    assert [r["config"]["p_relax"] for r in on_ray] == [0.5, 0.8]
+    assert run_aggregate(str(sweeps["ray"])).returncode == 0
+    assert [j["status"] for j in aggregate(sweeps["ray"]).jobs] == ["ok", "ok"]
 
 
 class TestAggregateCommandLine:
