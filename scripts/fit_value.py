@@ -45,7 +45,11 @@ def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.optim.num_threads)
     torch.manual_seed(cfg.env.seed)
     env = make_gym_env(
-        cfg.env.name, num_envs=cfg.env.num_envs, max_episode_steps=cfg.env.max_episode_steps, seed=cfg.env.seed
+        cfg.env.name,
+        num_envs=cfg.env.num_envs,
+        batch_mode="vector",
+        max_episode_steps=cfg.env.max_episode_steps,
+        seed=cfg.env.seed,
     )
     if cfg.env.controller not in CONTROLLERS:
         raise ValueError(f"env.controller must be one of {sorted(CONTROLLERS)}; got {cfg.env.controller!r}.")

@@ -60,6 +60,7 @@ def hopper_rollout(policy, primer=None) -> dict[str, list]:
     env = make_gym_env(
         "Hopper-v5",
         num_envs=HOPPER_EPISODES,
+        batch_mode="vector",
         max_episode_steps=1000,
         seed=HOPPER_SEED,
         extra_transforms=[primer] if primer is not None else [],

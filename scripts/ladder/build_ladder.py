@@ -34,7 +34,7 @@ COLUMNS = ["file", "algo", "seed", "frames", "eval_return_mean", "eval_return_st
 @torch.no_grad()
 def evaluate(actor, *, episodes: int, seed: int, max_steps: int = 1000) -> torch.Tensor:
     """Deterministic returns of ``episodes`` episodes from the same initial states (``seed``)."""
-    env = make_gym_env("Hopper-v5", num_envs=episodes, max_episode_steps=max_steps, seed=seed)
+    env = make_gym_env("Hopper-v5", num_envs=episodes, batch_mode="vector", max_episode_steps=max_steps, seed=seed)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(max_steps, actor, break_when_any_done=False)
     env.close()

@@ -35,17 +35,27 @@ class TestGymBatchEnv:
     def test_equals_serial_env_with_resets(self):
         # random actions make Hopper fall within tens of steps; the 40-step horizon truncates the rest:
         # both kinds of partial reset happen inside the 120 steps
-        torch.manual_seed(0)
-        actions = torch.rand(5, 120, 3) * 2 - 1
-        rollouts = []
-        for mode in ("serial", "vector"):
-            env = make_gym_env("Hopper-v5", num_envs=5, batch_mode=mode, max_episode_steps=40, seed=3)
-            rollouts.append(env.rollout(120, _Replay(actions), break_when_any_done=False))
-            env.close()
-        serial, vector = rollouts
+        serial, vector = self.rollouts("Hopper-v5", 3, max_episode_steps=40)
         _assert_equal(serial, vector)
         terminated, truncated = serial["next", "terminated"].sum().item(), serial["next", "truncated"].sum().item()
         assert terminated > 0 and truncated > 0  # both reset paths ran
+
+    def test_equals_serial_env_with_gym_kwargs(self):
+        # Pendulum-v1: float32 observations, float64 rewards; Gymnasium's own limit (gym_kwargs) truncates at 30
+        serial, vector = self.rollouts("Pendulum-v1", 1, max_episode_steps=None, gym_kwargs={"max_episode_steps": 30})
+        _assert_equal(serial, vector)
+        assert serial["next", "truncated"].sum().item() == 5 * 4  # every sub-env, at steps 30, 60, 90 and 120
+
+    @staticmethod
+    def rollouts(env_name: str, action_dim: int, **kwargs):
+        torch.manual_seed(0)
+        actions = torch.rand(5, 120, action_dim) * 2 - 1
+        out = []
+        for mode in ("serial", "vector"):
+            env = make_gym_env(env_name, num_envs=5, batch_mode=mode, seed=3, **kwargs)
+            out.append(env.rollout(120, _Replay(actions), break_when_any_done=False))
+            env.close()
+        return out
 
     def test_set_seed_follows_serial_env_chain(self):
         serial = SerialEnv(3, lambda: GymEnv("Pendulum-v1"))

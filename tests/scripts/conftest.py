@@ -40,9 +40,12 @@ def script_error(name: str, *overrides: str, timeout: int = 600) -> str:
 
 def train_and_resume(script: str, *overrides: str, root: Path, frames: int, then: int, first: tuple = ()) -> Path:
     """Train ``script`` to ``frames`` in ``root/a``, copy that run to ``root/b`` and resume the copy to ``then`` frames
-    (a resumed run continues in its checkpoint's folder, so run a stays as it was); ``first``: run a's own overrides."""
+    (a resumed run continues in its checkpoint's folder, so run a stays as it was); ``first``: run a's own overrides.
+    Run a's console output is kept in ``root/a.stdout`` and ``root/a.stderr``."""
     checkpoint = script.removeprefix("train_").removesuffix(".py") + ".pt"
-    run_script(script, *overrides, *first, f"collector.total_frames={frames}", f"hydra.run.dir={root}/a")
+    proc = run_script(script, *overrides, *first, f"collector.total_frames={frames}", f"hydra.run.dir={root}/a")
+    (root / "a.stdout").write_text(proc.stdout)
+    (root / "a.stderr").write_text(proc.stderr)
     shutil.copytree(root / "a", root / "b")
     run_script(
         script,

@@ -1,8 +1,11 @@
-"""The training scripts with their compiled defaults (optim.compile_update, collector.compile_policy)."""
+"""The training scripts with their compiled defaults (optim.compile_update, collector.compile_policy): training,
+resuming, and what a run prints (its evaluations, where its results went, no third-party warnings)."""
 
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import pytest
 import torch
@@ -24,14 +27,35 @@ PPO_COMPILED = [
 ]
 
 
-@pytest.fixture(scope="module")
-def ppo_compiled(tmp_path_factory):
-    return train_and_resume(
-        "train_ppo.py", *PPO_COMPILED, root=tmp_path_factory.mktemp("ppo_compiled"), frames=256, then=512
-    )
+# a Python warning (``file:line: FooWarning: ...``) or a torch log warning/error line (``W1217 22:38:37.798 ...``)
+WARNING_LINE = re.compile(r"\w+Warning: |^[WE]\d{4} ")
 
 
-def test_ppo_compiled_anneals_and_resumes(ppo_compiled):
+def says_where_its_results_went(root: Path, algo: str, frames: int) -> None:
+    """Run a (conf/<algo>.yaml's compiled defaults) logged its evaluations and a summary, and printed no warning."""
+    run = root / "a"
+    stdout, stderr = (root / "a.stdout").read_text(), (root / "a.stderr").read_text()
+    mean, std = read_checkpoint(run / f"{algo}.pt")["train_state"]["eval_history"][-1][1:]
+    summary = [
+        f"run folder: {run}",
+        f"final checkpoint: {run}/{algo}.pt ({frames} frames)",
+        f"last evaluation: return {mean:.1f} +/- {std:.1f} at {frames} frames",
+        f"learning curve: {run}/learning_curve.png",
+    ]
+    evaluation = f"evaluation at {frames} frames: return {mean:.1f} +/- {std:.1f} (2 episodes)"
+    last = stdout.splitlines()[-4:]
+    assert last[0].endswith(f"[__main__][INFO] - {summary[0]}") and last[1:] == summary[1:]
+    assert f"[torchrl_multicalf.experiments.training_loop][INFO] - {evaluation}" in stdout  # the loop logs it
+    # Hydra's job log holds what the console shows (it was empty)
+    log = (run / f"train_{algo}.log").read_text()
+    assert evaluation in log and "\n".join(summary) in log
+    assert [line for line in stderr.splitlines() if WARNING_LINE.search(line)] == []
+
+
+def test_ppo_compiled_anneals_resumes_and_reports(tmp_path):
+    # PPO_COMPILED is conf/ppo.yaml's default layout: run a is also what a user's first short run prints
+    ppo_compiled = train_and_resume("train_ppo.py", *PPO_COMPILED, root=tmp_path, frames=256, then=512)
+    says_where_its_results_went(ppo_compiled, "ppo", 256)
     exp = "ppo_Hopper-v5"
     # the compiled step reads the annealed rate (a float32 tensor in the optimiser): lr * (1 - u / 16), u = 7, 15
     lr = scalars(ppo_compiled / "a", exp, "train/lr")
@@ -51,10 +75,12 @@ def test_ppo_compiled_anneals_and_resumes(ppo_compiled):
     assert (int(step_a), int(step_b)) == (16, 32)
 
 
-def test_td3_compiled_trains_and_resumes(tmp_path):
+def test_td3_compiled_trains_resumes_and_reports(tmp_path):
     # the default, optim.compile_update=critic, end to end; the script hands the option to TD3Update unchanged, and
     # true / dynamo are tested there (tests/experiments/test_td3_update.py: compile once, follow eager, two updates)
-    train_and_resume("train_td3.py", *TD3_TINY, "optim.compile_update=critic", root=tmp_path, frames=200, then=400)
+    defaults = [o for o in TD3_TINY if not o.startswith("optim.compile_update")]  # conf/td3.yaml's critic step
+    train_and_resume("train_td3.py", *defaults, root=tmp_path, frames=200, then=400)
+    says_where_its_results_went(tmp_path, "td3", 200)
     a = read_checkpoint(tmp_path / "a" / "td3.pt", algo="td3")
     b = read_checkpoint(tmp_path / "b" / "td3.pt", algo="td3")
     assert (a["train_state"]["updates"], b["train_state"]["updates"]) == (200, 400)

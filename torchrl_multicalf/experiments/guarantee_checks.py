@@ -156,6 +156,7 @@ def pendulum_rollout(
     env = make_gym_env(
         "Pendulum-v1",
         num_envs=pc.num_envs,
+        batch_mode="vector",
         max_episode_steps=pc.horizon,
         seed=pc.seed,
         extra_transforms=extra,

@@ -73,7 +73,7 @@ def _task_env(cfg: DictConfig, *, num_envs: int, seed: int):
     steps = cfg.env.max_episode_steps
     if cfg.env.name == "LinearSystem":
         return make_linear_system_env(num_envs=num_envs, max_episode_steps=steps, seed=seed, **cfg.env.linear)
-    env = make_gym_env(cfg.env.name, num_envs=num_envs, max_episode_steps=steps, seed=seed)
+    env = make_gym_env(cfg.env.name, num_envs=num_envs, batch_mode="vector", max_episode_steps=steps, seed=seed)
     env.append_transform(BoxGoalDistance(list(cfg.multicalf.goal_center), list(cfg.multicalf.goal_half_widths)))
     return env
 
