@@ -73,12 +73,19 @@ def test_compiled_steps_follow_eager_and_compile_once(eager_random_numbers, pytr
 
     for i in range(6):
         both(i, collect=True)
-    for i in range(6, 9):  # without eager calls between: with the registry scoped to each call this traces once more
-        both(i, collect=False)
-    compiled_frames = frames["ok"]
-    for i in range(9, 21):  # both patterns again: nothing compiles any more
-        both(i, collect=bool(i % 2))
-    assert frames["ok"] == compiled_frames
+    # the rest (a retrace when collection stops interleaving, then none; a second update object) is the mechanism
+    # of Dynamo's guards and TD3Update's registry scoping, whatever the backend: checked on the training script's
+    # default only, where each extra compile costs 10-25 s here
+    default = compile == "critic"
+    if default:
+        for i in range(
+            6, 9
+        ):  # without eager calls between: with the registry scoped to each call this traces once more
+            both(i, collect=False)
+        compiled_frames = frames["ok"]
+        for i in range(9, 21):  # both patterns again: nothing compiles any more
+            both(i, collect=bool(i % 2))
+        assert frames["ok"] == compiled_frames
     # and between its calls the user's process keeps TensorDicts in torch's pytree registry
     assert TensorDict in SUPPORTED_NODES
     after_e, after_c = state(eager), state(compiled)
@@ -88,11 +95,10 @@ def test_compiled_steps_follow_eager_and_compile_once(eager_random_numbers, pytr
     moved = {k for k in start if not torch.equal(after_c[k], start[k])}
     assert any("target_actor" in k for k in moved) and any("target_qvalue" in k for k in moved)
     assert any(k.startswith("actor_network") for k in moved) and any(k.startswith("qvalue_network") for k in moved)
-    if compile != "critic":
+    if not default:
         return
     # a second compiled update in the same process steps its own networks and optimisers, not the first's
-    # (Dynamo caches per code object: the guards on the update object keep the two apart, whatever the backend;
-    # checked once, on the training script's default, each extra compile costs 10-25 s here)
+    # (Dynamo caches per code object: the guards on the update object keep the two apart)
     second = build(compile)
     first_before, second_before = state(compiled), state(second)
     second.critic_step(td3_batch(21))
