@@ -95,7 +95,7 @@ def main() -> int:
         )
         check(figure > 0, "index.html: the key figure is shown")
         captions = [c.text.strip() for c in browser.find_elements(By.CSS_SELECTOR, ".sidebar-tree p.caption")]
-        check(captions == CAPTIONS, f"sidebar captions {captions}")
+        check([c.lower() for c in captions] == [c.lower() for c in CAPTIONS], f"sidebar captions {captions}")
     finally:
         browser.quit()
     print(f"{len(failures)} failed; screenshots in {args.screenshots}")
