@@ -201,11 +201,11 @@ class TestComponentsThroughTheRunner:
 class TestCombinedCells:
     def test_conservative_multicalf_is_the_fallback(self):
         components = load_components("cartpole", "Mid")
+        ref = run_trials(TASKS["cartpole"], CartPoleSwingUpController(), seeds=CARTPOLE_SEEDS)
         for rule in ("multicalf_paper", "calf_and"):
             policy = make_cell_policy(rule, "cartpole", "conservative", components)
             assert isinstance(policy, MultiCALFModule)
             out = run_cell("cartpole", policy, seeds=CARTPOLE_SEEDS)
-            ref = run_trials(TASKS["cartpole"], CartPoleSwingUpController(), seeds=CARTPOLE_SEEDS)
             assert np.array_equal(out.returns, ref.returns)
             assert out.fallback_steps.tolist() == [1000] * 5
 
