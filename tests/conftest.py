@@ -16,4 +16,3 @@ def eager_random_numbers():
     with inductor_config.patch(fallback_random=True):
         yield
     torch._dynamo.reset()
-

@@ -91,3 +91,19 @@ def test_relative_is_not_called_the_papers_rule():
     setting = text[text.index("**Multi-CALF setting**") :].split("\n\n")[0]
     assert "(the paper's)" not in setting
     assert "equals the paper's printed ratio `d / v†` only\nwhere `v† > 0`" in setting
+
+
+MACHINE_PATH = re.compile(r"(?<![\w.])/(?:work|root|home|tmp)/")
+SHIPPED_TEXT = (".md", ".json", ".csv", ".yaml", ".log", ".txt")
+
+
+def test_shipped_results_name_no_machine_paths():
+    # the result and benchmark files are records of runs: they name files from the repository, not from the machine
+    found = [
+        p.relative_to(ROOT).as_posix()
+        for folder in ("docs/results", "benchmarks/results")
+        for p in sorted((ROOT / folder).rglob("*"))
+        if p.suffix in SHIPPED_TEXT and MACHINE_PATH.search(p.read_text(errors="replace"))
+    ]
+    assert found == []
+    assert MACHINE_PATH.search("agents.base=/work/exp4/checkpoints/td3.pt") and not MACHINE_PATH.search("a/work/b")

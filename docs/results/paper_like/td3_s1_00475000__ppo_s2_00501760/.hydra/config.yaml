@@ -5,8 +5,8 @@ env:
   num_envs: 100
   batch_mode: serial
 agents:
-  base: /work/exp4/checkpoints/hopper-v5/ladder/td3_s1_00475000.pt
-  alt: /work/exp4/checkpoints/hopper-v5/ladder/ppo_s2_00501760.pt
+  base: checkpoints/hopper-v5/ladder/td3_s1_00475000.pt
+  alt: checkpoints/hopper-v5/ladder/ppo_s2_00501760.pt
   base_reduce: min
   swap: false
 cache:

@@ -1,5 +1,5 @@
-- agents.base=/work/exp4/checkpoints/hopper-v5/ladder/td3_s1_00550000.pt
-- agents.alt=/work/exp4/checkpoints/hopper-v5/ladder/ppo_s2_00700416.pt
+- agents.base=checkpoints/hopper-v5/ladder/td3_s1_00550000.pt
+- agents.alt=checkpoints/hopper-v5/ladder/ppo_s2_00700416.pt
 - env.num_envs=100
 - env.seed=1
 - multicalf.p_relax=0.8

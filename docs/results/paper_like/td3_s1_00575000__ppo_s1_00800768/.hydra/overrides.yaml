@@ -1,5 +1,5 @@
-- agents.base=/work/exp/checkpoints/hopper-v5/ladder/td3_s1_00575000.pt
-- agents.alt=/work/exp/checkpoints/hopper-v5/ladder/ppo_s1_00800768.pt
+- agents.base=checkpoints/hopper-v5/ladder/td3_s1_00575000.pt
+- agents.alt=checkpoints/hopper-v5/ladder/ppo_s1_00800768.pt
 - env.num_envs=100
 - env.seed=1
 - multicalf.p_relax=0.8

@@ -1,5 +1,5 @@
-- agents.base=/work/main/checkpoints/hopper-v5/ladder/td3_s2_00375000.pt
-- agents.alt=/work/main/checkpoints/hopper-v5/ladder/ppo_s2_00401408.pt
+- agents.base=checkpoints/hopper-v5/ladder/td3_s2_00375000.pt
+- agents.alt=checkpoints/hopper-v5/ladder/ppo_s2_00401408.pt
 - env.num_envs=100
 - env.seed=1
 - multicalf.p_relax=0.8
@@ -10,4 +10,4 @@
 - multicalf.seed=0
 - agents.base_reduce=min
 - output.figures=false
-- cache.dir=/work/main/outputs/paper_like/cache
+- cache.dir=outputs/paper_like/cache

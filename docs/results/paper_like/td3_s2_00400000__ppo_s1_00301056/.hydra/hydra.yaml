@@ -113,8 +113,8 @@ hydra:
     - hydra.run.dir=docs/results/paper_like/td3_s2_00400000__ppo_s1_00301056
     - hydra.mode=RUN
     task:
-    - agents.base=/work/main/checkpoints/hopper-v5/ladder/td3_s2_00400000.pt
-    - agents.alt=/work/main/checkpoints/hopper-v5/ladder/ppo_s1_00301056.pt
+    - agents.base=checkpoints/hopper-v5/ladder/td3_s2_00400000.pt
+    - agents.alt=checkpoints/hopper-v5/ladder/ppo_s1_00301056.pt
     - env.num_envs=100
     - env.seed=1
     - multicalf.p_relax=0.8
@@ -125,11 +125,11 @@ hydra:
     - multicalf.seed=0
     - agents.base_reduce=min
     - output.figures=false
-    - cache.dir=/work/main/outputs/paper_like/cache
+    - cache.dir=outputs/paper_like/cache
   job:
     name: evaluate
     chdir: false
-    override_dirname: agents.alt=/work/main/checkpoints/hopper-v5/ladder/ppo_s1_00301056.pt,agents.base=/work/main/checkpoints/hopper-v5/ladder/td3_s2_00400000.pt,agents.base_reduce=min,cache.dir=/work/main/outputs/paper_like/cache,env.num_envs=100,env.seed=1,multicalf.decay=0.99,multicalf.improvement=relative,multicalf.monotone_guard=false,multicalf.nu=0.01,multicalf.p_relax=0.8,multicalf.seed=0,output.figures=false
+    override_dirname: agents.alt=checkpoints/hopper-v5/ladder/ppo_s1_00301056.pt,agents.base=checkpoints/hopper-v5/ladder/td3_s2_00400000.pt,agents.base_reduce=min,cache.dir=outputs/paper_like/cache,env.num_envs=100,env.seed=1,multicalf.decay=0.99,multicalf.improvement=relative,multicalf.monotone_guard=false,multicalf.nu=0.01,multicalf.p_relax=0.8,multicalf.seed=0,output.figures=false
     id: ???
     num: ???
     config_name: evaluate
@@ -143,18 +143,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: .
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/docs/results/paper_like/td3_s2_00400000__ppo_s1_00301056
+    output_dir: docs/results/paper_like/td3_s2_00400000__ppo_s1_00301056
     choices:
       hydra/env: default
       hydra/callbacks: null

@@ -5,12 +5,12 @@ env:
   num_envs: 100
   batch_mode: serial
 agents:
-  base: /work/main/checkpoints/hopper-v5/ladder/td3_s2_00600000.pt
-  alt: /work/main/checkpoints/hopper-v5/ladder/ppo_s2_00800768.pt
+  base: checkpoints/hopper-v5/ladder/td3_s2_00600000.pt
+  alt: checkpoints/hopper-v5/ladder/ppo_s2_00800768.pt
   base_reduce: min
   swap: false
 cache:
-  dir: /work/main/outputs/paper_like/cache
+  dir: outputs/paper_like/cache
 multicalf:
   p_relax: 0.8
   decay: 0.99
