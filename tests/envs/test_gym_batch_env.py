@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torchrl.collectors import Collector
 from torchrl.envs import GymEnv, SerialEnv, TransformedEnv, check_env_specs
 
 from torchrl_multicalf.envs import make_gym_env
@@ -56,6 +57,19 @@ class TestGymBatchEnv:
             out.append(env.rollout(120, _Replay(actions), break_when_any_done=False))
             env.close()
         return out
+
+    def test_collector_batches_equal_serial_env(self):
+        # a TorchRL collector resets finished sub-envs through step_and_maybe_reset ("_reset" masks)
+        batches = []
+        for mode in ("serial", "vector"):
+            env = make_gym_env("Pendulum-v1", num_envs=3, batch_mode=mode, max_episode_steps=7, seed=1)
+            torch.manual_seed(0)  # the collector's random actions
+            collector = Collector(env, None, frames_per_batch=30, total_frames=60)
+            batches.append([batch.clone() for batch in collector])
+            collector.shutdown()
+        for serial, vector in zip(*batches, strict=True):
+            _assert_equal(serial, vector)
+        assert [b["next", "done"].sum().item() for b in batches[0]] == [3, 3]
 
     def test_set_seed_follows_serial_env_chain(self):
         serial = SerialEnv(3, lambda: GymEnv("Pendulum-v1"))
