@@ -102,6 +102,12 @@ class TestGymBatchEnv:
         with pytest.raises(ValueError, match=rf"num_envs must be a positive int; got {num_envs!r}\."):
             GymBatchEnv("Pendulum-v1", num_envs)
 
+    def test_refuses_spaces_it_does_not_step(self):
+        with pytest.raises(
+            ValueError, match=r"GymBatchEnv steps Box spaces only; CartPole-v1's action space is Discrete\(2\)"
+        ):
+            GymBatchEnv("CartPole-v1", 2)
+
     def test_reset_takes_no_keywords(self):
         with pytest.raises(TypeError, match=r"GymBatchEnv.reset takes no keyword arguments; got \['seed'\]\."):
             GymBatchEnv("Pendulum-v1", 2).reset(seed=0)

@@ -27,7 +27,8 @@ class GymBatchEnv(EnvBase):
     therefore equal bit for bit (``tests/envs/test_gym_batch_env.py`` checks it on Hopper-v5, resets included).
 
     Partial resets (``"_reset"``) reset only the flagged sub-envs; the others keep their last observation.
-    Gymnasium ``info`` entries are not read (as ``GymEnv`` without an info-dict reader).
+    Gymnasium ``info`` entries are not read (as ``GymEnv`` without an info-dict reader). Box observation and
+    action spaces only (a discrete or dict space is refused, naming it).
 
     Args:
         env_name (str): a Gymnasium id, e.g. ``"Hopper-v5"``.
@@ -59,17 +60,19 @@ class GymBatchEnv(EnvBase):
         self.env_name = env_name
         self.num_envs = num_envs
         self.envs = [gym.make(env_name, **dict(gym_kwargs or {})) for _ in range(num_envs)]
+        spaces = {"observation": self.envs[0].observation_space, "action": self.envs[0].action_space}
+        for what, space in spaces.items():
+            if not isinstance(space, gym.spaces.Box):
+                raise ValueError(
+                    f"GymBatchEnv steps Box spaces only; {env_name}'s {what} space is {space} "
+                    "(use make_gym_env(..., batch_mode='serial'))."
+                )
         single = GymWrapper(self.envs[0])  # only for its specs: it does not step or reset the env
         batch = (num_envs,)
         self.observation_spec = single.observation_spec.expand(*batch, *single.observation_spec.shape).clone()
         self.action_spec = single.action_spec.expand(*batch, *single.action_spec.shape).clone()
         self.reward_spec = single.reward_spec.expand(*batch, *single.reward_spec.shape).clone()
         self.done_spec = single.full_done_spec.expand(*batch, *single.full_done_spec.shape).clone()
-        obs_keys = list(single.observation_spec.keys())
-        if obs_keys != ["observation"] or not isinstance(self.envs[0].observation_space, gym.spaces.Box):
-            raise ValueError(
-                f"GymBatchEnv needs a Box observation space (one 'observation' entry); {env_name} gives {obs_keys}."
-            )
         obs_spec = self.observation_spec["observation"]
         self._obs = np.zeros((num_envs, *obs_spec.shape[1:]), dtype=_numpy_dtype(obs_spec.dtype))
         self._action_dtype = _numpy_dtype(self.action_spec.dtype)
@@ -77,7 +80,6 @@ class GymBatchEnv(EnvBase):
         self._reward = np.zeros(num_envs, dtype=np.float64)
         self._terminated = np.zeros(num_envs, dtype=bool)
         self._truncated = np.zeros(num_envs, dtype=bool)
-        self._seeds: list[int | None] = [None] * num_envs
 
     def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
         """Seeds sub-env ``i`` with the ``i``-th seed of ``SerialEnv``'s chain; returns the next seed of the chain."""
