@@ -104,6 +104,8 @@ def test_td3_signal_saves_a_checkpoint_and_resume_continues_its_logs(tmp_path, s
     frames = stopped["frames"]
     assert 0 < frames < 100000 and frames % 100 == 0
     assert stopped["train_state"]["replay"]["len"] == frames
+    if sig == signal.SIGINT:
+        return  # what a resume reads does not depend on the signal that stopped the run: resumed once, below
     # resume from another launch folder: logs, checkpoint and the buffer continue in the run's own folder
     run(
         "train_td3.py",
