@@ -23,7 +23,6 @@ from torchrl_multicalf.experiments.control_cells import (
     load_components,
     make_cell_policy,
     make_trials_env,
-    paired_difference,
     relax_for,
     rule_options,
     run_cell,
@@ -234,12 +233,6 @@ class TestCellOutcome:
         assert summary["ci95"] == 1.96 * np.sqrt(1.25) / 2
         assert (summary["goal_rate"], summary["fallback_share"]) == (0.75, 0.25)
         assert CellOutcome.from_dict(out.to_dict()).to_dict() == out.to_dict()
-
-    def test_paired_difference(self):
-        d = paired_difference(np.full(30, 2.0, dtype=np.float32), np.full(30, 1.0, dtype=np.float32))
-        assert (d["mean"], d["ci95"], d["verdict"]) == (1.0, [1.0, 1.0], "pays")
-        with pytest.raises(ValueError, match="the paired returns must have one shape"):
-            paired_difference(np.zeros(3), np.zeros(4))
 
     def test_tables_say_what_did_not_run(self):
         text = cell_tables(

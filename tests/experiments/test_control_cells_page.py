@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from torchrl_multicalf.experiments.control_cells import paired_difference
 from torchrl_multicalf.experiments.control_cells_page import Cell, gain_figure, load_cells
+from torchrl_multicalf.experiments.paired_comparison import paired_difference
 
 CELLS = Path(__file__).resolve().parents[2] / "docs" / "results" / "control_tasks" / "cells"
 TWO_CELLS = {"pendulum-Mid-calf_and-guarded", "pendulum-Mid-calf_and-high"}

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from torchrl_multicalf import GeometricRelax
-from torchrl_multicalf.experiments.k_policies import goal_rates_markdown, hopper_markdown, paired_difference
+from torchrl_multicalf.experiments.k_policies import goal_rates_markdown, hopper_markdown
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "k_policies"
 
@@ -30,9 +30,3 @@ def test_goal_rate_tables_rebuild_the_shipped_pages():
     for task in ("linear", "pendulum"):
         rows = json.loads((RESULTS / f"{task}.json").read_text())
         assert goal_rates_markdown(rows) == (RESULTS / f"{task}.md").read_text()
-
-
-def test_paired_difference():
-    d = paired_difference([3.0, 5.0, 4.0, 1.0], [1.0, 2.0, 2.0, 2.0])
-    assert d["mean"] == 1.5
-    assert d["p"] == 0.25

@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
-from torchrl_multicalf.experiments.paired_comparison import paired_comparison, recommendation, summarize_policy
+from torchrl_multicalf.experiments.paired_comparison import (
+    paired_comparison,
+    paired_difference,
+    recommendation,
+    summarize_policy,
+)
 from torchrl_multicalf.experiments.stats import bootstrap_ci, paired_sign_flip_test
 
 STATS = {"level": 0.95, "resamples": 200, "seed": 0}
@@ -121,3 +127,13 @@ def test_recommendation_when_nothing_resolves_it():
         "mean difference is 0: no number of episodes resolves it. It spent 3.2 base actions per episode of a budget "
         "of 80.0."
     )
+
+
+def test_paired_difference():
+    d = paired_difference(np.full(30, 2.0, dtype=np.float32), np.full(30, 1.0, dtype=np.float32))
+    assert (d["mean"], d["ci95"], d["verdict"]) == (1.0, [1.0, 1.0], "pays")
+    d = paired_difference([3.0, 5.0, 4.0, 1.0], [1.0, 2.0, 2.0, 2.0])
+    assert d["mean"] == 1.5
+    assert d["p"] == 0.25
+    with pytest.raises(ValueError, match="the paired returns must have one shape"):
+        paired_difference(np.zeros(3), np.zeros(4))

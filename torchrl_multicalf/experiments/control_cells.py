@@ -22,8 +22,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_multicalf.experiments.control_tasks import TASKS, ControlTask
 from torchrl_multicalf.experiments.control_trials_env import ControlTrialsEnv, GoalFlag
-from torchrl_multicalf.experiments.pair_map import verdict
-from torchrl_multicalf.experiments.stats import bootstrap_ci, clopper_pearson, paired_sign_flip_test
+from torchrl_multicalf.experiments.stats import clopper_pearson
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
 from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.schedules import GeometricRelax
@@ -40,7 +39,6 @@ __all__ = [
     "load_components",
     "make_cell_policy",
     "make_trials_env",
-    "paired_difference",
     "published_fallback",
     "relax_for",
     "rule_options",
@@ -430,29 +428,3 @@ def run_cell(
         nonfinite_steps=np.asarray(nonfinite, dtype=np.int64),
         horizon=task.horizon,
     )
-
-
-def paired_difference(combined: np.ndarray, component: np.ndarray) -> dict[str, Any]:
-    """Trial-by-trial ``combined - component``: mean, bootstrap 95% CI, sign-flip p and the verdict.
-
-    Bootstrap: 10,000 percentile resamples, seed 0; sign flips: 100,000 patterns, seed 0;
-    :func:`~torchrl_multicalf.experiments.pair_map.verdict` at alpha 0.05.
-
-    Examples:
-        >>> d = paired_difference(np.arange(30, dtype=np.float32) + 1.0, np.zeros(30, dtype=np.float32))
-        >>> d["mean"], d["verdict"]
-        (15.5, 'pays')
-    """
-    a = torch.as_tensor(np.asarray(combined, dtype=np.float64))
-    b = torch.as_tensor(np.asarray(component, dtype=np.float64))
-    if a.shape != b.shape:
-        raise ValueError(f"the paired returns must have one shape; got {tuple(a.shape)} and {tuple(b.shape)}.")
-    diff = a - b
-    lo, hi = bootstrap_ci(diff, resamples=10_000, seed=0)
-    p = paired_sign_flip_test(a, b, resamples=100_000, seed=0)
-    return {
-        "mean": float(diff.mean()),
-        "ci95": [lo, hi],
-        "p": p,
-        "verdict": verdict(lo, hi, p, int(diff.numel())),
-    }

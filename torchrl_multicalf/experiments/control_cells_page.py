@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from torchrl_multicalf.experiments.control_cells import MODES, CellOutcome, paired_difference
+from torchrl_multicalf.experiments.control_cells import MODES, CellOutcome
+from torchrl_multicalf.experiments.paired_comparison import paired_difference
 
 __all__ = [
     "TABLE_BEGIN",

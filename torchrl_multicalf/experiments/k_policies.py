@@ -10,23 +10,17 @@ from typing import Any
 
 import torch
 
-from torchrl_multicalf.experiments.pair_map import verdict
-from torchrl_multicalf.experiments.stats import bootstrap_ci, clopper_pearson, format_p, paired_sign_flip_test
+from torchrl_multicalf.experiments.paired_comparison import paired_difference
+from torchrl_multicalf.experiments.stats import bootstrap_ci, clopper_pearson, format_p
 
-__all__ = ["goal_rates_markdown", "hopper_markdown", "paired_difference"]
+__all__ = ["goal_rates_markdown", "hopper_markdown"]
 
 
-def paired_difference(a: Sequence[float], b: Sequence[float], *, seed: int = 0) -> dict[str, float]:
-    """Mean of ``a - b`` by episode, its 95% bootstrap CI (10,000 resamples) and the sign-flip test's p.
-
-    Examples:
-        >>> d = paired_difference([3.0, 5.0, 4.0], [1.0, 2.0, 2.0])
-        >>> round(d["mean"], 4), d["p"]
-        (2.3333, 0.25)
-    """
-    x, y = torch.tensor(a, dtype=torch.float64), torch.tensor(b, dtype=torch.float64)
-    lo, hi = bootstrap_ci(x - y, level=0.95, resamples=10_000, seed=seed)
-    return {"mean": float((x - y).mean()), "ci_low": lo, "ci_high": hi, "p": paired_sign_flip_test(x, y)}
+def _paired(a: Sequence[float], b: Sequence[float]) -> tuple[dict[str, float], str]:
+    """:func:`~torchrl_multicalf.experiments.paired_comparison.paired_difference` in this study's JSON layout, and
+    its verdict."""
+    d = paired_difference(a, b)
+    return {"mean": d["mean"], "ci_low": d["ci95"][0], "ci_high": d["ci95"][1], "p": d["p"]}, d["verdict"]
 
 
 def _interval(d: Mapping[str, float]) -> str:
@@ -79,11 +73,10 @@ def hopper_markdown(
     ]
     table = []
     for (comparator, k), r in runs.items():
-        vs_best = paired_difference(r["returns"], singles[best]["returns"])
-        vs_one = paired_difference(r["returns"], runs[(comparator, 1)]["returns"]) if k > 1 else None
+        vs_best, call = _paired(r["returns"], singles[best]["returns"])
+        vs_one = _paired(r["returns"], runs[(comparator, 1)]["returns"])[0] if k > 1 else None
         mean = float(torch.tensor(r["returns"], dtype=torch.float64).mean())
         shares = " / ".join(f"{s:.1%}" for s in r["choice_share"])
-        call = verdict(vs_best["ci_low"], vs_best["ci_high"], vs_best["p"], len(r["returns"]))
         lines.append(
             f"| {comparator} | {k} | {mean:.1f} | {sum(r['falls']) / len(r['falls']):.0%} | {_interval(vs_best)} | "
             f"{call} | {'-' if vs_one is None else _interval(vs_one)} | "

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
 import torch
 
 from torchrl_multicalf.experiments.evaluation import finished_mask
@@ -23,7 +24,7 @@ from torchrl_multicalf.experiments.stats import (
     pairs_to_resolve,
 )
 
-__all__ = ["paired_comparison", "recommendation", "summarize_policy"]
+__all__ = ["paired_comparison", "paired_difference", "recommendation", "summarize_policy"]
 
 Episodes = Mapping[str, Sequence[Any]]
 
@@ -136,6 +137,35 @@ def paired_comparison(
         "verdict": verdict(lo, hi, p_value, int(diff.numel()), alpha=alpha),
         "min_pairs": min_pairs(alpha),
         "episodes_to_resolve": pairs_to_resolve(diff, alpha=alpha),
+    }
+
+
+def paired_difference(
+    combined: Sequence[float] | np.ndarray, component: Sequence[float] | np.ndarray
+) -> dict[str, Any]:
+    """Trial-by-trial ``combined - component``: mean, bootstrap 95% CI, sign-flip p and the verdict.
+
+    Bootstrap: 10,000 percentile resamples, seed 0; sign flips: 100,000 patterns, seed 0;
+    :func:`~torchrl_multicalf.experiments.pair_map.verdict` at alpha 0.05. The control cells and the K-policies
+    study compare this way; :func:`paired_comparison` is the evaluation's version over episode dicts.
+
+    Examples:
+        >>> d = paired_difference(np.arange(30, dtype=np.float32) + 1.0, np.zeros(30, dtype=np.float32))
+        >>> d["mean"], d["verdict"]
+        (15.5, 'pays')
+    """
+    a = torch.as_tensor(np.asarray(combined, dtype=np.float64))
+    b = torch.as_tensor(np.asarray(component, dtype=np.float64))
+    if a.shape != b.shape:
+        raise ValueError(f"the paired returns must have one shape; got {tuple(a.shape)} and {tuple(b.shape)}.")
+    diff = a - b
+    lo, hi = bootstrap_ci(diff, resamples=10_000, seed=0)
+    p = paired_sign_flip_test(a, b, resamples=100_000, seed=0)
+    return {
+        "mean": float(diff.mean()),
+        "ci95": [lo, hi],
+        "p": p,
+        "verdict": verdict(lo, hi, p, int(diff.numel())),
     }
 
 
