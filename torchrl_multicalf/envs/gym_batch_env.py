@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl._utils import seed_generator
+from torchrl.data.utils import torch_to_numpy_dtype_dict
 from torchrl.envs import EnvBase, GymWrapper
 
 __all__ = ["GymBatchEnv"]
@@ -58,7 +59,6 @@ class GymBatchEnv(EnvBase):
             raise ValueError(f"num_envs must be a positive int; got {num_envs!r}.")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.env_name = env_name
-        self.num_envs = num_envs
         self.envs = [gym.make(env_name, **dict(gym_kwargs or {})) for _ in range(num_envs)]
         spaces = {"observation": self.envs[0].observation_space, "action": self.envs[0].action_space}
         for what, space in spaces.items():
@@ -74,12 +74,17 @@ class GymBatchEnv(EnvBase):
         self.reward_spec = single.reward_spec.expand(*batch, *single.reward_spec.shape).clone()
         self.done_spec = single.full_done_spec.expand(*batch, *single.full_done_spec.shape).clone()
         obs_spec = self.observation_spec["observation"]
-        self._obs = np.zeros((num_envs, *obs_spec.shape[1:]), dtype=_numpy_dtype(obs_spec.dtype))
-        self._action_dtype = _numpy_dtype(self.action_spec.dtype)
+        self._obs = np.zeros((num_envs, *obs_spec.shape[1:]), dtype=torch_to_numpy_dtype_dict[obs_spec.dtype])
+        self._action_dtype = torch_to_numpy_dtype_dict[self.action_spec.dtype]
         self._reward_dtype = self.reward_spec.dtype
         self._reward = np.zeros(num_envs, dtype=np.float64)
         self._terminated = np.zeros(num_envs, dtype=bool)
         self._truncated = np.zeros(num_envs, dtype=bool)
+
+    @property
+    def num_envs(self) -> int:
+        """The number of sub-envs: the batch size."""
+        return self.batch_size[0]
 
     def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
         """Seeds sub-env ``i`` with the ``i``-th seed of ``SerialEnv``'s chain; returns the next seed of the chain."""
@@ -134,7 +139,3 @@ class GymBatchEnv(EnvBase):
         for env in self.envs:
             env.close()
         super().close(raise_if_closed=raise_if_closed)
-
-
-def _numpy_dtype(dtype: torch.dtype) -> np.dtype:
-    return torch.empty((), dtype=dtype).numpy().dtype

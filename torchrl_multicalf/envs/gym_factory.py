@@ -136,7 +136,7 @@ def make_gym_env(
         batch_mode (str): ``"serial"`` (:class:`~torchrl.envs.SerialEnv` of ``GymEnv``), ``"parallel"``
             (:class:`~torchrl.envs.ParallelEnv`, one process per sub-env) or ``"vector"``
             (:class:`~torchrl_multicalf.envs.gym_batch_env.GymBatchEnv`: the sub-envs stepped in one loop of this
-            process under one TorchRL env, equal to ``"serial"`` bit for bit and about 3x faster on Hopper-v5 at
+            process under one TorchRL env, equal to ``"serial"`` bit for bit and about 2.2x faster on Hopper-v5 at
             30 envs, ``benchmarks/bench_evaluate.py``; with the standard transforms and without
             ``simulator_state`` only). Defaults to ``"serial"``.
         max_episode_steps (int or None): truncation horizon enforced by ``StepCounter`` (by
