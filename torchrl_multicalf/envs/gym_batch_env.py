@@ -83,7 +83,7 @@ class GymBatchEnv(EnvBase):
 
     @property
     def num_envs(self) -> int:
-        """The number of sub-envs: the batch size."""
+        """How many sub-envs there are (the batch size)."""
         return self.batch_size[0]
 
     def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
