@@ -16,9 +16,16 @@ def results(run: Path) -> dict:
 
 
 def test_mock_table_and_reproducibility(tmp_path, script_runner):
-    script_runner("evaluate.py", *MOCK, f"hydra.run.dir={tmp_path}/a")
-    script_runner("evaluate.py", *MOCK, f"hydra.run.dir={tmp_path}/b")
+    # run a in the test's process (how the script tests run), run b in a fresh Python (how a user runs it)
+    in_test = script_runner("evaluate.py", *MOCK, f"hydra.run.dir={tmp_path}/a")
+    fresh = script_runner("evaluate.py", *MOCK, f"hydra.run.dir={tmp_path}/b", fresh_process=True)
     a, b = results(tmp_path / "a"), results(tmp_path / "b")
+
+    # the same console lines, but for their time stamps and run folder
+    def lines(proc, run):
+        return [line.split("] ", 1)[-1].replace(str(tmp_path / run), "RUN") for line in proc.stdout.splitlines()]
+
+    assert lines(in_test, "a") == lines(fresh, "b") and len(lines(fresh, "b")) >= 5
     assert [r["policy"] for r in a["rows"]] == ["base", "alternative", "Multi-CALF"]
     for row in a["rows"]:
         assert row["ci_low"] <= row["mean_return"] <= row["ci_high"]

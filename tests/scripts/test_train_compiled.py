@@ -54,7 +54,9 @@ def says_where_its_results_went(root: Path, algo: str, frames: int) -> None:
 
 def test_ppo_compiled_anneals_resumes_and_reports(tmp_path):
     # PPO_COMPILED is conf/ppo.yaml's default layout: run a is also what a user's first short run prints
-    ppo_compiled = train_and_resume("train_ppo.py", *PPO_COMPILED, root=tmp_path, frames=256, then=512)
+    ppo_compiled = train_and_resume(
+        "train_ppo.py", *PPO_COMPILED, root=tmp_path, frames=256, then=512, fresh_process=True
+    )
     says_where_its_results_went(ppo_compiled, "ppo", 256)
     exp = "ppo_Hopper-v5"
     # the compiled step reads the annealed rate (a float32 tensor in the optimiser): lr * (1 - u / 16), u = 7, 15
@@ -79,7 +81,7 @@ def test_td3_compiled_trains_resumes_and_reports(tmp_path):
     # the default, optim.compile_update=critic, end to end; the script hands the option to TD3Update unchanged, and
     # true / dynamo are tested there (tests/experiments/test_td3_update.py: compile once, follow eager, two updates)
     defaults = [o for o in TD3_TINY if not o.startswith("optim.compile_update")]  # conf/td3.yaml's critic step
-    train_and_resume("train_td3.py", *defaults, root=tmp_path, frames=200, then=400)
+    train_and_resume("train_td3.py", *defaults, root=tmp_path, frames=200, then=400, fresh_process=True)
     says_where_its_results_went(tmp_path, "td3", 200)
     a = read_checkpoint(tmp_path / "a" / "td3.pt", algo="td3")
     b = read_checkpoint(tmp_path / "b" / "td3.pt", algo="td3")
