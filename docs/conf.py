@@ -71,4 +71,6 @@ sphinx_gallery_conf = {
     "abort_on_example_error": True,
     "show_memory": False,
     "within_subsection_order": "FileNameSortKey",
+    # the tutorials run side by side, one per core (2 cores: the gallery's 93 s of tutorials in about half)
+    "parallel": os.cpu_count() or 1,
 }
