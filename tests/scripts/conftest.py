@@ -126,6 +126,11 @@ def _in_process(name: str, overrides: tuple[str, ...]) -> subprocess.CompletedPr
     return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
 
 
+def run_in_test_process(name: str, *args: str) -> subprocess.CompletedProcess:
+    """``python scripts/NAME ARGS`` run in the test's process, whatever its exit status."""
+    return _in_process(name, args)
+
+
 def _run(name: str, overrides: tuple[str, ...], timeout: int, fresh_process: bool) -> subprocess.CompletedProcess:
     return _fresh(name, overrides, timeout) if fresh_process else _in_process(name, overrides)
 

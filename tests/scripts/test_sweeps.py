@@ -14,6 +14,7 @@ import pytest
 from torchrl_multicalf.experiments.aggregation import aggregate
 
 from ..experiments.test_aggregation import fake_job, fake_multirun_yaml
+from .conftest import run_in_test_process
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = [
@@ -38,13 +39,8 @@ def multirun(*overrides: str) -> subprocess.CompletedProcess:
 
 
 def run_aggregate(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "aggregate.py"), *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
-    )
+    """scripts/aggregate.py in the test's process (see tests/scripts/conftest.py)."""
+    return run_in_test_process("aggregate.py", *args)
 
 
 def test_joblib_grid_with_a_failed_run(tmp_path):
