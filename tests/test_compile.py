@@ -1,4 +1,9 @@
-"""compile_policy and policy_guard_filter: lean guards, same outputs as eager, recompiles where it must."""
+"""torch.compile on Multi-CALF policies: compile_policy and policy_guard_filter (lean guards that still keep two
+policies apart, recompiles where a setting, the exploration type or the batch shape changes), the same outputs as eager
+(mock agents and the shipped Hopper pair, plain torch.compile and compile_policy, every kind of coins, inside a
+Collector), and the coins that cannot be compiled.
+
+Each compile costs 5-25 s on this 2-core CPU: every case below compiles what no other case does."""
 
 from __future__ import annotations
 
@@ -8,23 +13,76 @@ from types import SimpleNamespace
 import pytest
 import torch
 from tensordict.nn import InteractionType
+from torchrl.collectors import Collector
 from torchrl.envs import Compose, ExplorationType, InitTracker, TransformedEnv, set_exploration_type
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule, compile_policy, compile_settings, policy_guard_filter
+from torchrl_multicalf.agents.loaders import load_ppo, load_td3
+from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.keys import STATE_KEYS
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 
-from .modules.test_compile import (
-    MODES,
-    assert_same_step,
-    call_seeded,
-    compare_along_rollout,
-    hopper_policy,
-    mock_policy,
-    rollout_inputs,
-)
-
 pytestmark = pytest.mark.usefixtures("eager_random_numbers")
+
+
+def mock_policy(**kwargs) -> MultiCALFModule:
+    kwargs.setdefault("relax", GeometricRelax(0.9, 0.9))
+    kwargs.setdefault("seed", 1)
+    return MultiCALFModule(
+        ConstantActor([1.0]), LinearValue([1.0, 0.0]), ConstantActor([-1.0]), LinearValue([0.0, 0.0]), **kwargs
+    )
+
+
+def hopper_policy(**kwargs) -> MultiCALFModule:
+    kwargs.setdefault("seed", 2)
+    base, alt = load_td3("checkpoints/hopper-v5/td3.pt"), load_ppo("checkpoints/hopper-v5/ppo.pt")
+    return MultiCALFModule(*base, *alt, **kwargs)
+
+
+def rollout_inputs(policy, env, steps):
+    """The policy's inputs along an eager rollout that contains resets, ``[*batch, steps]``."""
+    torch.manual_seed(0)
+    ro = env.rollout(steps, policy, break_when_any_done=False)
+    assert ro["is_init"][..., 1:, :].any(), "the rollout must contain resets"
+    return ro.select(*policy.in_keys, strict=False), ro
+
+
+def call_seeded(fn, td, seed):
+    torch.manual_seed(seed)
+    return fn(td.clone())
+
+
+def assert_same_step(out, ref):
+    assert torch.equal(out["multicalf", "use_base"], ref["multicalf", "use_base"])
+    torch.testing.assert_close(out["action"], ref["action"], rtol=1e-5, atol=1e-5)
+    for name in STATE_KEYS:
+        torch.testing.assert_close(out["next", "multicalf", name], ref["next", "multicalf", name])
+
+
+def compare_along_rollout(policy, env, mode, steps, compiled=None):
+    """Runs eager along a rollout and ``compiled`` (default: ``torch.compile(policy, fullgraph=True)``) on each
+    recorded input; outputs must agree."""
+    compiled = torch.compile(policy, fullgraph=True) if compiled is None else compiled
+    with set_exploration_type(mode), torch.no_grad():
+        inputs, ro = rollout_inputs(policy, env, steps)
+        for t in range(steps):
+            step_in = inputs[..., t]
+            assert_same_step(call_seeded(compiled, step_in, t), call_seeded(policy, step_in, t))
+    return ro
+
+
+def hopper_env(policy, num_envs):
+    """Hopper-v5 episodes of 2 steps: a 7-step rollout holds resets."""
+    return make_gym_env(
+        "Hopper-v5", num_envs=num_envs, max_episode_steps=2, extra_transforms=[policy.make_tensordict_primer()]
+    )
+
+
+COIN_MODES = {
+    "global RNG": {},
+    "seed": {"seed": 1},
+    "seed, state_and_index": {"seed": 1, "coin_key": "state_and_index"},
+}
 
 
 def test_filter_keeps_tensors_globals_the_exploration_type_and_the_compiled_object():
@@ -100,7 +158,7 @@ def test_filter_keeps_the_policys_own_guards_and_drops_tensordict_and_global_one
         return keep
 
     compiled = compile_policy(policy, lean_guards=False, options={"guard_filter_fn": recording})
-    td = rollout_inputs(policy, _hopper_env(policy, 1), 3)[0][..., 0].clone()
+    td = rollout_inputs(policy, hopper_env(policy, 1), 3)[0][..., 0].clone()
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         compiled(td)
     kept = [e for e, k in seen if k]
@@ -174,44 +232,87 @@ def test_policies_with_different_settings_count_against_one_recompile_limit():
         roll(varied)
 
 
-def _hopper_env(policy, num_envs):
-    from torchrl_multicalf.envs import make_gym_env
-
-    return make_gym_env(
-        "Hopper-v5", num_envs=num_envs, max_episode_steps=2, extra_transforms=[policy.make_tensordict_primer()]
-    )
-
-
-@pytest.mark.parametrize("mode", MODES)
-def test_lean_compiled_mock_agents_match_eager_at_two_batch_shapes(mode):
-    policy = mock_policy()
-    compiled = compile_policy(policy)
-    for lengths in ([3, 5], [2, 4, 3], [3, 5]):  # back to the first shape: its graph is reused
+@pytest.mark.parametrize("coins", list(COIN_MODES), ids=list(COIN_MODES))
+@pytest.mark.parametrize("how", ["torch.compile", "compile_policy"])
+def test_one_compiled_mock_policy_follows_eager_at_each_batch_shape(coins, how):
+    # plain torch.compile marks the batch dimension dynamic at the second shape: the coins must trace with a
+    # symbolic batch size (torch.rand(shape) did not, for the global RNG); compile_policy compiles one static graph per
+    # shape; back at the first shape its graph is reused (the mock agents ignore the exploration type)
+    policy = mock_policy(**({"seed": None} | COIN_MODES[coins]))
+    compiled = torch.compile(policy, fullgraph=True) if how == "torch.compile" else compile_policy(policy)
+    for lengths in ([3], [2, 4, 3, 5, 2, 3, 4, 5], [3, 5, 2, 4, 3, 5, 2], [3]):
         env = TransformedEnv(MockEnv(lengths), Compose(InitTracker(), policy.make_tensordict_primer()))
-        compare_along_rollout(policy, env, mode, 8, compiled=compiled)
+        ro = compare_along_rollout(policy, env, ExplorationType.DETERMINISTIC, steps=6, compiled=compiled)
+        assert ro["multicalf", "use_base"].any() and not ro["multicalf", "use_base"].all()
 
 
-@pytest.mark.parametrize("mode", MODES)
-def test_lean_compiled_hopper_pair_matches_eager(mode):
+def test_compile_policy_on_the_hopper_pair_follows_eager_across_exploration_types_and_batch_shapes():
+    # one compiled policy: a new batch shape and a new exploration type compile again, a seen pair is reused; in
+    # RANDOM mode the PPO alternative samples, so a graph that missed the exploration type would differ from eager
     policy = hopper_policy()
-    env = _hopper_env(policy, 3)
-    compare_along_rollout(policy, env, mode, 7, compiled=compile_policy(policy))
+    compiled = compile_policy(policy)
+    steps = [(ExplorationType.DETERMINISTIC, 1), (ExplorationType.DETERMINISTIC, 3), (ExplorationType.RANDOM, 3)]
+    for mode, num_envs in [*steps, (ExplorationType.DETERMINISTIC, 1)]:
+        env = hopper_env(policy, num_envs)
+        ro = compare_along_rollout(policy, env, mode, 7, compiled=compiled)
+        env.close()
+        assert not ro["multicalf", "use_base"].all()  # the alternative acts
+
+
+def test_torch_compile_on_the_hopper_pair_follows_eager():
+    # a user's own torch.compile, with all of Dynamo's guards, on the shipped networks (the sampling PPO alternative)
+    policy = hopper_policy()
+    env = hopper_env(policy, 3)
+    compare_along_rollout(policy, env, ExplorationType.RANDOM, 7)
     env.close()
 
 
-def test_switching_the_exploration_type_compiles_again():
-    # always the alternative: its action shows the exploration type
-    policy = hopper_policy(relax=GeometricRelax(0.0, 0.5), seed=0)
-    compiled = compile_policy(policy)
-    td = rollout_inputs(policy, _hopper_env(policy, 2), 3)[0][..., 1].clone()
-    with torch.no_grad():
-        outs = {}
-        for mode in (ExplorationType.DETERMINISTIC, ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
-            with set_exploration_type(mode):
-                out, ref = call_seeded(compiled, td, 5), call_seeded(policy, td, 5)
-            assert_same_step(out, ref)
-            outs.setdefault(mode, out["action"])
-    assert not torch.allclose(outs[ExplorationType.DETERMINISTIC], outs[ExplorationType.RANDOM])
+COLLECTOR_CASES = {
+    "global RNG": ({}, compile_settings()),
+    "seed": ({"seed": 1}, compile_settings()),
+    "seed, state_and_index": ({"seed": 1, "coin_key": "state_and_index"}, compile_settings()),
+    "seed, all guards": ({"seed": 1}, {"fullgraph": True}),
+}
+
+
+@pytest.mark.parametrize("case", list(COLLECTOR_CASES), ids=list(COLLECTOR_CASES))
+def test_a_collector_with_compile_policy_collects_what_the_eager_policy_does(case):
+    # Collector(compile_policy=...) with compile_settings() or plain torch.compile settings, collectors of two batch
+    # shapes with the same policy
+    coins, settings = COLLECTOR_CASES[case]
+    policy = mock_policy(**({"seed": None} | coins))
+    for lengths in ([3, 5], [2, 4, 3]):
+        env = TransformedEnv(MockEnv(lengths), Compose(InitTracker(), policy.make_tensordict_primer()))
+        results = []
+        for compile_policy_ in (settings, None):
+            torch.manual_seed(0)
+            collector = Collector(
+                env,
+                policy,
+                frames_per_batch=12 * len(lengths),
+                total_frames=24 * len(lengths),
+                compile_policy=compile_policy_,
+                auto_register_policy_transforms=False,
+            )
+            results.append(torch.cat(list(collector)))
+            collector.shutdown()
+        compiled, eager = results
+        assert torch.equal(compiled["action"], eager["action"])
+        assert torch.equal(compiled["multicalf", "use_base"], eager["multicalf", "use_base"])
+        assert compiled["multicalf", "use_base"].any() and not compiled["multicalf", "use_base"].all()
+
+
+@pytest.mark.parametrize("how", ["torch.compile", "compile_policy"])
+def test_generator_coins_refuse_to_compile_naming_seed(how):
+    policy = mock_policy(seed=None, generator=torch.Generator().manual_seed(0))
+    env = TransformedEnv(MockEnv([3, 5]), Compose(InitTracker(), policy.make_tensordict_primer()))
+    td = env.reset()
+    if how == "compile_policy":  # refused up front
+        with pytest.raises(ValueError, match=r"generator=.*cannot be compiled.*seed="):
+            compile_policy(policy)
+    else:  # refused at the first call, with the same advice
+        with pytest.raises(Exception, match=r"generator=.*cannot be compiled.*seed="):
+            torch.compile(policy, fullgraph=True)(td)
 
 
 def test_grad_mode_and_weight_updates_are_seen():

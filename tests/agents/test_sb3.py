@@ -24,15 +24,15 @@ from torchrl_multicalf.envs import make_gym_env
 
 ROOT = Path(__file__).resolve().parents[2]
 CLASSES = {"td3": TD3, "sac": SAC, "ddpg": DDPG, "ppo": PPO, "a2c": A2C}
-OFF_POLICY = {"learning_starts": 1000, "train_freq": (50, "step"), "gradient_steps": 10, "batch_size": 64}
+OFF_POLICY = {"learning_starts": 100, "train_freq": (50, "step"), "gradient_steps": 10, "batch_size": 64}
 KWARGS = {
     "td3": OFF_POLICY,
     "sac": OFF_POLICY,
     "ddpg": OFF_POLICY,
-    "ppo": {"n_steps": 512, "batch_size": 128, "n_epochs": 2},
+    "ppo": {"n_steps": 128, "batch_size": 64, "n_epochs": 2},
     "a2c": {"n_steps": 16},
 }
-STEPS = 3000  # enough for every algorithm to have moved its weights away from the initial ones
+STEPS = 400  # off-policy 60 gradient steps, PPO 3 updates of 4 minibatches, A2C 25 updates: every weight has moved
 TOL = {"rtol": 1e-6, "atol": 1e-6}
 CASES = [
     pytest.param(algo, env_id, id=f"{algo}-{env_id}", marks=[pytest.mark.mujoco] if env_id == "Hopper-v5" else [])
@@ -48,7 +48,14 @@ def train(algo, env, *, steps=STEPS):
         model = CLASSES[algo](
             "MlpPolicy", env, policy_kwargs={"net_arch": [32, 32]}, seed=0, device="cpu", **KWARGS[algo]
         )
-        return model.learn(steps)
+        initial = {k: v.clone() for k, v in model.policy.state_dict().items()}
+        model.learn(steps)
+        # the conversions are compared on trained weights, not on SB3's initialisation (where e.g. a critic's
+        # output layer or a log std could hide a wrong mapping)
+        trained = model.policy.state_dict()
+        unmoved = [k for k, v in initial.items() if v.is_floating_point() and torch.equal(v, trained[k])]
+        assert unmoved == [], f"{algo}: not trained: {unmoved}"
+        return model
     finally:
         torch.set_num_threads(threads)
 

@@ -17,14 +17,11 @@ from .test_train_scripts import PPO_LR, PPO_TINY, TD3_TINY, scalars
 
 pytestmark = pytest.mark.mujoco
 
-# conf/ppo.yaml's layout and speed options: the policy normaliser, 2 workers, compiled collection and step
-PPO_COMPILED = [
-    *PPO_TINY,
-    "env.normalizer=policy",
-    "collector.workers=2",
-    "collector.compile_policy=true",
-    "optim.compile_update=true",
-]
+# conf/ppo.yaml's layout and speed options: the policy normaliser, 2 workers, compiled collection and step; the
+# resumed run collects eagerly (the collection policy holds no training state; each compile of it costs a worker
+# 10-25 s here), its compiled step continues the annealing
+PPO_COMPILED = [*PPO_TINY, "env.normalizer=policy", "collector.workers=2", "optim.compile_update=true"]
+COMPILED_COLLECTION = ("collector.compile_policy=true",)
 
 
 # a Python warning (``file:line: FooWarning: ...``) or a torch log warning/error line (``W1217 22:38:37.798 ...``)
@@ -55,7 +52,13 @@ def says_where_its_results_went(root: Path, algo: str, frames: int) -> None:
 def test_ppo_compiled_anneals_resumes_and_reports(tmp_path):
     # PPO_COMPILED is conf/ppo.yaml's default layout: run a is also what a user's first short run prints
     ppo_compiled = train_and_resume(
-        "train_ppo.py", *PPO_COMPILED, root=tmp_path, frames=256, then=512, fresh_process=True
+        "train_ppo.py",
+        *PPO_COMPILED,
+        root=tmp_path,
+        frames=256,
+        then=512,
+        first=COMPILED_COLLECTION,
+        fresh_process=True,
     )
     says_where_its_results_went(ppo_compiled, "ppo", 256)
     exp = "ppo_Hopper-v5"
