@@ -10,12 +10,15 @@ initial weights; the script prints the median time per cycle and the ratio to ou
 * ``ours``: the eager update of ``scripts/train_td3.py`` (``TD3Update``: ``TD3Loss.value_loss`` / ``actor_loss``,
   ``deactivate_vmap=True``, two fused Adam optimisers (``optim.fused=true``), ``SoftUpdate``), replay sampling
   included;
-* ``ours, compiled``: the same with ``TD3Update(compile=True)`` (``optim.compile_update=true``, off by default):
-  each step under ``torch.compile`` with ``compile_settings(fullgraph=False)``. Building it takes the TensorDict
-  classes out of torch's pytree registry for the process, so every variant of this process runs that way (eager
-  ``TD3Loss`` then does less work in its pseudo-vmap, not more);
-* ``ours, critic compiled``: ``TD3Update(compile="critic")`` (``optim.compile_update=critic``): the critic step
-  compiled, the actor step eager (``benchmarks/bench_inductor_mask.py`` shows why the actor step loses compiled);
+* ``ours, compiled``: the same with ``TD3Update(compile=True)`` (``optim.compile_update=true``): each step under
+  ``torch.compile`` with ``compile_settings(fullgraph=False)``, TensorDicts out of torch's pytree registry for each
+  compiled call only (the eager variants between them run with the registry as a user's process has it);
+* ``ours, critic compiled``: ``TD3Update(compile="critic")`` (``optim.compile_update=critic``, the default): the
+  critic step compiled with inductor, the actor step captured by Dynamo and run with eager kernels
+  (``benchmarks/bench_inductor_mask.py`` shows why the actor step loses with inductor);
+* ``ours, captured``: ``TD3Update(compile="dynamo")``: both steps captured, eager kernels;
+* ``ours, critic compiled, actor step eager``: ``compile="critic"`` with the actor step not captured (what it was
+  before commit ``f05a09e``), to show what the capture of the actor step gives;
 * ``ours, torch's default Adam``: the same with ``optim.fused=false`` (the per-parameter loop torch uses on a CPU);
 * ``ours, vmap``: the same with ``TD3Loss``'s default ``deactivate_vmap=False``;
 * ``sota compile``: TorchRL's sota ``td3.py`` route, ``compile_with_warmup(update, mode=None)`` over the same update
@@ -108,6 +111,15 @@ class TorchRLUpdate:
         sample = self.buffer.sample()
         self.critic_step(sample)
         self.actor_step(sample)
+
+
+def critic_only(buffer) -> TorchRLUpdate:
+    """``compile="critic"`` with its actor step left eager instead of captured by Dynamo (what it was before
+    commit ``f05a09e``): the critic step compiled with inductor, the actor step plain eager, called in the same
+    ``_OutOfPytree`` scope."""
+    runner = TorchRLUpdate(buffer, compile="critic")
+    runner.update._actor = runner.update._eager_actor_step
+    return runner
 
 
 class PlainUpdate:
@@ -205,6 +217,8 @@ def main() -> None:
         "ours": TorchRLUpdate(buffer).cycle,
         "ours, compiled (TD3Update(compile=True))": TorchRLUpdate(buffer, compile=True).cycle,
         'ours, critic compiled (TD3Update(compile="critic"))': TorchRLUpdate(buffer, compile="critic").cycle,
+        'ours, captured (TD3Update(compile="dynamo"))': TorchRLUpdate(buffer, compile="dynamo").cycle,
+        'ours, critic compiled, actor step eager (compile="critic" before f05a09e)': critic_only(buffer).cycle,
         "ours, torch's default Adam (not fused)": TorchRLUpdate(buffer, fused=False).cycle,
         "ours, vmap": TorchRLUpdate(buffer, deactivate_vmap=False).cycle,
         "sampling only": lambda: (buffer.sample(), buffer.sample()),
@@ -216,6 +230,9 @@ def main() -> None:
     print("| variant | ms per cycle (2 critic + 1 actor update) | / ours |\n|---|---|---|")
     for name, ms in med.items():
         print(f"| {name} | {ms:.1f} | {ms / med['ours']:.2f}x |")
+    # each compiled step should compile once: a step that compiled again on every call would stop at Dynamo's
+    # recompile limit (a warning on stderr) and then run eagerly, timed above as if compiled
+    print(f"Dynamo compiled {torch._dynamo.utils.counters['frames']['ok']} frames in this process")
     if not args.skip_compile:
         import subprocess
         import sys

@@ -43,8 +43,10 @@ def state(update: TD3Update) -> dict[str, torch.Tensor]:
 def test_compiled_steps_follow_eager_and_compile_once(eager_random_numbers, pytree_registry, compile):
     # One compiled and one eager update from the same weights, the target smoothing noise on, each step seeded
     # alike: inductor's graphs draw eager torch's random numbers (TD3Update sets fallback_random itself), so the
-    # runs differ by float rounding only; "dynamo" runs eager kernels on the captured graphs: bit for bit. Between
-    # updates the eager actor (collection) runs and must not send the compiled steps back to Dynamo.
+    # runs differ by float rounding only; "dynamo" runs eager kernels on the captured graphs: bit for bit. The eager
+    # actor (collection) runs between the first updates, then not, then between every other one: each step compiles
+    # at its first call and never again (a step that recompiled every call would hit Dynamo's recompile limit,
+    # made an error here instead of a silent fall back to eager).
     torch._dynamo.reset()
     eager, compiled = build(False, policy_noise=0.2), build(compile, policy_noise=0.2)
     start = state(eager)
@@ -71,21 +73,12 @@ def test_compiled_steps_follow_eager_and_compile_once(eager_random_numbers, pytr
             with torch.no_grad():
                 compiled.loss.actor_network(actor_call.clone())
 
-    for i in range(6):
-        both(i, collect=True)
-    # the rest (a retrace when collection stops interleaving, then none; a second update object) is the mechanism
-    # of Dynamo's guards and TD3Update's registry scoping, whatever the backend: checked on the training script's
-    # default only, where each extra compile costs 10-25 s here
-    default = compile == "critic"
-    if default:
-        for i in range(
-            6, 9
-        ):  # without eager calls between: with the registry scoped to each call this traces once more
-            both(i, collect=False)
+    with torch._dynamo.config.patch(fail_on_recompile_limit_hit=True):
+        both(0, collect=True)
         compiled_frames = frames["ok"]
-        for i in range(9, 21):  # both patterns again: nothing compiles any more
-            both(i, collect=bool(i % 2))
-        assert frames["ok"] == compiled_frames
+        for i in range(1, 21):
+            both(i, collect=i < 6 or (i >= 9 and bool(i % 2)))
+    assert frames["ok"] == compiled_frames
     # and between its calls the user's process keeps TensorDicts in torch's pytree registry
     assert TensorDict in SUPPORTED_NODES
     after_e, after_c = state(eager), state(compiled)
@@ -95,8 +88,8 @@ def test_compiled_steps_follow_eager_and_compile_once(eager_random_numbers, pytr
     moved = {k for k in start if not torch.equal(after_c[k], start[k])}
     assert any("target_actor" in k for k in moved) and any("target_qvalue" in k for k in moved)
     assert any(k.startswith("actor_network") for k in moved) and any(k.startswith("qvalue_network") for k in moved)
-    if not default:
-        return
+    if compile != "critic":  # the rest is the mechanism of Dynamo's guards, whatever the backend: checked on the
+        return  # training script's default only, where each extra compile costs 10-25 s here
     # a second compiled update in the same process steps its own networks and optimisers, not the first's
     # (Dynamo caches per code object: the guards on the update object keep the two apart)
     second = build(compile)

@@ -6,12 +6,41 @@ from typing import Literal
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import functional_modules
 from tensordict.nn.functional_modules import _exclude_td_from_pytree
 from torchrl.objectives import SoftUpdate, TD3Loss
 
 from torchrl_multicalf.compile import compile_settings
 
 __all__ = ["TD3Update"]
+
+# What TorchRL's pseudo-vmap reads as torch's pytree registry inside a compiled TD3Update call: one dict, never
+# mutated, so the graphs' guard on its version holds from call to call (see _OutOfPytree)
+_NO_NODES: dict = {}
+
+
+class _OutOfPytree:
+    """TensorDicts out of torch's pytree registry for one compiled call, the registry's version fixed inside it.
+
+    ``TD3Loss``'s pseudo-vmap enters tensordict's ``_exclude_td_from_pytree`` on every call, and Dynamo guards the
+    compiled step on the version of the registry dict it pops from. Every mutation gives a dict a new version, so
+    taking the TensorDicts out and putting them back around each call alone would fail that guard on the next
+    call and compile again, until Dynamo's recompile limit, after which the step runs eagerly. Inside the call the
+    pseudo-vmap's own exclusion is a no-op (the TensorDicts are out already), so it is pointed at an empty dict
+    that nothing mutates: same behaviour, a version that holds.
+    """
+
+    def __enter__(self) -> None:
+        self._exclude = _exclude_td_from_pytree()
+        self._exclude.__enter__()
+        if _NO_NODES:  # something wrote to it (another thread's exclusion exiting during a call): empty it, one retrace
+            _NO_NODES.clear()
+        self._registry = functional_modules.SUPPORTED_NODES
+        functional_modules.SUPPORTED_NODES = _NO_NODES
+
+    def __exit__(self, *exc: object) -> None:
+        functional_modules.SUPPORTED_NODES = self._registry
+        self._exclude.__exit__(*exc)
 
 
 class TD3Update:
@@ -36,11 +65,12 @@ class TD3Update:
     - ``TD3Loss`` evaluates its twin critics through TorchRL's ``_pseudo_vmap``, which takes the
       TensorDict classes out of torch's pytree registry and puts them back on every call; a
       compiled graph guards on that registry's version and would compile again on every call
-      after an actor step. A compiled ``TD3Update`` therefore takes TensorDicts out of the registry
-      for the duration of each of its calls (and puts them back after, so the rest of the user's
-      process keeps them), as tensordict's own ``CudaGraphModule`` does
-      (``EXCLUDE_TD_FROM_PYTREE=1`` is the environment-variable form of the same setting; the
-      TensorDict API is unchanged).
+      (until Dynamo's recompile limit, then run eagerly). A compiled ``TD3Update`` therefore takes
+      TensorDicts out of the registry for the duration of each of its calls (and puts them back
+      after, so the rest of the user's process keeps them), as tensordict's own ``CudaGraphModule``
+      does, and inside the call points the pseudo-vmap's own (then redundant) exclusion at an
+      empty dict that nothing mutates, so the guarded version holds: each step compiles once,
+      whether eager TensorDict calls (collection) run between the steps or not (tested).
     - The lean guards (:func:`~torchrl_multicalf.policy_guard_filter`) keep those on this object
       and what it holds (loss, optimisers, target updater): changing a setting such as ``gamma``
       or a float learning rate compiles again; TD3's configs keep them constant.
@@ -57,8 +87,10 @@ class TD3Update:
     takes 2.2x its eager time). The critic step stores no masks. On this CPU a cycle of two critic
     steps and one actor step of the Hopper networks (256x256, batch 256) took 0.72x the eager time
     with ``"critic"`` (with the actor step still eager; captured, a further 0.94x), 0.84x with
-    ``True`` and 0.79x with ``"dynamo"`` (``benchmarks/bench_td3_update.py``). The first calls
-    compile (about 15 s with inductor, about 10 s with ``"dynamo"``).
+    ``True`` and 0.79x with ``"dynamo"`` (``benchmarks/bench_td3_update.py``); on a 2-core AMD
+    EPYC, 0.69x, 0.82x and 0.76x, the ratios scattering by about 0.1 between calls
+    (``benchmarks/results/bench_td3_update_out_of_pytree.txt``). The first calls compile (about
+    15 s with inductor, about 10 s with ``"dynamo"`` on the Xeon; 27-34 s for a cycle on the EPYC).
 
     Args:
         loss (TD3Loss): the loss.
@@ -146,13 +178,13 @@ class TD3Update:
     def critic_step(self, sample: TensorDictBase) -> torch.Tensor:
         """One critic update on ``sample``; returns the critic loss (detached)."""
         if self._compiled:  # TensorDicts out of torch's pytree registry for this call only (class docstring)
-            with _exclude_td_from_pytree():
+            with _OutOfPytree():
                 return self._critic(sample)
         return self._critic(sample)
 
     def actor_step(self, sample: TensorDictBase) -> torch.Tensor:
         """One actor update on ``sample`` and the target networks' soft update; returns the actor loss (detached)."""
         if self._compiled:
-            with _exclude_td_from_pytree():
+            with _OutOfPytree():
                 return self._actor(sample)
         return self._actor(sample)
