@@ -278,6 +278,17 @@ class TestMakeTD3Loss:
         assert (loss.loss_function, loss.policy_noise, loss.noise_clip, loss.deactivate_vmap) == ("l1", 0.3, 0.1, False)
         assert loss.value_estimator.gamma.item() == 0.5 and updater.eps == 0.75
 
+    @pytest.mark.parametrize("name", ["l2", "l1", "smooth_l1"])
+    def test_each_loss_function_trains(self, name):
+        _, _, loss, _ = build_loss(loss_function=name)
+        assert loss.loss_function == name
+        loss.value_loss(fake_batch())[0].backward()  # TorchRL's distance_loss knows it
+
+    def test_unknown_loss_function_is_refused_before_the_first_update(self):
+        with pytest.raises(ValueError) as info:
+            build_loss(loss_function="huber")  # TorchRL's NotImplementedError came only at the first update
+        assert str(info.value) == "make_td3_loss: loss_function must be one of 'l2', 'l1', 'smooth_l1'; got 'huber'."
+
     def test_parameters(self):
         actor, _, loss, _ = build_loss()
         params, target = loss.qvalue_network_params, loss.target_qvalue_network_params
@@ -367,8 +378,3 @@ class TestMakeTD3Loss:
         for key, value in actor_before.items(True, True):
             expected = value + 0.5 if key[-1] in ("weight", "bias") else value  # the action bounds are no parameters
             torch.testing.assert_close(loss.target_actor_network_params[key], expected, rtol=0, atol=1e-6)
-
-    def test_unknown_loss_function(self):
-        with pytest.raises(NotImplementedError, match="^Unknown loss huber.$"):
-            _, _, loss, _ = build_loss(loss_function="huber")
-            loss(fake_batch())

@@ -134,6 +134,10 @@ def make_td3_exploration(
     return TensorDictSequential(actor, noise)
 
 
+# the critic losses TorchRL's distance_loss knows (torchrl.objectives.utils)
+_LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+
+
 def make_td3_loss(
     actor: TensorDictSequential,
     qvalue: ValueOperator,
@@ -158,7 +162,8 @@ def make_td3_loss(
 
     Keyword Args:
         gamma (float): discount. Defaults to ``0.99``.
-        loss_function (str): critic regression loss. Defaults to ``"l2"``.
+        loss_function (str): critic regression loss: ``"l2"``, ``"l1"`` or ``"smooth_l1"`` (TorchRL's
+            ``distance_loss``; ``ValueError`` otherwise, here rather than at the first update). Defaults to ``"l2"``.
         policy_noise (float): target smoothing noise. Defaults to ``0.2``.
         noise_clip (float): its clip. Defaults to ``0.5``.
         polyak (float): target averaging factor (``eps`` of ``SoftUpdate``). Defaults to ``0.995``.
@@ -174,6 +179,11 @@ def make_td3_loss(
         >>> loss.qvalue_network_params["module", "0", "weight"].shape
         torch.Size([2, 8, 14])
     """
+    if loss_function not in _LOSS_FUNCTIONS:
+        raise ValueError(
+            f"make_td3_loss: loss_function must be one of {', '.join(map(repr, _LOSS_FUNCTIONS))}; "
+            f"got {loss_function!r}."
+        )
     loss = TD3Loss(
         actor_network=actor,
         qvalue_network=qvalue,
