@@ -7,7 +7,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import Composite, Unbounded
-from torchrl.envs import Compose, DoubleToFloat, GymEnv, TransformedEnv, check_env_specs
+from torchrl.envs import Compose, DoubleToFloat, DTypeCastTransform, GymEnv, TransformedEnv, check_env_specs
 
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.testing import ConstantActor, MockEnv
@@ -63,6 +63,14 @@ class TestInAnEnv:
         check_env_specs(env)
         spec = env.observation_spec["goal_distance"]
         assert isinstance(spec, Unbounded) and spec.shape == (2, 1) and spec.dtype == torch.float32
+
+    def test_a_float64_state_gets_a_float64_distance_and_spec(self):
+        # float32 before: distance() promoted to float64 against a float32 spec, which check_env_specs refuses
+        cast = DTypeCastTransform(torch.float32, torch.float64, in_keys=["observation"])
+        env = TransformedEnv(MockEnv([2, 3]), Compose(cast, BoxGoalDistance([1.0, 1.0], [0.5, 0.5])))
+        check_env_specs(env)
+        assert env.observation_spec["goal_distance"].dtype == torch.float64
+        assert env.reset()["goal_distance"].dtype == torch.float64
 
     def test_reset_and_steps(self):
         # MockEnv's observation is [t, t] under the action 1; episodes of 2 and 3 steps, then a reset to [0, 0]

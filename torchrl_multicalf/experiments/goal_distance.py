@@ -66,7 +66,7 @@ class BoxGoalDistance(Transform):
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         src = observation_spec[self.in_keys[0]]
-        observation_spec[self.out_keys[0]] = Unbounded(
-            shape=(*src.shape[:-1], 1), dtype=torch.float32, device=src.device
-        )
+        # the dtype distance() computes in: the state's and the float32 box's, promoted (float64 states stay float64)
+        dtype = torch.promote_types(src.dtype, self.center.dtype)
+        observation_spec[self.out_keys[0]] = Unbounded(shape=(*src.shape[:-1], 1), dtype=dtype, device=src.device)
         return observation_spec
