@@ -88,8 +88,10 @@ def test_compiled_steps_follow_eager_and_compile_once(eager_random_numbers, pytr
     moved = {k for k in start if not torch.equal(after_c[k], start[k])}
     assert any("target_actor" in k for k in moved) and any("target_qvalue" in k for k in moved)
     assert any(k.startswith("actor_network") for k in moved) and any(k.startswith("qvalue_network") for k in moved)
-    if compile != "critic":  # the rest is the mechanism of Dynamo's guards, whatever the backend: checked on the
-        return  # training script's default only, where each extra compile costs 10-25 s here
+    # the rest (a second update object) is the mechanism of Dynamo's guards, whatever the backend: checked on the
+    # training script's default only, where each extra compile costs 10-25 s here
+    if compile != "critic":
+        return
     # a second compiled update in the same process steps its own networks and optimisers, not the first's
     # (Dynamo caches per code object: the guards on the update object keep the two apart)
     second = build(compile)

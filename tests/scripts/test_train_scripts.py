@@ -108,7 +108,10 @@ class TestTrainTD3:
         ((step, reward),) = scalars(run, exp, "eval/reward")
         assert step == 200 and math.isfinite(reward)
         ((_, length),) = scalars(run, exp, "eval/episode_length")
-        assert 1 <= length <= 40  # env.max_episode_steps
+        # a mean over 2 evaluation episodes that depends on the policy: at least one step, and no more than
+        # env.max_episode_steps=40 (here 39.5 on 2026-12-21, one episode cut at the horizon): above 40, the
+        # evaluation env ignored the horizon
+        assert 1 <= length <= 40
         # the checkpoint's evaluation history is what the logger wrote
         history = read_checkpoint(run / "td3.pt")["train_state"]["eval_history"]
         assert history == [[200, reward, scalars(run, exp, "eval/reward_std")[0][1]]]

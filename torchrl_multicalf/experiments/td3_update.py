@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable
 from typing import Literal
 
 import torch
@@ -149,7 +151,10 @@ class TD3Update:
         self.actor_optimizer = actor_optimizer
         self.critic_optimizer = critic_optimizer
         self._critic, self._actor = self._eager_critic_step, self._eager_actor_step
-        self._compiled = bool(compile)
+        # compiled calls run with TensorDicts out of torch's pytree registry, for the call only (class docstring)
+        self._scope: Callable[[], contextlib.AbstractContextManager] = (
+            _OutOfPytree if compile else contextlib.nullcontext
+        )
         if compile:
             # fallback_random: inductor's graphs draw their random numbers with eager torch's generator (the
             # target-smoothing noise), so a compiled run follows the eager run's random path (see the docstring)
@@ -177,14 +182,10 @@ class TD3Update:
 
     def critic_step(self, sample: TensorDictBase) -> torch.Tensor:
         """One critic update on ``sample``; returns the critic loss (detached)."""
-        if self._compiled:  # TensorDicts out of torch's pytree registry for this call only (class docstring)
-            with _OutOfPytree():
-                return self._critic(sample)
-        return self._critic(sample)
+        with self._scope():
+            return self._critic(sample)
 
     def actor_step(self, sample: TensorDictBase) -> torch.Tensor:
         """One actor update on ``sample`` and the target networks' soft update; returns the actor loss (detached)."""
-        if self._compiled:
-            with _OutOfPytree():
-                return self._actor(sample)
-        return self._actor(sample)
+        with self._scope():
+            return self._actor(sample)
