@@ -29,7 +29,12 @@ def published_pendulum() -> np.ndarray:
 
 
 def published_cartpole() -> tuple[np.ndarray, np.ndarray]:
-    rows = [line.split() for line in (DATA / "cartpole_fallback_trials.txt").read_text().splitlines()]
+    """All 100 published cart-pole fallback trials (the first 64, then seeds 20260865-20260900)."""
+    rows = [
+        line.split()
+        for name in ("cartpole_fallback_trials.txt", "cartpole_fallback_trials_65_100.txt")
+        for line in (DATA / name).read_text().splitlines()
+    ]
     return np.array([int(s) for s, _ in rows]), np.array([float(r) for _, r in rows], dtype=np.float32)
 
 
@@ -60,15 +65,18 @@ class TestPublishedFallbacks:
         # brake's np.where promotes there), float64 dynamics from a float64 draw around float32 [0, 0, pi, 0]
         seeds, published = published_cartpole()
         out = run_trials(TASKS["cartpole"], CartPoleSwingUpController(action_dtype=torch.float64))
-        assert np.array_equal(out.seeds[:64], seeds)
-        assert np.array_equal(out.returns[:64], published)
+        assert seeds.tolist() == list(range(20260801, 20260901))
+        assert np.array_equal(out.seeds, seeds)
+        assert np.array_equal(out.returns, published)  # all 100 published trials
         assert out.mean_return == PUBLISHED_MEAN["cartpole"]
+        assert out.ci95 == pytest.approx(128.49339571376692, rel=1e-12)  # main_results.csv's half-width
         assert out.goal.all()  # published goal rate: 100%
 
     def test_cartpole_float32_force_is_close(self):
         # the default controller (a float32 force, what a TorchRL action spec takes): 35 of the 64 published
         # trials exactly, the largest miss 0.096 on a chaotic trial (measured)
         seeds, published = published_cartpole()
+        seeds, published = seeds[:64], published[:64]
         out = run_trials(TASKS["cartpole"], CartPoleSwingUpController(), seeds=seeds)
         miss = np.abs(out.returns.astype(np.float64) - published.astype(np.float64))
         assert int((miss == 0).sum()) == 35 and float(miss.max()) == 0.095703125

@@ -1,7 +1,9 @@
 """Multi-CALF env transforms, env factories and the control tasks' envs.
 
-Where Gymnasium is installed (the ``experiments`` extra), importing this package registers the cart-pole
-swing-up with it as ``torchrl_multicalf/CartPoleSwingUp-v0`` (horizon 1000); the env's module is imported only
+Where Gymnasium is installed (the ``experiments`` extra), importing this package registers the CALF line's
+control tasks with it: the cart-pole swing-up as ``torchrl_multicalf/CartPoleSwingUp-v0`` (horizon 1000), the
+contaminated-zone AUV as ``torchrl_multicalf/ContaminatedZoneAUV-v0`` (horizon 1500) and the treasure-collecting
+robot as ``torchrl_multicalf/TreasureCollectingRobot-v0`` (horizon 1000); an env's module is imported only
 when ``gymnasium.make`` builds one. :func:`make_gym_env` is imported on first use, so the package itself needs
 no Gymnasium (the core: :class:`MultiCALFTransform`).
 """
@@ -13,20 +15,34 @@ from typing import Any
 
 from torchrl_multicalf.envs.multicalf_transform import MultiCALFTransform
 
-__all__ = ["CARTPOLE_SWING_UP_ID", "GymBatchEnv", "MultiCALFTransform", "make_gym_env"]
+__all__ = [
+    "AUV_ID",
+    "CARTPOLE_SWING_UP_ID",
+    "ROBOT_ID",
+    "GymBatchEnv",
+    "MultiCALFTransform",
+    "make_gym_env",
+]
 
 #: The Gymnasium id of :class:`~torchrl_multicalf.envs.cartpole_swing_up.CartPoleSwingUpEnv`.
 CARTPOLE_SWING_UP_ID = "torchrl_multicalf/CartPoleSwingUp-v0"
+#: The Gymnasium id of :class:`~torchrl_multicalf.envs.contaminated_zone_auv.ContaminatedZoneAUVEnv`.
+AUV_ID = "torchrl_multicalf/ContaminatedZoneAUV-v0"
+#: The Gymnasium id of :class:`~torchrl_multicalf.envs.treasure_collecting_robot.TreasureCollectingRobotEnv`.
+ROBOT_ID = "torchrl_multicalf/TreasureCollectingRobot-v0"
+
+_REGISTERED = {
+    CARTPOLE_SWING_UP_ID: ("cartpole_swing_up:CartPoleSwingUpEnv", 1000),
+    AUV_ID: ("contaminated_zone_auv:ContaminatedZoneAUVEnv", 1500),
+    ROBOT_ID: ("treasure_collecting_robot:TreasureCollectingRobotEnv", 1000),
+}
 
 if importlib.util.find_spec("gymnasium") is not None:
     import gymnasium as gym
 
-    if CARTPOLE_SWING_UP_ID not in gym.registry:
-        gym.register(
-            id=CARTPOLE_SWING_UP_ID,
-            entry_point="torchrl_multicalf.envs.cartpole_swing_up:CartPoleSwingUpEnv",
-            max_episode_steps=1000,
-        )
+    for _id, (_entry, _horizon) in _REGISTERED.items():
+        if _id not in gym.registry:
+            gym.register(id=_id, entry_point=f"torchrl_multicalf.envs.{_entry}", max_episode_steps=_horizon)
 
 
 def __getattr__(name: str) -> Any:
