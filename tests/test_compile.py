@@ -81,7 +81,7 @@ def hopper_env(policy, num_envs):
 COIN_MODES = {
     "global RNG": {},
     "seed": {"seed": 1},
-    "seed, state_and_index": {"seed": 1, "coin_key": "state_and_index"},
+    "seed, observation_and_index": {"seed": 1, "coin_key": "observation_and_index"},
 }
 
 
@@ -270,7 +270,7 @@ def test_torch_compile_on_the_hopper_pair_follows_eager():
 COLLECTOR_CASES = {
     "global RNG": ({}, compile_settings()),
     "seed": ({"seed": 1}, compile_settings()),
-    "seed, state_and_index": ({"seed": 1, "coin_key": "state_and_index"}, compile_settings()),
+    "seed, observation_and_index": ({"seed": 1, "coin_key": "observation_and_index"}, compile_settings()),
     "seed, all guards": ({"seed": 1}, {"fullgraph": True}),
 }
 

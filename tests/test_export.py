@@ -163,7 +163,7 @@ def test_every_option_reaches_the_exported_program(tmp_path):
         improvement="paper",
         monotone_guard=True,
         seed=4,
-        coin_key="state_and_index",
+        coin_key="observation_and_index",
     )
     defaults = MultiCALFOptions()
     changed = [f.name for f in dataclasses.fields(options) if getattr(options, f.name) != getattr(defaults, f.name)]

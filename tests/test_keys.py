@@ -12,7 +12,7 @@ from torchrl_multicalf.testing import MockEnv
 
 
 def test_state_keys():
-    assert STATE_KEYS == ("v_dagger_base", "v_dagger_alt", "step", "base_count", "value_base_init")
+    assert STATE_KEYS == ("v_dagger_base", "v_dagger_alt", "step", "base_count", "value_base_init", "episode_key")
 
 
 def test_diagnostic_keys():
@@ -38,6 +38,7 @@ def test_state_specs():
         "step": torch.int64,
         "base_count": torch.int64,
         "value_base_init": torch.float32,
+        "episode_key": torch.int64,
     }
     assert {spec.shape for spec in specs.values()} == {torch.Size([1])}
 
@@ -59,7 +60,7 @@ class TestMakeStatePrimer:
         for name in STATE_KEYS:
             value = td["multicalf", name]
             assert value.shape == (2, 1)
-            assert value.dtype == (torch.int64 if name in ("step", "base_count") else torch.float32)
+            assert value.dtype == (torch.int64 if name in ("step", "base_count", "episode_key") else torch.float32)
             assert value.tolist() == [[0], [0]]
 
     def test_nested_state_key_and_extra_specs(self):

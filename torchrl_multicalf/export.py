@@ -44,7 +44,7 @@ class MultiCALFStepFunction(nn.Module):
         ...                          ConstantActor([-1.0]), LinearValue([0.0, 0.0]))
         >>> step = MultiCALFStepFunction(policy)
         >>> state = [torch.zeros(2, 1), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64),
-        ...          torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1)]
+        ...          torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64)]
         >>> out = step(torch.ones(2, 2), torch.ones(2, 1, dtype=torch.bool), torch.zeros(2, 1), *state)
         >>> len(out), out[0].flatten().tolist(), out[4].flatten().tolist()  # action, ..., next step
         (7, [-1.0, -1.0], [1, 1])
@@ -155,7 +155,7 @@ def export_policy(
         >>> path = export_policy(policy, torch.zeros(2, 2), os.path.join(tempfile.mkdtemp(), "step.pt2"))
         >>> step = torch.export.load(path).module()
         >>> state = [torch.zeros(2, 1), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64),
-        ...          torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1)]
+        ...          torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64)]
         >>> action, use_base, *next_state = step(torch.ones(2, 2), torch.ones(2, 1, dtype=torch.bool),
         ...                                      torch.zeros(2, 1), *state)
         >>> action.flatten().tolist(), next_state[2].flatten().tolist()

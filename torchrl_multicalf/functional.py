@@ -212,6 +212,7 @@ class MultiCALFStep(NamedTuple):
     choice: torch.Tensor
     next_commit_left: torch.Tensor | None = None
     next_commit_choice: torch.Tensor | None = None
+    value_base: torch.Tensor | None = None  # the base values the rule compared (clipped at value_clip)
 
 
 def _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps, nu=0.0):
@@ -323,7 +324,9 @@ def multicalf_step(
     needs both (Multi-CALF's combination, with the CALF comparison). Its guarantee is the CALF argument:
     :math:`v^\dagger_b` rises by at least :math:`\nu` at each critic acceptance and is bounded by
     ``value_clip``, so critic acceptances are finitely many, and coin acceptances are by Borel-Cantelli.
-    ``in_goal`` (bool ``[*B, 1]``, optional) is the goal lock: where it is set the alternative acts.
+    ``in_goal`` (bool ``[*B, 1]``, optional) is the goal lock: where it is set the alternative acts and,
+    as the CALF wrapper publishes it, no best-seen value is updated (:math:`v^\dagger` moves only at
+    states outside the goal set; an episode that starts inside it still starts from :math:`V(S_0)`).
 
     **Commitment.** With ``commit=k > 1`` an accepted base action (the coin fell and the candidate
     won) commits the rule to that candidate for the next ``k - 1`` steps: it acts there without a
@@ -417,6 +420,9 @@ def multicalf_step(
         rho = rho.to(value_base.dtype)
     new_vdb = _updated_reference(value_base, v_dagger_base, finite_base, nu)
     new_vda = _updated_reference(value_alt, v_dagger_alt, finite_alt, nu)
+    if in_goal is not None:  # the published goal lock: v† is updated only outside the goal set
+        new_vdb = torch.where(in_goal, v_dagger_base, new_vdb)
+        new_vda = torch.where(in_goal, v_dagger_alt, new_vda)
     choice = torch.where(use_base, 0 if best is None else best, num_bases)
     nonfinite = ~(finite_base.all(-1, keepdim=True) & finite_alt) if num_bases > 1 else ~(finite_base & finite_alt)
     if num_bases > 1:  # the chosen candidate's action: gather along the candidate dimension
@@ -445,4 +451,5 @@ def multicalf_step(
         choice=choice,
         next_commit_left=next_commit_left,
         next_commit_choice=next_commit_choice,
+        value_base=value_base,
     )

@@ -46,13 +46,15 @@ def state_keys(commit: int = 1) -> tuple[str, ...]:
 
 #: Per-env state, read at the root and written to ``("next", state_key, name)``. With K base candidates
 #: (:meth:`~torchrl_multicalf.MultiCALFModule.from_policies`) ``v_dagger_base`` and ``value_base_init`` have K
-#: entries per env (one per candidate), the others one.
+#: entries per env (one per candidate), the others one. ``episode_key`` (int64) identifies the episode for the
+#: counter-based coins: the hash of its first observation's bits (:func:`~torchrl_multicalf.modules.rule.episode_key`).
 STATE_KEYS: tuple[str, ...] = (
     "v_dagger_base",
     "v_dagger_alt",
     "step",
     "base_count",
     "value_base_init",
+    "episode_key",
 )
 #: Per-step diagnostics, written at the root under ``state_key``.
 DIAGNOSTIC_KEYS: tuple[str, ...] = (
@@ -69,7 +71,7 @@ DIAGNOSTIC_KEYS: tuple[str, ...] = (
 #: The state entries of a committing rule (``commit=k > 1``), after :data:`STATE_KEYS`: the base steps still
 #: committed to, and the candidate committed to.
 COMMIT_KEYS: tuple[str, ...] = ("commit_left", "commit_choice")
-_INT_STATE = ("step", "base_count", *COMMIT_KEYS)
+_INT_STATE = ("step", "base_count", "episode_key", *COMMIT_KEYS)
 #: The state entries with one value per base candidate.
 PER_CANDIDATE_STATE: tuple[str, ...] = ("v_dagger_base", "value_base_init")
 
@@ -90,7 +92,7 @@ def state_specs(
 
     Examples:
         >>> {k: tuple(v.shape) for k, v in state_specs(num_bases=3).items()}
-        {'v_dagger_base': (3,), 'v_dagger_alt': (1,), 'step': (1,), 'base_count': (1,), 'value_base_init': (3,)}
+        {'v_dagger_base': (3,), 'v_dagger_alt': (1,), 'step': (1,), 'base_count': (1,), 'value_base_init': (3,), 'episode_key': (1,)}
     """
     if isinstance(num_bases, bool) or not isinstance(num_bases, int) or num_bases < 1:
         raise ValueError(f"num_bases must be an int >= 1 (the number of base candidates); got {num_bases!r}.")
@@ -129,7 +131,7 @@ def make_state_primer(
     Examples:
         >>> primer = make_state_primer()
         >>> sorted(primer.primers["multicalf"].keys())
-        ['base_count', 'step', 'v_dagger_alt', 'v_dagger_base', 'value_base_init']
+        ['base_count', 'episode_key', 'step', 'v_dagger_alt', 'v_dagger_base', 'value_base_init']
     """
     specs = state_specs(device, num_bases=num_bases, dtype=dtype, commit=commit)
     if extra_specs:

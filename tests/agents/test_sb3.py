@@ -394,3 +394,39 @@ def test_core_imports_without_sb3():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, check=True)
     assert "from_sb3 needs Stable-Baselines3" in out.stdout
     assert "pip install torchrl-multicalf[sb3]" in out.stdout
+
+
+def test_seeded_coins_do_not_depend_on_the_critics_batch_arithmetic():
+    # the shipped Pendulum Low SB3 critic on the 100 published start states: its values at batch 1 and at batch 100
+    # differ in the last bits, and it is nearly flat (88 distinct float32 values for 100 states). The coins are
+    # keyed by the observation, so they are the same at either batch size, and distinct per start state
+    from torchrl_multicalf import GeometricRelax
+    from torchrl_multicalf.agents import shipped_checkpoint
+    from torchrl_multicalf.controllers import EnergySwingUpController
+    from torchrl_multicalf.testing import LinearValue
+
+    actor, value = from_sb3(shipped_checkpoint("control_tasks/pendulum/ppo_low_18000_steps.zip"), algo="ppo")
+    env = gym.make("Pendulum-v1")
+    seeds = [20260801 + i for i in range(30)] + [20260831 + i for i in range(70)]
+    obs = torch.from_numpy(np.stack([env.reset(seed=s)[0] for s in seeds]).astype(np.float32))
+    alt_value = LinearValue([0.0, 0.0, 0.0], bias=-100.0)
+    policy = MultiCALFModule(
+        actor, value, EnergySwingUpController(), alt_value, relax=GeometricRelax(1.0, 0.95), seed=0
+    )
+
+    def first_step(o):
+        n = o.shape[0]
+        td = TensorDict(
+            observation=o,
+            is_init=torch.ones(n, 1, dtype=torch.bool),
+            multicalf=policy.rule.zero_state(torch.Size([n])),
+            batch_size=[n],
+        )
+        out = policy(td)
+        return out["multicalf", "uniform"], out["multicalf", "value_base"]
+
+    coins, values = first_step(obs)
+    one_by_one = [first_step(obs[i : i + 1]) for i in range(100)]
+    assert torch.equal(torch.cat([c for c, _ in one_by_one]), coins)
+    assert not torch.equal(torch.cat([v for _, v in one_by_one]), values)  # the critic's arithmetic moved
+    assert len(set(values.flatten().tolist())) == 88 and len(set(coins.flatten().tolist())) == 100

@@ -6,6 +6,7 @@ import functools
 
 import pytest
 import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import (
@@ -337,3 +338,48 @@ class TestStaleKeys:
             ConstantActor([-1.0]), LinearValue(**Q_BASE), LinearValue(**V_ALT), seed=3, stale_keys=()
         )
         assert guard.stale_keys == [] and "choice" in guard.diagnostics
+
+
+class TestSeededCoins:
+    """The transform and the module draw one coin sequence for one seed, keyed by each episode's first observation."""
+
+    @staticmethod
+    def pendulum():
+        from torchrl_multicalf.envs import make_gym_env
+
+        return make_gym_env("Pendulum-v1", num_envs=3, seed=11)
+
+    def test_transform_draws_the_modules_coins(self):
+        q_base = LinearValue([0.5, -0.3, 0.1, 0.2], bias=-1.0, in_keys=["observation", "action"])
+        v_alt = LinearValue([0.2, 0.1, -0.1], bias=-2.0)
+        options = dict(relax=GeometricRelax(0.9, 0.95), nu=0.05, seed=3)
+        module = MultiCALFModule(ConstantActor([1.0]), q_base, ConstantActor([-1.0]), v_alt, **options)
+        env = self.pendulum()
+        env.append_transform(module.make_tensordict_primer())
+        ref = env.rollout(30, module, break_when_any_done=False)
+        guarded = self.pendulum()
+        guarded.append_transform(MultiCALFTransform(ConstantActor([-1.0]), q_base, v_alt, **options))
+        ro = guarded.rollout(30, ConstantActor([1.0]), break_when_any_done=False)
+        assert torch.equal(ro["next", "multicalf", "uniform"], ref["multicalf", "uniform"])
+        assert torch.equal(ro["action"], ref["action"]) and ref["multicalf", "use_base"].any()
+        assert torch.equal(ro["next", "multicalf", "episode_key"], ref["next", "multicalf", "episode_key"])
+        # three start states, three coin sequences
+        assert len(set(ref["next", "multicalf", "episode_key"][:, 0].flatten().tolist())) == 3
+
+    def test_float64_critics(self):
+        q_base = LinearValue([0.5, -0.3, 0.1], bias=-1.0, in_keys=["observation", "action"]).double()
+        v_alt = LinearValue([0.2, 0.1], bias=-2.0).double()
+        env = MockEnv(LENGTHS)
+        cast = TensorDictModule(lambda x: x.double(), in_keys=["observation"], out_keys=["observation"])
+        actor = TensorDictSequential(cast, ConstantActor([-1.0]))
+        transform = MultiCALFTransform(actor, q_base, v_alt, seed=0, dtype=torch.float64)
+        ro = wrap(env, transform).rollout(
+            6, TensorDictSequential(cast, ConstantActor([1.0])), break_when_any_done=False
+        )
+        assert ro["next", "multicalf", "v_dagger_base"].dtype == torch.float64
+        with pytest.raises(TypeError, match=r"MultiCALFTransform\(\.\.\., dtype=torch.float64\)"):
+            wrap(MockEnv(LENGTHS), MultiCALFTransform(actor, q_base, v_alt, seed=0)).rollout(
+                2, TensorDictSequential(cast, ConstantActor([1.0]))
+            )
+        with pytest.raises(TypeError, match="dtype must be a floating torch.dtype"):
+            MultiCALFTransform(actor, q_base, v_alt, dtype=torch.int64)

@@ -36,7 +36,8 @@ class GoalAfter(Transform):
 
 
 def reference(values, coins, in_goal, is_init, *, nu, p, lam, clip, acceptance):
-    """The CALF wrapper for one env: v† := V_b(S_0); accept on V_b - v† >= nu (v† := V_b) or on U < p lam^t."""
+    """The CALF wrapper for one env: v† := V_b(S_0); accept on V_b - v† >= nu or on U < p lam^t; v† := V_b where the
+    critic condition holds outside the goal set (inside it the fallback acts and v† stays)."""
     v_dagger, t, decisions, daggers = F32(0.0), 0, [], []
     for v, u, goal, init in zip(values, coins, in_goal, is_init, strict=True):
         v = min(F32(v), F32(clip))
@@ -46,7 +47,7 @@ def reference(values, coins, in_goal, is_init, *, nu, p, lam, clip, acceptance):
         coin = float(F32(u)) < p * lam**t
         accepted = (wins or coin) if acceptance == "or" else (wins and coin)
         decisions.append(accepted and not goal)
-        if wins:
+        if wins and not goal:
             v_dagger = v
         daggers.append(float(v_dagger))
         t += 1
@@ -201,3 +202,30 @@ def test_goal_locked_calf_transform_matches_the_module(eager_random_numbers):
             module.alt_actor, module.base_value, module.alt_value, options=module.rule.options, goal_key="missing"
         )
         TransformedEnv(MockEnv([5, 9, 7]), Compose(InitTracker(), bad)).rollout(2, module.base_actor)
+
+
+def test_goal_lock_keeps_v_dagger_as_published():
+    # the issue's sequence: V = -10, -8, -5, -2 inside the goal set, then -6, -5.5 outside it. The published rule
+    # keeps v† = -10 inside (no update there), so both later steps improve on it by >= nu and the base acts; an
+    # update inside the goal set would end at v† = -2 and the base would never act again
+    options = MultiCALFOptions.calf_wrapper(nu=0.1, relax=GeometricRelax(0.0, 0.0), value_clip=0.0)
+    rule = MultiCALFRule(options, diagnostics=("use_base",))
+    state = rule.zero_state(torch.Size([1]))
+    values = [-10.0, -8.0, -5.0, -2.0, -6.0, -5.5]
+    goal = [True, True, True, True, False, False]
+    decisions, daggers = [], []
+    for t, (v, g) in enumerate(zip(values, goal, strict=True)):
+        _, diag, state = rule(
+            torch.ones(1, 1),
+            torch.zeros(1, 1),
+            torch.tensor([[v]]),
+            torch.zeros(1, 1),
+            torch.tensor([[t == 0]]),
+            state,
+            uniform=torch.ones(1, 1),
+            in_goal=torch.tensor([[g]]),
+        )
+        decisions.append(bool(diag["use_base"]))
+        daggers.append(float(state["v_dagger_base"]))
+    assert decisions == [False, False, False, False, True, True]
+    assert daggers == [-10.0, -10.0, -10.0, -10.0, -6.0, -5.5]

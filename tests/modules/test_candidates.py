@@ -185,8 +185,10 @@ class TestFromPolicies:
                 assert int(td["multicalf", "choice"]) == choice, (i, n)
                 assert float(td["action"]) == [1.0, 2.0, 3.0, -1.0][choice]
                 assert td["next", "multicalf", "v_dagger_base"].tolist() == pytest.approx(new_vdb)
-        # candidate 1 rises fastest relative to its scale
-        assert set(ro["multicalf", "choice"].unique().tolist()) == {1, 3}
+        # the reference agreed at every step; both the candidates and the alternative acted
+        choice = ro["multicalf", "choice"]
+        counts = [int((choice == k).sum()) for k in range(4)]
+        assert counts == [4, 4, 0, 12]
 
     def test_base_count_counts_every_candidate(self):
         bases, alt = candidates()
@@ -355,7 +357,8 @@ class TestCandidatesInCollectors:
         from torchrl.envs import SerialEnv
 
         bases, alt = candidates()
-        policy = MultiCALFModule.from_policies(bases, alt, relax=RELAX, seed=8)
+        # every MockEnv episode starts at [0, 0]: the batch index separates their coins
+        policy = MultiCALFModule.from_policies(bases, alt, relax=RELAX, seed=8, coin_key="observation_and_index")
         env = SerialEnv(3, [lambda: MockEnv([3]), lambda: MockEnv([5]), lambda: MockEnv([4])])
         env = TransformedEnv(env, Compose(InitTracker(), policy.make_tensordict_primer()))
         collector = Collector(env, policy, frames_per_batch=24, total_frames=72, auto_register_policy_transforms=False)

@@ -25,6 +25,7 @@ def policy(commit=K, **kw):
         LinearValue([0.0, 0.0]),
         relax=RELAX,
         seed=kw.pop("seed", 0),
+        coin_key=kw.pop("coin_key", "observation_and_index"),  # MockEnv's episodes all start at [0, 0]
         commit=commit,
         **kw,
     )
@@ -69,6 +70,7 @@ def test_commit_one_keeps_the_papers_rule_and_state():
         LinearValue([0.0, 0.0]),
         relax=RELAX,
         seed=0,
+        coin_key="observation_and_index",
     )
     ro1, ro = rollout(policy(commit=1), [7, 9], 12), rollout(module, [7, 9], 12)
     assert torch.equal(ro1["multicalf", "use_base"], ro["multicalf", "use_base"])
@@ -129,10 +131,10 @@ def test_module_transform_compiled_and_exported_agree(tmp_path, eager_random_num
     env_c = TransformedEnv(MockEnv(lengths), Compose(InitTracker(), module.make_tensordict_primer()))
     ro_c = env_c.rollout(steps, compiled, break_when_any_done=False)
     assert torch.equal(ro_c["multicalf", "use_base"], use)
-    # exported: the state travels as inputs, commit_left and commit_choice after the five others
+    # exported: the state travels as inputs, commit_left and commit_choice after the six others
     step = torch.export.load(export_policy(module, ro["observation"][:, 0], tmp_path / "commit.pt2")).module()
     state = [module.rule.zero_state(torch.Size([3])).get(n) for n in module.rule.state_keys]
-    assert len(state) == 7
+    assert len(state) == 8
     for t in range(steps):
         action, use_base, *state = step(
             ro["observation"][:, t], ro["is_init"][:, t], ro["multicalf", "uniform"][:, t], *state

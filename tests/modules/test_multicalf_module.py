@@ -195,6 +195,7 @@ class TestMultiCALFModule:
                 step=torch.zeros(shape, dtype=torch.int64),
                 base_count=torch.zeros(shape, dtype=torch.int64),
                 value_base_init=torch.zeros(shape),
+                episode_key=torch.zeros(shape, dtype=torch.int64),
                 batch_size=batch_size,
             ),
             batch_size=batch_size,
@@ -216,6 +217,7 @@ class TestMultiCALFModule:
         primers = get_primers_from_module(policy)
         assert sorted(primers.primers["multicalf"].keys()) == [
             "base_count",
+            "episode_key",
             "step",
             "v_dagger_alt",
             "v_dagger_base",

@@ -92,8 +92,14 @@ class MultiCALFTransform(TensorDictPrimer):
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
         goal_key (NestedKey, optional): the goal lock, as in :class:`~torchrl_multicalf.MultiCALFModule`: a bool
             ``[*batch, 1]`` entry of the observation the action is taken in (e.g. written by an env transform),
-            set where the state is inside the goal set; there the alternative's action is executed. Defaults to
-            ``None`` (no lock).
+            set where the state is inside the goal set; there the alternative's action is executed and no
+            best-seen value is updated. Defaults to ``None`` (no lock).
+        observation_key (NestedKey): the entry whose bits at an episode's first step key the counter-based coins
+            of ``seed`` (``coin_key="observation"``, the default): the same coins as a
+            :class:`~torchrl_multicalf.MultiCALFModule` with the same options draws. Defaults to
+            ``"observation"``.
+        dtype (torch.dtype): the dtype of the float state and diagnostics, the critics' (a float64 critic needs
+            ``torch.float64``; a mismatch is refused at the first step). Defaults to ``torch.float32``.
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
         diagnostics (sequence of str, optional): which diagnostics to write. Defaults to all.
         **option_fields: the options one by one (``relax``, ``nu``, ``seed``, ...), when ``options`` is
@@ -133,6 +139,8 @@ class MultiCALFTransform(TensorDictPrimer):
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         goal_key: NestedKey | None = None,
+        observation_key: NestedKey = "observation",
+        dtype: torch.dtype = torch.float32,
         state_key: NestedKey = "multicalf",
         diagnostics: Sequence[str] | None = None,
         stale_keys: Sequence[NestedKey] = STALE_KEYS,
@@ -158,12 +166,14 @@ class MultiCALFTransform(TensorDictPrimer):
         rule = MultiCALFRule(
             options, num_bases=num_bases, diagnostics=computed, owner="MultiCALFTransform", **option_fields
         )
-        specs = dict(state_specs(num_bases=num_bases, commit=rule.options.commit))
+        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+            raise TypeError(f"dtype must be a floating torch.dtype (the critics'); got {dtype!r}.")
+        specs = dict(state_specs(num_bases=num_bases, commit=rule.options.commit, dtype=dtype))
         scalar_dtype = {"use_base": torch.bool, "nonfinite": torch.bool, "choice": torch.int64}
         for name in self_diagnostics:
             if name not in _ACTION_DIAGNOSTICS:
                 shape = (num_bases,) if name == "value_base" else (1,)
-                specs[name] = Unbounded(shape=shape, dtype=scalar_dtype.get(name, torch.float32))
+                specs[name] = Unbounded(shape=shape, dtype=scalar_dtype.get(name, dtype))
         super().__init__(Composite({state_key: Composite(specs)}), default_value=0, expand_specs=True)
         self.rule = rule
         self.diagnostics: tuple[str, ...] = tuple(self_diagnostics)
@@ -173,6 +183,7 @@ class MultiCALFTransform(TensorDictPrimer):
         self.action_key = unravel_key(action_key)
         self.is_init_key = unravel_key(is_init_key)
         self.goal_key = None if goal_key is None else unravel_key(goal_key)
+        self.observation_key = unravel_key(observation_key)
         self.state_key = state_key
         self._prefix = state_key if isinstance(state_key, tuple) else (state_key,)
         # the decision travels from the inverse pass to _step under a key of this transform's own
@@ -278,6 +289,7 @@ class MultiCALFTransform(TensorDictPrimer):
                 state,
                 value_base_at_alt=value_at_alt,
                 in_goal=self.rule.goal_flag(tensordict, self.goal_key, is_init),
+                observation=tensordict.get(self.observation_key, None) if self.rule.keys_by_observation else None,
             )
             try:
                 proposal.copy_(action)

@@ -73,8 +73,11 @@ class MultiCALFModule(TensorDictModuleBase):
         is_init_key (NestedKey): the ``InitTracker`` flag. Defaults to ``"is_init"``.
         state_key (NestedKey): where state and diagnostics live. Defaults to ``"multicalf"``.
         goal_key (NestedKey, optional): the goal lock: a bool ``[*batch, 1]`` entry, set where the state is inside
-            the goal set, where the alternative then always acts (the CALF wrapper's rule has it). Defaults to
-            ``None`` (no lock).
+            the goal set, where the alternative then always acts and no best-seen value is updated (the CALF
+            wrapper's rule has it; :class:`~torchrl_multicalf.envs.GoalFlag` writes it). Defaults to ``None``
+            (no lock).
+        observation_key (NestedKey): the entry whose bits at an episode's first step key the counter-based coins
+            of ``seed`` (``coin_key="observation"``, the default). Defaults to ``"observation"``.
         diagnostics (sequence of str, optional): which of
             :data:`~torchrl_multicalf.keys.DIAGNOSTIC_KEYS` to write. Defaults to all of them. Each
             one is an entry that the env's transforms, ``step_mdp`` and a rollout's final stack carry
@@ -127,6 +130,7 @@ class MultiCALFModule(TensorDictModuleBase):
         state_key: NestedKey = "multicalf",
         diagnostics: Sequence[str] | None = None,
         goal_key: NestedKey | None = None,
+        observation_key: NestedKey = "observation",
         **option_fields: Any,
     ) -> None:
         super().__init__()
@@ -156,6 +160,7 @@ class MultiCALFModule(TensorDictModuleBase):
         self.alt_value = alt_value
         self.is_init_key = unravel_key(is_init_key)
         self.goal_key = None if goal_key is None else unravel_key(goal_key)
+        self.observation_key = unravel_key(observation_key)
         self.state_key = state_key
         self._bases = [
             TensorDictBranch(f"base{k}" if many else "base", a, v, action_key=action_key)
@@ -168,6 +173,7 @@ class MultiCALFModule(TensorDictModuleBase):
         state_in = [self._key(name) for name in self.rule.state_keys]
         branch_keys = [k for b in self._bases for k in b.in_keys]
         goal = [] if self.goal_key is None else [self.goal_key]
+        goal += [self.observation_key] if self.rule.keys_by_observation else []
         self.in_keys = list(dict.fromkeys([*branch_keys, *self._alt.in_keys, self.is_init_key, *goal, *state_in]))
         self.out_keys = [
             self.action_key,
@@ -195,7 +201,7 @@ class MultiCALFModule(TensorDictModuleBase):
             ...     [(ConstantActor([1.0]), LinearValue([1.0, 0.0])),    # V_0 = t
             ...      (ConstantActor([2.0]), LinearValue([2.0, 0.0]))],   # V_1 = 2t
             ...     (ConstantActor([-1.0]), LinearValue([0.0, 0.0])),   # the alternative: flat value
-            ...     relax=GeometricRelax(p_relax=1.0, decay=0.5), seed=0,
+            ...     relax=GeometricRelax(p_relax=1.0, decay=0.5), seed=4,
             ... )
             >>> env = TransformedEnv(MockEnv([5]), Compose(InitTracker(), policy.make_tensordict_primer()))
             >>> ro = env.rollout(4, policy)
@@ -256,6 +262,7 @@ class MultiCALFModule(TensorDictModuleBase):
         action_base, value_base, action_alt, value_alt = self.branches(tensordict, batch_shape=is_init.shape[:-1])
         value_at_alt = self.values_at(tensordict, action_alt) if self._at_alt else None
         in_goal = self.rule.goal_flag(tensordict, self.goal_key, is_init)
+        observation = tensordict.get(self.observation_key, None) if self.rule.keys_by_observation else None
         action, diagnostics, next_state = self.rule(
             action_base,
             action_alt,
@@ -265,6 +272,7 @@ class MultiCALFModule(TensorDictModuleBase):
             state,
             value_base_at_alt=value_at_alt,
             in_goal=in_goal,
+            observation=observation,
         )
         tensordict.set(self.action_key, action)
         for name, value in diagnostics.items():

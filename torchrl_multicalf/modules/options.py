@@ -22,7 +22,7 @@ from torchrl_multicalf.schedules import GeometricRelax, RelaxSchedule
 __all__ = ["COIN_KEYS", "CONFIG_KEYS", "MultiCALFOptions"]
 
 #: What keys the counter-based coins of ``seed=`` (see :class:`MultiCALFOptions`).
-COIN_KEYS: tuple[str, ...] = ("state", "state_and_index")
+COIN_KEYS: tuple[str, ...] = ("observation", "observation_and_index", "initial_value", "initial_value_and_index")
 #: The keys :meth:`MultiCALFOptions.from_mapping` reads from a config block.
 CONFIG_KEYS: tuple[str, ...] = (
     "p_relax",
@@ -72,14 +72,20 @@ class MultiCALFOptions:
             compiled policy refuses it, use ``seed``). Defaults to ``None``: the global RNG unless
             ``seed`` is given.
         coin_key (str): what the counter-based coins of ``seed`` are keyed by besides the seed and the
-            step. ``"state"`` (default): the bits of :math:`V_b(S_0)`, so the same seed gives the same
-            decisions in any process layout, batch order or collector (split batches included), and
-            episodes that start from the *same* state see the *same* coins. ``"state_and_index"``: also
-            each env's flat position in the policy's batch, so identical initial states get independent
-            coins, and the decisions then depend on the batch layout (the same for the same
-            ``num_envs`` and order, different in a multi-process collector that splits the batch). No
-            key gives both: two episodes that start from one state in envs the rule cannot tell apart
-            are, to a layout-free key, one episode. Defaults to ``"state"``.
+            step. ``"observation"`` (default): a hash of the bits of the episode's first observation
+            (:func:`~torchrl_multicalf.modules.rule.episode_key`, kept in the ``episode_key`` state), so the
+            same seed gives the same decisions in any process layout, batch size, batch order or collector
+            (split batches included), whatever the critics' arithmetic, and episodes that start from the
+            *same* observation see the *same* coins. ``"observation_and_index"``: also each env's flat
+            position in the policy's batch, so identical initial observations get independent coins, and
+            the decisions then depend on the batch layout (the same for the same ``num_envs`` and order,
+            different in a multi-process collector that splits the batch). No key gives both: two episodes
+            that start from one observation in envs the rule cannot tell apart are, to a layout-free key,
+            one episode. ``"initial_value"`` / ``"initial_value_and_index"``: the key used before 2026-12,
+            the float32 bits of :math:`V_b(S_0)` as the rule compares it (after ``value_clip``); kept to
+            reproduce the results computed with it. It collides where a critic is flat or clipped (every
+            episode at the clip shares one key) and a network's batch-size-dependent arithmetic changes
+            it. Defaults to ``"observation"``.
         commit (int): an accepted base action commits the rule to that candidate for ``commit - 1``
             more steps (no coin; a non-finite value, or a fall below :math:`V(S_0)` under
             ``monotone_guard``, ends it), each counted as a base action. Theorem 1 still holds: the
@@ -114,7 +120,9 @@ class MultiCALFOptions:
     comparator: str | Comparator | None = None
     seed: int | None = None
     generator: torch.Generator | None = None
-    coin_key: Literal["state", "state_and_index"] = "state"
+    coin_key: Literal["observation", "observation_and_index", "initial_value", "initial_value_and_index"] = (
+        "observation"
+    )
     commit: int = 1
     acceptance: Literal["and", "or"] = "and"
     value_clip: float | None = None
@@ -157,7 +165,7 @@ class MultiCALFOptions:
             set_(self, "value_clip", float(self.value_clip))
         if self.coin_key not in COIN_KEYS:
             raise ValueError(f"coin_key must be one of {COIN_KEYS}; got {self.coin_key!r}.")
-        if self.coin_key != "state" and self.seed is None:
+        if self.coin_key != "observation" and self.seed is None:
             raise ValueError(f"coin_key={self.coin_key!r} keys the counter-based coins of seed=; give seed= too.")
 
     def __getstate__(self) -> dict[str, Any]:
@@ -224,7 +232,7 @@ class MultiCALFOptions:
             comparator=get("comparator"),
             seed=None if seed is None else int(seed),
             generator=generator,
-            coin_key=get("coin_key", "state"),
+            coin_key=get("coin_key", "observation"),
             commit=int(get("commit", 1)),
             acceptance=get("acceptance", "and"),
             value_clip=get("value_clip"),
@@ -248,7 +256,7 @@ class MultiCALFOptions:
             self.comparator if isinstance(self.comparator, str) else getattr(self.comparator, "__name__", "callable")
         )
         coins = f"seed={self.seed}" if self.seed is not None else self.coins
-        key = "" if self.coin_key == "state" else f", coin_key={self.coin_key!r}"
+        key = "" if self.coin_key == "observation" else f", coin_key={self.coin_key!r}"
         key += "" if self.commit == 1 else f", commit={self.commit}"
         key += "" if self.acceptance == "and" else f", acceptance={self.acceptance!r}"
         key += "" if self.value_clip is None else f", value_clip={self.value_clip}"

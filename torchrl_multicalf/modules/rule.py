@@ -17,7 +17,7 @@ from torchrl_multicalf.keys import select_diagnostics, state_keys, state_shape
 from torchrl_multicalf.modules.branch import TensorDictBranch
 from torchrl_multicalf.modules.options import MultiCALFOptions
 
-__all__ = ["MultiCALFRule", "counter_coins"]
+__all__ = ["MultiCALFRule", "counter_coins", "episode_key"]
 
 _MASK32 = 0xFFFFFFFF
 _MIX = 0x45D9F3B  # < 2**27: products of 32-bit values stay below 2**59, so int64 never overflows
@@ -28,6 +28,52 @@ def _mix32(x: torch.Tensor) -> torch.Tensor:
     x = ((x >> 16) ^ x) * _MIX & _MASK32
     x = ((x >> 16) ^ x) * _MIX & _MASK32
     return (x >> 16) ^ x
+
+
+_GOLDEN = 0x9E3779B9  # a per-position offset: the same value at two positions hashes differently
+
+
+def _int_bits(x: torch.Tensor) -> torch.Tensor:
+    """The bits of each entry as int64 values in ``[0, 2**32)`` (64-bit entries folded), same shape."""
+    if x.dtype in (torch.float64, torch.int64):
+        bits = x.view(torch.int64) if x.dtype == torch.float64 else x
+        return (bits ^ (bits >> 32)) & _MASK32
+    if x.dtype == torch.float32:
+        return x.view(torch.int32).to(torch.int64) & _MASK32
+    if x.dtype in (torch.float16, torch.bfloat16):
+        return x.view(torch.int16).to(torch.int64) & 0xFFFF
+    return x.to(torch.int64) & _MASK32
+
+
+def episode_key(observation: torch.Tensor) -> torch.Tensor:
+    r"""A 32-bit hash of the bits of each observation: what the counter-based coins key an episode by.
+
+    Every entry of the last dimension is mixed with its position, so two observations that differ in any
+    bit (or are permutations of each other) get different keys except by a :math:`2^{-32}` chance;
+    nothing depends on a network's arithmetic, the batch size or the batch order. An observation without
+    a feature dimension (``[*batch]`` is not accepted) must be given as ``[*batch, 1]``.
+
+    Args:
+        observation (torch.Tensor): ``[*batch, obs_dim]`` (any dtype; floats are read bit for bit, so
+            ``0.0`` and ``-0.0`` differ).
+
+    Returns:
+        ``[*batch, 1]`` int64 keys in :math:`[0, 2^{32})`.
+
+    Examples:
+        >>> obs = torch.tensor([[0.5, 1.0], [1.0, 0.5], [0.5, 1.0]])
+        >>> k = episode_key(obs)
+        >>> k.shape, k.dtype, bool(k[0] == k[2]), bool(k[0] != k[1])
+        (torch.Size([3, 1]), torch.int64, True, True)
+        >>> bool((episode_key(obs[:1]) == k[:1]).all())   # batch 1 or batch 3: the same key
+        True
+    """
+    if observation.dim() < 1:
+        raise ValueError(f"observation must be [*batch, obs_dim]; got a tensor of shape {list(observation.shape)}.")
+    bits = _int_bits(observation)
+    position = torch.arange(observation.shape[-1], device=observation.device, dtype=torch.int64)
+    mixed = _mix32((bits + position * _GOLDEN) & _MASK32)
+    return _mix32(mixed.sum(-1, keepdim=True) & _MASK32)
 
 
 def counter_coins(
@@ -42,17 +88,19 @@ def counter_coins(
 
     A counter-based generator: the same seed, episode and step give the same coin in any process,
     batch position or collector layout, and nothing has to be shared between workers. Multi-CALF
-    keys an episode by the bits of :math:`V_b(S_0)` (its ``value_base_init`` state), so episodes that
-    start from the same state under the same seed see the same coins.
+    keys an episode by :func:`episode_key` of its first observation (its ``episode_key`` state,
+    ``coin_key="observation"``), or, as before 2026-12, by the float32 bits of :math:`V_b(S_0)`
+    (``coin_key="initial_value"``).
 
     Args:
         seed (int): any integer (its low 32 bits are used).
-        episode_key (torch.Tensor): float values identifying the episode, shape ``[..., 1]``.
+        episode_key (torch.Tensor): the episode's identity, shape ``[..., 1]``: int64 keys (their low 32
+            bits, e.g. :func:`episode_key`) or float values (their float32 bits).
         step (torch.Tensor): int64 step index in the episode, same shape.
 
     Keyword Args:
         stream (torch.Tensor, optional): int64 stream index mixed into the key (e.g. each env's position in
-            the batch, ``coin_key="state_and_index"``), same shape. Defaults to ``None``.
+            the batch, ``coin_key="observation_and_index"``), same shape. Defaults to ``None``.
         dtype (torch.dtype): output dtype. Defaults to ``torch.float32``.
 
     Examples:
@@ -66,12 +114,15 @@ def counter_coins(
         >>> bool(v[0] != v[1])  # the same state, another stream: another coin
         True
     """
-    key = episode_key if episode_key.dtype == torch.float32 else episode_key.to(torch.float32)
     step = step if step.dtype == torch.int64 else step.to(torch.int64)
+    if episode_key.dtype == torch.int64:
+        bits = episode_key & _MASK32
+    else:
+        key = episode_key if episode_key.dtype == torch.float32 else episode_key.to(torch.float32)
+        bits = key.view(torch.int32).to(torch.int64)
     # one linear mix of the three counters, then one finaliser. Only the sum's low 32 bits are kept, and they
     # depend only on the low 32 bits of each term (two's complement), so the key's sign-extended bits need no
     # mask first (|bits * _MIX| < 2**58, the step term < 2**62: the sum never overflows int64)
-    bits = key.view(torch.int32).to(torch.int64)
     h = torch.add((step & _MASK32) * 0x2C1B3C6D, bits, alpha=_MIX).add_((int(seed) * 0x297A2D39) & _MASK32)
     h = h & _MASK32
     if stream is not None:  # a second round keyed by the stream, so stream 0 differs from no stream
@@ -126,7 +177,7 @@ class MultiCALFRule(nn.Module):
         >>> state = rule.zero_state(torch.Size([2]))
         >>> action, diag, nxt = rule(
         ...     torch.ones(2, 1), -torch.ones(2, 1), torch.ones(2, 1), torch.zeros(2, 1),
-        ...     torch.ones(2, 1, dtype=torch.bool), state)
+        ...     torch.ones(2, 1, dtype=torch.bool), state, observation=torch.tensor([[0.1], [0.2]]))
         >>> sorted(diag), nxt["step"].flatten().tolist()
         (['use_base'], [1, 1])
         >>> MultiCALFRule(rule.options, num_bases=2).options is rule.options
@@ -290,12 +341,55 @@ class MultiCALFRule(nn.Module):
             device=device,
         )
 
-    def coins(self, is_init: torch.Tensor, state: TensorDictBase, value_base: torch.Tensor) -> torch.Tensor:
-        """This step's coins :math:`U_t`, shape of ``is_init``."""
+    @property
+    def keys_by_observation(self) -> bool:
+        """Whether the counter-based coins key an episode by its first observation (``seed`` with
+        ``coin_key="observation"`` or ``"observation_and_index"``)."""
+        return self.options.seed is not None and self.options.coin_key.startswith("observation")
+
+    def next_episode_key(
+        self, is_init: torch.Tensor, state: TensorDictBase, observation: torch.Tensor | None
+    ) -> torch.Tensor:
+        """The episode's key after this step's reset: :func:`episode_key` of ``observation`` where ``is_init`` is set
+        (coins keyed by the observation), else the state's ``episode_key`` carried on."""
+        carried = state.get("episode_key")
+        if not self.keys_by_observation:
+            return carried
+        if observation is None:
+            raise ValueError(
+                f"{self.owner}: coin_key={self.options.coin_key!r} keys the coins of seed= by the episode's first "
+                "observation, but no observation was given (pass observation=, the tensor the policy reads)."
+            )
+        if observation.shape[: is_init.dim() - 1] != is_init.shape[:-1]:
+            raise ValueError(
+                f"{self.owner}: the observation that keys the coins has shape {list(observation.shape)}; expected "
+                f"[*batch, obs_dim] with batch {list(is_init.shape[:-1])}."
+            )
+        return torch.where(is_init, episode_key(observation.reshape(*is_init.shape[:-1], -1)), carried)
+
+    def coins(
+        self,
+        is_init: torch.Tensor,
+        state: TensorDictBase,
+        value_base: torch.Tensor,
+        observation: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """This step's coins :math:`U_t`, shape of ``is_init``: exactly those :meth:`forward` draws.
+
+        ``observation`` (``[*batch, obs_dim]``) is needed for coins keyed by the observation (the default
+        with ``seed``); with ``coin_key="initial_value"`` the key is the base's value as the rule compares it
+        (clipped at ``value_clip``).
+        """
         options = self.options
         if options.seed is not None:
-            key = torch.where(is_init, value_base[..., :1], state.get("value_base_init")[..., :1])
             step = torch.where(is_init, 0, state.get("step"))
+            if self.keys_by_observation:
+                key = self.next_episode_key(is_init, state, observation)
+            else:
+                value = value_base[..., :1]
+                if options.value_clip is not None:
+                    value = torch.where(value > options.value_clip, options.value_clip, value)
+                key = torch.where(is_init, value, state.get("value_base_init")[..., :1])
             return counter_coins(options.seed, key, step, stream=self._stream(is_init), dtype=value_base.dtype)
         if options.generator is not None:
             if torch.compiler.is_compiling():
@@ -310,7 +404,7 @@ class MultiCALFRule(nn.Module):
         return torch.rand_like(value_base[..., :1])
 
     def _stream(self, like: torch.Tensor) -> torch.Tensor | None:
-        return _batch_index(like) if self.options.coin_key == "state_and_index" else None
+        return _batch_index(like) if self.options.coin_key.endswith("_and_index") else None
 
     def forward(
         self,
@@ -323,19 +417,29 @@ class MultiCALFRule(nn.Module):
         uniform: torch.Tensor | None = None,
         value_base_at_alt: torch.Tensor | None = None,
         in_goal: torch.Tensor | None = None,
+        observation: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], TensorDict]:
         """One step for a batch of envs: ``(action, diagnostics, next_state)``.
 
         ``state`` holds :attr:`state_keys`; ``uniform`` (the coins) is
-        drawn by :meth:`coins` when not given. ``diagnostics`` has the names chosen at construction.
+        drawn by :meth:`coins` when not given. ``observation`` (``[*batch, obs_dim]``) keys the episode for
+        counter-based coins keyed by the observation (needed then unless ``uniform`` is given; without it
+        the state's ``episode_key`` is carried on). ``diagnostics`` has the names chosen at construction.
         With K candidates, ``value_base`` is ``[*batch, K]`` and ``action_base`` ``[*batch, K, *action]``;
         ``value_base_at_alt`` (same shape as ``value_base``) is needed by the ``"same_critic"`` comparator.
         """
         options = self.options
         self._check_dtypes(value_base, value_alt, state)
         coins: torch.Tensor | Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+        if uniform is not None and observation is None:
+            next_key = state.get("episode_key")
+        else:
+            next_key = self.next_episode_key(is_init, state, observation)
         if uniform is not None:
             coins = uniform
+        elif self.keys_by_observation:
+            step = torch.where(is_init, 0, state.get("step"))
+            coins = counter_coins(options.seed, next_key, step, stream=self._stream(is_init), dtype=value_base.dtype)
         elif self.options.seed is not None:
             # keyed by the counters multicalf_step resets, so the reset is not computed twice
             coins = functools.partial(_seeded_coins, self.options.seed, value_base.dtype, self._stream(is_init))
@@ -371,7 +475,7 @@ class MultiCALFRule(nn.Module):
             "use_base": out.use_base,
             "choice": out.choice,
             "rho": out.rho,
-            "value_base": value_base,
+            "value_base": out.value_base,
             "value_alt": value_alt,
             "uniform": out.uniform,
             "nonfinite": out.nonfinite,
@@ -386,6 +490,7 @@ class MultiCALFRule(nn.Module):
                 "step": out.next_step,
                 "base_count": out.next_base_count,
                 "value_base_init": out.value_base_init,
+                "episode_key": next_key,
                 **(
                     {"commit_left": out.next_commit_left, "commit_choice": out.next_commit_choice}
                     if options.commit > 1
@@ -400,11 +505,15 @@ class MultiCALFRule(nn.Module):
     def _check_dtypes(self, value_base: torch.Tensor, value_alt: torch.Tensor, state: TensorDictBase) -> None:
         v_dagger = state.get("v_dagger_base")
         if value_base.dtype != value_alt.dtype or value_base.dtype != v_dagger.dtype:
+            fix = (
+                f"build the transform for their dtype: MultiCALFTransform(..., dtype={value_base.dtype})"
+                if self.owner == "MultiCALFTransform"
+                else f"build the primer for their dtype: policy.make_tensordict_primer(dtype={value_base.dtype})"
+            )
             raise TypeError(
                 f"{self.owner}: the critics' values are {value_base.dtype} (base) and {value_alt.dtype} "
                 f"(alternative) and the state is {v_dagger.dtype}; they must be one dtype (the state would "
-                "otherwise be written in another dtype than its specs). Cast the critics, or (MultiCALFModule) "
-                "build the primer for their dtype: policy.make_tensordict_primer(dtype=torch.float64)."
+                f"otherwise be written in another dtype than its specs). Cast the critics, or {fix}."
             )
 
     def extra_repr(self) -> str:
