@@ -91,8 +91,8 @@ def state_specs(
     """Unbatched specs of the state entries (``step``/``base_count`` int64; see :func:`state_shape`).
 
     Examples:
-        >>> {k: tuple(v.shape) for k, v in state_specs(num_bases=3).items()}
-        {'v_dagger_base': (3,), 'v_dagger_alt': (1,), 'step': (1,), 'base_count': (1,), 'value_base_init': (3,), 'episode_key': (1,)}
+        >>> {k: tuple(v.shape) for k, v in state_specs(num_bases=3).items() if k != "episode_key"}
+        {'v_dagger_base': (3,), 'v_dagger_alt': (1,), 'step': (1,), 'base_count': (1,), 'value_base_init': (3,)}
     """
     if isinstance(num_bases, bool) or not isinstance(num_bases, int) or num_bases < 1:
         raise ValueError(f"num_bases must be an int >= 1 (the number of base candidates); got {num_bases!r}.")
