@@ -437,7 +437,7 @@ class MultiCALFRule(nn.Module):
             next_key = self.next_episode_key(is_init, state, observation)
         if uniform is not None:
             coins = uniform
-        elif self.keys_by_observation:
+        elif self.keys_by_observation and options.seed is not None:
             step = torch.where(is_init, 0, state.get("step"))
             coins = counter_coins(options.seed, next_key, step, stream=self._stream(is_init), dtype=value_base.dtype)
         elif self.options.seed is not None:
@@ -475,7 +475,7 @@ class MultiCALFRule(nn.Module):
             "use_base": out.use_base,
             "choice": out.choice,
             "rho": out.rho,
-            "value_base": out.value_base,
+            "value_base": value_base if out.value_base is None else out.value_base,
             "value_alt": value_alt,
             "uniform": out.uniform,
             "nonfinite": out.nonfinite,
