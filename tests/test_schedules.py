@@ -111,7 +111,7 @@ class TestRelaxSchedule:
 class TestBudgetAndHorizon:
     @pytest.mark.parametrize("budget", [0.8, 1.0, 5.0, 80.0, 1234.5])
     def test_geometric_for_budget_spends_exactly_the_budget(self, budget):
-        relax = GeometricRelax.for_budget(budget, p_relax=0.8)
+        relax = GeometricRelax.for_total(budget, p_relax=0.8)
         assert relax.total() == pytest.approx(budget, rel=1e-12)
         assert relax.p_relax == 0.8
 
@@ -123,7 +123,7 @@ class TestBudgetAndHorizon:
     @pytest.mark.parametrize("bad", [0.5, float("inf"), float("nan"), -1.0])
     def test_budget_refused(self, bad):
         with pytest.raises(ValueError, match="base_actions must be"):
-            GeometricRelax.for_budget(bad, p_relax=0.8)
+            GeometricRelax.for_total(bad, p_relax=0.8)
         with pytest.raises(ValueError, match="base_actions must be"):
             PolynomialRelax.for_budget(bad if bad != 0.5 else 0.8, p_relax=0.8)
 
@@ -171,3 +171,62 @@ class TestRhoPrecision:
 
     def test_polynomial_rho_is_float64(self):
         assert PolynomialRelax(p_relax=1.0, power=2.0)(torch.tensor([2])).dtype == torch.float64
+
+
+class TestHorizonMean:
+    """GeometricRelax.for_horizon_mean: the CALF line's modes (a mean of rho_t over the horizon), not for_total."""
+
+    # the published lambdas of the AUV (T = 1500) and robot (T = 1000) modes, AUV_ROBOT.md
+    PUBLISHED = {
+        1500: {0.10: 0.99333363, 0.35: 0.99822853, 0.50: 0.9989372, 0.70: 0.99949212, 0.95: 0.99993097},
+        1000: {0.10: 0.99000043, 0.35: 0.9973425, 0.50: 0.99840551, 0.70: 0.99923798, 0.95: 0.99989642},
+    }
+
+    @pytest.mark.parametrize("horizon", [1500, 1000])
+    def test_published_modes(self, horizon):
+        for budget, decay in self.PUBLISHED[horizon].items():
+            relax = GeometricRelax.for_horizon_mean(budget, horizon)
+            assert relax.p_relax == 1.0 and round(relax.decay, len(str(decay)) - 2) == decay, budget
+
+    @pytest.mark.parametrize("budget, horizon", [(0.10, 200), (0.35, 200), (0.70, 1000), (0.95, 1500), (0.3, 7)])
+    def test_mean_is_the_budget(self, budget, horizon):
+        relax = GeometricRelax.for_horizon_mean(budget, horizon)
+        mean = float(relax(torch.arange(horizon)).sum()) / horizon
+        assert mean == pytest.approx(budget, abs=1e-13)
+
+        # the float64 nearest the budget: neither neighbour's mean is nearer
+        def excess(d):
+            return abs((1 - d**horizon) / (horizon * (1 - d)) - budget)
+
+        d = relax.decay
+        assert excess(d) <= min(excess(math.nextafter(d, 0.0)), excess(math.nextafter(d, 1.0)))
+
+    def test_not_the_total_budget(self):
+        # the page's 0.35 of T = 200 against 70 expected base actions over an unbounded episode
+        assert round(GeometricRelax.for_horizon_mean(0.35, 200).decay, 5) == 0.98669
+        assert round(GeometricRelax.for_total(70, p_relax=1.0).decay, 5) == 0.98571
+
+    def test_p_relax_scales_the_mean(self):
+        relax = GeometricRelax.for_horizon_mean(0.4, 100, p_relax=0.8)
+        assert relax.decay == GeometricRelax.for_horizon_mean(0.5, 100).decay
+
+    def test_smallest_budget(self):
+        assert GeometricRelax.for_horizon_mean(1 / 200, 200).decay == 0.0
+
+    @pytest.mark.parametrize(
+        "budget, horizon, match",
+        [
+            (1.0, 200, r"budget must be in \[p_relax/horizon, p_relax\) = \[0.005, 1\)"),
+            (0.001, 200, r"got 0.001"),
+            (0.5, 0, "horizon must be a positive int; got 0"),
+            (0.5, 2.5, "horizon must be a positive int; got 2.5"),
+        ],
+    )
+    def test_bad_input(self, budget, horizon, match):
+        with pytest.raises(ValueError, match=match):
+            GeometricRelax.for_horizon_mean(budget, horizon)
+
+    def test_for_budget_is_the_old_name_of_for_total(self):
+        with pytest.warns(DeprecationWarning, match="GeometricRelax.for_budget is now for_total"):
+            old = GeometricRelax.for_budget(80, p_relax=0.8)
+        assert old.decay == GeometricRelax.for_total(80, p_relax=0.8).decay

@@ -9,6 +9,7 @@ upper bound on the expected number of base actions per episode.
 from __future__ import annotations
 
 import math
+import warnings
 from abc import ABC, abstractmethod
 
 import torch
@@ -142,10 +143,77 @@ class GeometricRelax(RelaxSchedule):
         return self.p_relax / (1.0 - self.decay)
 
     @classmethod
-    def for_budget(cls, base_actions: float, *, p_relax: float = 0.8) -> GeometricRelax:
-        r"""The schedule whose expected number of base actions per episode is at most ``base_actions``.
+    def for_horizon_mean(cls, budget: float, horizon: int, *, p_relax: float = 1.0) -> GeometricRelax:
+        r"""The schedule whose :math:`\rho_t` averages ``budget`` over a horizon of ``horizon`` steps.
 
-        :math:`\sum_t p\,\lambda^t = p / (1 - \lambda)`, so :math:`\lambda = 1 - p / \text{base\_actions}`.
+        The CALF line's operating modes are budgets of this kind (a fraction of the horizon's steps at which
+        the base may act; ``guarded`` 0.10 ... ``almost_open`` 0.95, with ``p_relax = 1``):
+        :math:`\frac1T \sum_{t<T} p\,\lambda^t = p\,(1 - \lambda^T) / (T (1 - \lambda)) = b`. The mean is
+        increasing in :math:`\lambda` (from :math:`p/T` at 0 to :math:`p` at 1), so the root is unique; it is
+        found with SciPy's ``brentq`` to the last bits of a float64. Not :meth:`for_total`, which budgets the
+        expected number of base actions over an unbounded episode: at :math:`T = 200` a budget of 0.35 of the
+        horizon is :math:`\lambda = 0.98669`, while
+        ``for_total(0.35 * 200)`` (70 expected base actions) is :math:`\lambda = 0.98571`.
+
+        Args:
+            budget (float): :math:`b`, in :math:`[p/T, p)`.
+            horizon (int): :math:`T \ge 1`.
+
+        Keyword Args:
+            p_relax (float): :math:`\rho_0`. Defaults to ``1.0`` (the published modes).
+
+        Examples:
+            >>> relax = GeometricRelax.for_horizon_mean(0.35, 200)
+            >>> round(relax.decay, 5), relax.p_relax, round(GeometricRelax.for_total(70, p_relax=1.0).decay, 5)
+            (0.98669, 1.0, 0.98571)
+            >>> round(GeometricRelax.for_horizon_mean(0.10, 1000).decay, 8)   # the published guarded mode, T = 1000
+            0.99000043
+            >>> GeometricRelax.for_horizon_mean(1.0, 200)
+            Traceback (most recent call last):
+            ...
+            ValueError: budget must be in [p_relax/horizon, p_relax) = [0.005, 1) for a decay in [0, 1) to give it; got 1.0.
+        """
+        p = _check_p_relax(p_relax)
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be a positive int; got {horizon!r}.")
+        if not _is_real(budget) or not p / horizon <= budget < p:
+            raise ValueError(
+                f"budget must be in [p_relax/horizon, p_relax) = [{p / horizon:g}, {p:g}) for a decay in [0, 1) to "
+                f"give it; got {budget!r}."
+            )
+        if budget == p / horizon:
+            return cls(p_relax=p, decay=0.0)
+        try:
+            from scipy.optimize import brentq
+        except ImportError as err:  # the core installs no SciPy
+            raise ImportError(
+                "GeometricRelax.for_horizon_mean solves for the decay with SciPy's brentq: pip install scipy (or the "
+                "'experiments' extra)."
+            ) from err
+
+        def excess(decay: float) -> float:
+            return p * (1.0 - decay**horizon) / (horizon * (1.0 - decay)) - budget
+
+        # the mean at 1 - 1e-15 is within 1e-12 of p, above any budget < p that float64 separates from it
+        root = float(brentq(excess, 0.0, 1.0 - 1e-15, xtol=1e-300, rtol=4 * 2.220446049250313e-16, maxiter=500))
+        # brentq stops a few floats from the root: of it and its 8 neighbours on each side, the one whose mean is
+        # nearest the budget (ties: the lower), so that the decay is the float64 whose mean is nearest the budget
+        near = [root]
+        for direction in (0.0, 1.0):
+            d = root
+            for _ in range(8):
+                d = math.nextafter(d, direction)
+                near.append(d)
+        decay = min((d for d in near if 0.0 <= d < 1.0), key=lambda d: (abs(excess(d)), d))
+        return cls(p_relax=p, decay=decay)
+
+    @classmethod
+    def for_total(cls, base_actions: float, *, p_relax: float = 0.8) -> GeometricRelax:
+        r"""The schedule whose expected number of base actions per episode (over an unbounded episode) is
+        ``base_actions``: :meth:`total` equals it.
+
+        :math:`\sum_t p\,\lambda^t = p / (1 - \lambda)`, so :math:`\lambda = 1 - p / \text{base\_actions}`. For a
+        fraction of a finite horizon (the CALF line's modes) use :meth:`for_horizon_mean`.
 
         Args:
             base_actions (float): the budget :math:`B \ge p_\text{relax}` (:meth:`total` equals it).
@@ -154,10 +222,10 @@ class GeometricRelax(RelaxSchedule):
             p_relax (float): :math:`\rho_0`. Defaults to ``0.8``.
 
         Examples:
-            >>> relax = GeometricRelax.for_budget(80, p_relax=0.8)
+            >>> relax = GeometricRelax.for_total(80, p_relax=0.8)
             >>> round(relax.decay, 6), round(relax.total(), 6), relax.horizon(0.01)
             (0.99, 80.0, 437)
-            >>> GeometricRelax.for_budget(0.5, p_relax=0.8)
+            >>> GeometricRelax.for_total(0.5, p_relax=0.8)
             Traceback (most recent call last):
             ...
             ValueError: base_actions must be >= p_relax=0.8 (the first step alone may spend p_relax); got 0.5.
@@ -168,6 +236,24 @@ class GeometricRelax(RelaxSchedule):
                 f"base_actions must be >= p_relax={p} (the first step alone may spend p_relax); got {base_actions!r}."
             )
         return cls(p_relax=p, decay=1.0 - p / float(base_actions))
+
+    @classmethod
+    def for_budget(cls, base_actions: float, *, p_relax: float = 0.8) -> GeometricRelax:
+        """The former name of :meth:`for_total` (expected base actions over an unbounded episode); it warns.
+
+        Examples:
+            >>> import warnings
+            >>> with warnings.catch_warnings(record=True):
+            ...     GeometricRelax.for_budget(80, p_relax=0.8).decay == GeometricRelax.for_total(80, p_relax=0.8).decay
+            True
+        """
+        warnings.warn(
+            "GeometricRelax.for_budget is now for_total (the expected base actions over an unbounded episode); "
+            "a fraction of a finite horizon is for_horizon_mean(budget, horizon).",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return cls.for_total(base_actions, p_relax=p_relax)
 
     def horizon(self, eps: float, *, max_steps: int = 10**9) -> int:
         """The first ``t`` with ``p_relax * decay**t < eps`` (closed form, checked at the boundary)."""

@@ -112,7 +112,8 @@ def budget_decay(budget: float, horizon: int) -> float:
     r"""The :math:`\lambda` whose powers average ``budget`` over the horizon: :math:`\frac1T\sum_{t<T}\lambda^t = b`.
 
     That mean is :math:`(1 - \lambda^T) / (T (1 - \lambda))`, increasing in :math:`\lambda` from
-    :math:`1/T` at 0 to 1 at 1; the root is found by bisection in float64 (to the last bit).
+    :math:`1/T` at 0 to 1 at 1: :meth:`~torchrl_multicalf.schedules.GeometricRelax.for_horizon_mean` with
+    ``p_relax = 1`` (SciPy's ``brentq``, then the float64 nearest the budget).
 
     Args:
         budget (float): :math:`b`, in :math:`[1/T, 1)`.
@@ -133,16 +134,7 @@ def budget_decay(budget: float, horizon: int) -> float:
             f"budget must be in [1/horizon, 1) = [{1.0 / horizon:g}, 1) for a decay in [0, 1) to give it; "
             f"got {budget!r}."
         )
-
-    def mean_power(decay: float) -> float:
-        return (1.0 - decay**horizon) / (horizon * (1.0 - decay)) if decay > 0.0 else 1.0 / horizon
-
-    lo, hi = 0.0, 1.0
-    while True:
-        mid = 0.5 * (lo + hi)
-        if mid in (lo, hi):
-            return lo if abs(mean_power(lo) - budget) <= abs(mean_power(hi) - budget) or hi >= 1.0 else hi
-        lo, hi = (mid, hi) if mean_power(mid) < budget else (lo, mid)
+    return GeometricRelax.for_horizon_mean(budget, horizon).decay
 
 
 def relax_for(mode: str, horizon: int) -> GeometricRelax:

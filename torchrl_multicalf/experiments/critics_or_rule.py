@@ -72,7 +72,7 @@ class Arm:
 
     def relax(self) -> GeometricRelax:
         if self.budget is not None:
-            return GeometricRelax.for_budget(self.budget, p_relax=P_RELAX)
+            return GeometricRelax.for_total(self.budget, p_relax=P_RELAX)
         return GeometricRelax(p_relax=P_RELAX, decay=DECAY)
 
 

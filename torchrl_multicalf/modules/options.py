@@ -204,7 +204,7 @@ class MultiCALFOptions:
         r"""The options of a config block (e.g. the ``multicalf`` block of ``conf/evaluate.yaml``).
 
         Reads ``p_relax`` with ``decay`` (:math:`\lambda`) or ``budget`` (expected base actions per
-        episode; it overrides ``decay``, :meth:`~torchrl_multicalf.schedules.GeometricRelax.for_budget`), ``nu``,
+        episode; it overrides ``decay``, :meth:`~torchrl_multicalf.schedules.GeometricRelax.for_total`), ``nu``,
         ``improvement``, ``monotone_guard``, ``comparator``, ``coin_key``, ``commit`` and the coins: ``seed`` with
         ``coins`` = ``"seed"`` (counter-based, the default) or ``"generator"`` (a ``torch.Generator``
         seeded with it). Missing keys take the defaults; other keys are ignored (the block may hold
@@ -214,7 +214,7 @@ class MultiCALFOptions:
         p_relax = get("p_relax", 0.8)
         budget = get("budget")
         if budget is not None:
-            relax = GeometricRelax.for_budget(budget, p_relax=p_relax)
+            relax = GeometricRelax.for_total(budget, p_relax=p_relax)
         else:
             relax = GeometricRelax(p_relax=p_relax, decay=get("decay", 0.99))
         coins = get("coins", "seed")
