@@ -171,7 +171,7 @@ class GeometricRelax(RelaxSchedule):
             >>> GeometricRelax.for_horizon_mean(1.0, 200)
             Traceback (most recent call last):
             ...
-            ValueError: budget must be in [p_relax/horizon, p_relax) = [0.005, 1) for a decay in [0, 1) to give it; got 1.0.
+            ValueError: budget must be in [p_relax/horizon, p_relax) = [0.005, 1) for a decay in [0, 1) ...; got 1.0.
         """
         p = _check_p_relax(p_relax)
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
