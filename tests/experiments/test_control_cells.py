@@ -12,6 +12,7 @@ from torchrl_multicalf import MultiCALFModule
 from torchrl_multicalf.agents import load_value
 from torchrl_multicalf.agents.checkpoint import read_checkpoint, verify_sha256
 from torchrl_multicalf.controllers import CartPoleSwingUpController, EnergySwingUpController
+from torchrl_multicalf.envs import in_goal_box as _in_box
 from torchrl_multicalf.experiments.control_cells import (
     FALLBACK_VALUES,
     MODES,
@@ -30,7 +31,7 @@ from torchrl_multicalf.experiments.control_cells import (
 from torchrl_multicalf.experiments.control_cells_page import Cell, cell_tables, registered_cells
 from torchrl_multicalf.experiments.control_tasks import TASKS
 from torchrl_multicalf.experiments.control_trials import run_trials
-from torchrl_multicalf.experiments.control_trials_env import ControlTrialsEnv, GoalFlag, in_goal_box
+from torchrl_multicalf.experiments.control_trials_env import ControlTrialsEnv, task_goal_flag
 
 #: Two chaotic cart-pole trials (docs/results/control_tasks.md) and three others.
 CARTPOLE_SEEDS = [20260816, 20260844, 20260801, 20260803, 20260850]
@@ -118,6 +119,10 @@ class TestRuleOptions:
         assert list(MODES.values()) == [0.0, 0.10, 0.35, 0.50, 0.70, 0.95]
 
 
+def in_goal_box(observation, task):
+    return _in_box(observation, task.goal_center, task.goal_half_widths)
+
+
 class TestGoalFlag:
     def test_pendulum_box_is_strict(self):
         obs = torch.tensor([[1.0, 0.0, 0.0], [0.95, 0.0, 0.0], [1.0, -0.0499, -0.2999], [1.0, 0.05, 0.0]])
@@ -139,7 +144,7 @@ class TestGoalFlag:
         assert flags[:, -1].all() and not rollout["in_goal"][:, 0].any()
 
     def test_wrong_size(self):
-        with pytest.raises(ValueError, match="the pendulum goal box has 3 coordinates"):
+        with pytest.raises(ValueError, match="the goal box has 3 coordinates"):
             in_goal_box(torch.zeros(2, 5), TASKS["pendulum"])
 
 
@@ -164,7 +169,7 @@ class TestControlTrialsEnv:
         with pytest.raises(TypeError, match="task must be a ControlTask"):
             ControlTrialsEnv("pendulum")  # type: ignore[arg-type]
         with pytest.raises(TypeError, match="task must be a ControlTask"):
-            GoalFlag("pendulum")  # type: ignore[arg-type]
+            task_goal_flag("pendulum")  # type: ignore[arg-type]
 
 
 class TestComponentsThroughTheRunner:

@@ -13,14 +13,17 @@ from __future__ import annotations
 import importlib.util
 from typing import Any
 
+from torchrl_multicalf.envs.goal_flag import GoalFlag, in_goal_box
 from torchrl_multicalf.envs.multicalf_transform import MultiCALFTransform
 
 __all__ = [
     "AUV_ID",
     "CARTPOLE_SWING_UP_ID",
     "ROBOT_ID",
+    "GoalFlag",
     "GymBatchEnv",
     "MultiCALFTransform",
+    "in_goal_box",
     "make_gym_env",
 ]
 

@@ -21,7 +21,7 @@ from torchrl.envs import Compose, EnvBase, InitTracker, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_multicalf.experiments.control_tasks import TASKS, ControlTask
-from torchrl_multicalf.experiments.control_trials_env import ControlTrialsEnv, GoalFlag
+from torchrl_multicalf.experiments.control_trials_env import ControlTrialsEnv, task_goal_flag
 from torchrl_multicalf.experiments.stats import clopper_pearson
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
 from torchrl_multicalf.modules.options import MultiCALFOptions
@@ -251,7 +251,7 @@ def make_cell_policy(
     """The combined policy of a cell: ``MultiCALFModule(base, base value, fallback, fallback value, options=...)``.
 
     With the rule's goal lock it reads ``"in_goal"``
-    (:class:`~torchrl_multicalf.experiments.control_trials_env.GoalFlag`). It writes the diagnostics
+    (:class:`~torchrl_multicalf.envs.GoalFlag`). It writes the diagnostics
     ``use_base`` and ``nonfinite``.
 
     Args:
@@ -279,7 +279,7 @@ def make_trials_env(
     """The task's trials as one env, with ``InitTracker``, the goal flag and the policy's primer.
 
     The trials: :class:`~torchrl_multicalf.experiments.control_trials_env.ControlTrialsEnv`; the flag:
-    :class:`~torchrl_multicalf.experiments.control_trials_env.GoalFlag`; the primer: a
+    :class:`~torchrl_multicalf.envs.GoalFlag`; the primer: a
     :class:`~torchrl_multicalf.MultiCALFModule`'s ``make_tensordict_primer()`` (none for a single policy).
 
     Examples:
@@ -288,7 +288,7 @@ def make_trials_env(
         ['done', 'in_goal', 'is_init', 'observation', 'terminated', 'truncated']
     """
     task = _task(task)
-    transforms = [InitTracker(), GoalFlag(task)]
+    transforms = [InitTracker(), task_goal_flag(task)]
     if isinstance(policy, MultiCALFModule):
         transforms.append(policy.make_tensordict_primer())
     return TransformedEnv(ControlTrialsEnv(task, seeds=seeds), Compose(*transforms))

@@ -18,6 +18,7 @@ from torchrl_multicalf.envs.cartpole_swing_up import (
     cartpole_swing_up_reward,
     cartpole_swing_up_step,
 )
+from torchrl_multicalf.envs.goal_flag import in_goal_box
 from torchrl_multicalf.experiments.control_tasks import ControlTask, trial_actions
 
 __all__ = ["TrialResults", "run_trials"]
@@ -153,7 +154,5 @@ def run_trials(
         returns, final = _cartpole_trials(act, seeds, task.horizon)
     else:
         returns, final = _gym_trials(act, task.env_id, seeds, task.horizon)
-    center = np.asarray(task.goal_center, dtype=np.float64)
-    half = np.asarray(task.goal_half_widths, dtype=np.float64)
-    goal = np.asarray((np.abs(final.astype(np.float64) - center) < half).all(axis=-1))
+    goal = in_goal_box(torch.from_numpy(final), task.goal_center, task.goal_half_widths)[..., 0].numpy()
     return TrialResults(np.asarray(seeds), returns, goal, final)

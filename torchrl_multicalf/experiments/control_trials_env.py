@@ -8,9 +8,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey
 from torchrl.data import Binary, Bounded, Composite, Unbounded
-from torchrl.envs import EnvBase, Transform
+from torchrl.envs import EnvBase
 
 from torchrl_multicalf.envs.cartpole_swing_up import (
     CartPoleSwingUpEnv,
@@ -18,78 +17,27 @@ from torchrl_multicalf.envs.cartpole_swing_up import (
     cartpole_swing_up_reward,
     cartpole_swing_up_step,
 )
+from torchrl_multicalf.envs.goal_flag import GoalFlag
 from torchrl_multicalf.experiments.control_tasks import ControlTask, trial_actions
 
-__all__ = ["ControlTrialsEnv", "GoalFlag", "in_goal_box"]
+__all__ = ["ControlTrialsEnv", "task_goal_flag"]
 
 
-def in_goal_box(observation: torch.Tensor, task: ControlTask) -> torch.Tensor:
-    """Whether each observation lies strictly inside the task's goal box, ``[*batch, 1]`` bool.
-
-    Compared in float64, as :func:`~torchrl_multicalf.experiments.control_trials.run_trials` scores the
-    final observation: ``|obs - goal_center| < goal_half_widths`` in every coordinate.
-
-    Args:
-        observation (torch.Tensor): ``[*batch, obs_dim]``.
-        task (ControlTask): the task whose goal box is used.
-
-    Examples:
-        >>> from torchrl_multicalf.experiments.control_tasks import TASKS
-        >>> obs = torch.tensor([[1.0, 0.0, 0.29], [1.0, 0.0, 0.31]])   # Pendulum: |omega| < 0.3
-        >>> in_goal_box(obs, TASKS["pendulum"]).flatten().tolist()
-        [True, False]
-    """
-    center = torch.tensor(task.goal_center, dtype=torch.float64, device=observation.device)
-    half = torch.tensor(task.goal_half_widths, dtype=torch.float64, device=observation.device)
-    if observation.shape[-1:] != center.shape:
-        raise ValueError(
-            f"the {task.name} goal box has {center.numel()} coordinates, but the observation has shape "
-            f"{tuple(observation.shape)}."
-        )
-    return ((observation.to(torch.float64) - center).abs() < half).all(dim=-1, keepdim=True)
-
-
-class GoalFlag(Transform):
-    """Writes whether the current observation is in the task's goal box, for the goal lock of a policy.
-
-    On reset and after every step it writes ``out_key`` (``[*batch, 1]`` bool, :func:`in_goal_box` of
-    ``in_key``), so that a policy reading it at the root sees the flag of the state it acts in
-    (``MultiCALFModule(..., goal_key="in_goal")`` hands the step to the fallback where it is set).
-
-    Args:
-        task (ControlTask): the task whose goal box is used.
-
-    Keyword Args:
-        in_key (NestedKey): the observation. Defaults to ``"observation"``.
-        out_key (NestedKey): the flag. Defaults to ``"in_goal"``.
+def task_goal_flag(task: ControlTask) -> GoalFlag:
+    """The task's goal box as the public :class:`~torchrl_multicalf.envs.GoalFlag` (strictly inside the box, the
+    test :func:`~torchrl_multicalf.experiments.control_trials.run_trials` scores the final observation with).
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> from torchrl_multicalf.experiments.control_tasks import TASKS
-        >>> env = TransformedEnv(ControlTrialsEnv(TASKS["pendulum"], seeds=[20260801]), GoalFlag(TASKS["pendulum"]))
+        >>> trials = ControlTrialsEnv(TASKS["pendulum"], seeds=[20260801])
+        >>> env = TransformedEnv(trials, task_goal_flag(TASKS["pendulum"]))
         >>> env.reset()["in_goal"].tolist()
         [[False]]
     """
-
-    def __init__(self, task: ControlTask, *, in_key: NestedKey = "observation", out_key: NestedKey = "in_goal") -> None:
-        if not isinstance(task, ControlTask):
-            raise TypeError(f"task must be a ControlTask (e.g. TASKS['pendulum']); got {type(task).__name__}.")
-        super().__init__(in_keys=[in_key], out_keys=[out_key])
-        self.task = task
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        observation = next_tensordict.get(self.in_keys[0])
-        next_tensordict.set(self.out_keys[0], in_goal_box(observation, self.task))
-        return next_tensordict
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        return self._call(tensordict_reset)
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        observation_spec[self.out_keys[0]] = Binary(
-            n=1, shape=(*observation_spec.shape, 1), dtype=torch.bool, device=observation_spec.device
-        )
-        return observation_spec
+    if not isinstance(task, ControlTask):
+        raise TypeError(f"task must be a ControlTask (e.g. TASKS['pendulum']); got {type(task).__name__}.")
+    return GoalFlag(box=(task.goal_center, task.goal_half_widths))
 
 
 class ControlTrialsEnv(EnvBase):
