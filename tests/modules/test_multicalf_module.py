@@ -404,3 +404,42 @@ class TestStateDtype:
             assert ro["next", "multicalf", name].dtype == torch.float64
             assert env.full_observation_spec["multicalf", name].dtype == torch.float64
         assert ro["next", "multicalf", "step"].dtype == torch.int64
+
+
+class TestPlainLoop:
+    """initial_state / next_state carry the rule's state outside a TorchRL env: the same decisions as a rollout."""
+
+    def test_replays_a_rollout(self):
+        from torchrl_multicalf import GeometricRelax
+
+        policy = MultiCALFModule(
+            ConstantActor([1.0]),
+            LinearValue([1.0, 0.2]),
+            ConstantActor([-1.0]),
+            LinearValue([0.3, 0.0]),
+            relax=GeometricRelax(1.0, 0.8),
+            nu=0.01,
+            seed=2,
+            coin_key="observation_and_index",
+        )
+        env = TransformedEnv(MockEnv([4, 6]), Compose(InitTracker(), policy.make_tensordict_primer()))
+        ro = env.rollout(10, policy, break_when_any_done=False)
+        td = policy.initial_state([2])
+        for t in range(10):
+            td["observation"] = ro["observation"][:, t]
+            td["is_init"] = ro["is_init"][:, t]  # the episodes restart where the rollout's did
+            td = policy(td)
+            assert torch.equal(td["action"], ro["action"][:, t]), t
+            assert torch.equal(td["next", "multicalf", "v_dagger_base"], ro["next", "multicalf", "v_dagger_base"][:, t])
+            td = policy.next_state(td)
+        assert ro["multicalf", "use_base"].any() and not ro["multicalf", "use_base"].all()
+
+    def test_initial_state(self):
+        td = make_policy().initial_state([3], dtype=torch.float64)
+        assert td["is_init"].tolist() == [[True]] * 3
+        assert td["multicalf", "v_dagger_base"].dtype == torch.float64 and td["multicalf", "step"].dtype == torch.int64
+
+    def test_next_state_before_a_call(self):
+        policy = make_policy()
+        with pytest.raises(KeyError, match=r"MultiCALFModule.next_state: \('next', 'multicalf'\) not found"):
+            policy.next_state(policy.initial_state([1]))

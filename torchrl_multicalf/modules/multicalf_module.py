@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.envs import TensorDictPrimer
@@ -62,7 +62,8 @@ class MultiCALFModule(TensorDictModuleBase):
     Keyword Args:
         options (MultiCALFOptions, optional): the rule's options
             (:class:`~torchrl_multicalf.modules.options.MultiCALFOptions`: ``relax``, ``nu``,
-            ``improvement``, ``monotone_guard``, ``comparator``, ``seed``, ``generator``, ``coin_key``),
+            ``improvement``, ``monotone_guard``, ``comparator``, ``seed``, ``generator``, ``coin_key``, ``commit``,
+            ``acceptance``, ``value_clip``),
             held by the module's rule. Defaults to ``None``: built from ``**option_fields``.
         **option_fields: those options one by one (e.g. ``relax=GeometricRelax(0.8, 0.99), nu=0.01,
             seed=0``), when ``options`` is not given. ``seed`` gives counter-based coins
@@ -236,6 +237,80 @@ class MultiCALFModule(TensorDictModuleBase):
     def _key(self, name: str) -> tuple[str, ...]:
         prefix = self.state_key if isinstance(self.state_key, tuple) else (self.state_key,)
         return (*prefix, name)
+
+    def initial_state(
+        self, batch_size: Sequence[int] | torch.Size, *, device=None, dtype: torch.dtype = torch.float32
+    ) -> TensorDict:
+        """The input of an episode's first step outside a TorchRL env: ``is_init`` set and the state at zero.
+
+        For a plain loop (a Gymnasium env stepped by hand, a robot's control loop): add the observation, call
+        the policy, act with ``"action"``, and carry the state on with :meth:`next_state`. A TorchRL env does
+        this itself with :class:`~torchrl.envs.InitTracker` and :meth:`make_tensordict_primer`.
+
+        Args:
+            batch_size (sequence of int): the number of envs stepped together, e.g. ``[1]``.
+
+        Keyword Args:
+            device (torch.device, optional): where the state lives. Defaults to ``None`` (CPU).
+            dtype (torch.dtype): the float state's dtype, the critics'. Defaults to ``torch.float32``.
+
+        Examples:
+            >>> import gymnasium as gym
+            >>> from torchrl_multicalf import GeometricRelax
+            >>> from torchrl_multicalf.controllers import EnergySwingUpController
+            >>> from torchrl_multicalf.testing import ConstantActor, LinearValue
+            >>> policy = MultiCALFModule(ConstantActor([2.0]), LinearValue([0.0, 0.0, 1.0]),   # base: push
+            ...                          EnergySwingUpController(), LinearValue([1.0, 0.0, 0.0]),
+            ...                          relax=GeometricRelax(1.0, 0.9), nu=0.01, seed=0)
+            >>> env = gym.make("Pendulum-v1")
+            >>> obs, _ = env.reset(seed=0)
+            >>> td = policy.initial_state([1])
+            >>> for t in range(5):
+            ...     td["observation"] = torch.as_tensor(obs).unsqueeze(0)
+            ...     td = policy(td)
+            ...     obs, reward, terminated, truncated, _ = env.step(td["action"][0].numpy())
+            ...     td = policy.next_state(td)
+            >>> td["is_init"].tolist(), td["multicalf", "step"].tolist()
+            ([[False]], [[5]])
+        """
+        batch = torch.Size(batch_size)
+        return TensorDict(
+            {
+                self.is_init_key: torch.ones((*batch, 1), dtype=torch.bool, device=device),
+                self.state_key: self.rule.zero_state(batch, device=device, dtype=dtype),
+            },
+            batch_size=batch,
+            device=device,
+        )
+
+    def next_state(self, tensordict: TensorDictBase) -> TensorDict:
+        """The next step's input after a call in a plain loop: ``is_init`` cleared and the state from
+        ``("next", state_key)``; at an episode's end start again from :meth:`initial_state` (or set ``is_init``).
+
+        Examples:
+            >>> from torchrl_multicalf.testing import ConstantActor, LinearValue
+            >>> policy = MultiCALFModule(ConstantActor([1.0]), LinearValue([1.0, 0.0]),
+            ...                          ConstantActor([-1.0]), LinearValue([0.0, 0.0]), seed=0)
+            >>> td = policy(policy.initial_state([2]).set("observation", torch.zeros(2, 2)))
+            >>> nxt = policy.next_state(td)
+            >>> nxt["is_init"].tolist(), nxt["multicalf", "step"].tolist(), sorted(nxt.keys())
+            ([[False], [False]], [[1], [1]], ['is_init', 'multicalf'])
+        """
+        state = tensordict.get(("next", *self._key_prefix()), None)
+        if state is None:
+            raise KeyError(
+                f"MultiCALFModule.next_state: {('next', self.state_key)!r} not found; call the policy on the tensordict "
+                "first (it writes the next state there)."
+            )
+        is_init = tensordict.get(self.is_init_key)
+        return TensorDict(
+            {self.is_init_key: torch.zeros_like(is_init), self.state_key: state.clone()},
+            batch_size=tensordict.batch_size,
+            device=tensordict.device,
+        )
+
+    def _key_prefix(self) -> tuple[str, ...]:
+        return self.state_key if isinstance(self.state_key, tuple) else (self.state_key,)
 
     def make_tensordict_primer(self, *, dtype: torch.dtype = torch.float32) -> TensorDictPrimer:
         """The ``TensorDictPrimer`` that registers and resets this module's per-env state.

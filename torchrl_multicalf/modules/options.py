@@ -63,7 +63,8 @@ class MultiCALFOptions:
             condition). Defaults to ``False``.
         comparator (str or callable, optional): when a base candidate beats the alternative:
             ``"relative"`` / ``"paper"`` (the improvement ratios; giving one sets ``improvement``),
-            ``"same_critic"`` (the candidate's own critic on both actions) or a callable
+            ``"same_critic"`` (the candidate's own critic on both actions), ``"calf"`` (the CALF wrapper's: the
+            base improved on its own best-seen value by ``nu``; the alternative's value is not read) or a callable
             ``(value_base, value_alt, v_dagger_base, v_dagger_alt) -> margin``. Defaults to ``None``:
             ``improvement``.
         seed (int, optional): counter-based coins
@@ -205,7 +206,8 @@ class MultiCALFOptions:
 
         Reads ``p_relax`` with ``decay`` (:math:`\lambda`) or ``budget`` (expected base actions per
         episode; it overrides ``decay``, :meth:`~torchrl_multicalf.schedules.GeometricRelax.for_total`), ``nu``,
-        ``improvement``, ``monotone_guard``, ``comparator``, ``coin_key``, ``commit`` and the coins: ``seed`` with
+        ``improvement``, ``monotone_guard``, ``comparator``, ``coin_key``, ``commit``, ``acceptance``, ``value_clip``
+        and the coins: ``seed`` with
         ``coins`` = ``"seed"`` (counter-based, the default) or ``"generator"`` (a ``torch.Generator``
         seeded with it). Missing keys take the defaults; other keys are ignored (the block may hold
         script settings too).

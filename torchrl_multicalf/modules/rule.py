@@ -169,7 +169,7 @@ class MultiCALFRule(nn.Module):
         owner (str): the name used in error messages. Defaults to ``"MultiCALFRule"``.
         **option_fields: the fields of :class:`~torchrl_multicalf.modules.options.MultiCALFOptions`
             (``relax``, ``nu``, ``improvement``, ``monotone_guard``, ``comparator``, ``seed``,
-            ``generator``, ``coin_key``), when ``options`` is not given.
+            ``generator``, ``coin_key``, ``commit``, ``acceptance``, ``value_clip``), when ``options`` is not given.
 
     Examples:
         >>> from torchrl_multicalf import GeometricRelax
