@@ -114,7 +114,7 @@ def single_policy_results(cfg: DictConfig, policy, checkpoint: Path | None, *, n
 
     if checkpoint is None or cfg.cache.dir is None:
         return run()
-    env = {k: cfg.env[k] for k in ("seed", "num_envs", "max_episode_steps")}
+    env = {k: cfg.env[k] for k in ("seed", "num_envs", "max_episode_steps", "batch_mode")}
     path = cache_file(resolve_path(cfg.cache.dir, REPO_ROOT), checkpoint, env=cfg.env.name, **env)
     return cached_episodes(path, checkpoint, run, log=log)
 

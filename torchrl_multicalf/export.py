@@ -11,6 +11,7 @@ from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
 from torchrl_multicalf.modules.rule import MultiCALFRule
 
@@ -26,9 +27,11 @@ class MultiCALFStepFunction(nn.Module):
 
     The state tensors are the rule's ``state_keys`` in that order
     (:data:`~torchrl_multicalf.keys.STATE_KEYS`, then ``commit_left`` and ``commit_choice`` with ``commit > 1``), each
-    ``[*batch, 1]`` (``step`` and ``base_count`` int64; ``v_dagger_base`` and ``value_base_init``
+    ``[*batch, 1]`` (``step``, ``base_count`` and ``episode_key`` int64; ``v_dagger_base`` and ``value_base_init``
     ``[*batch, K]`` for a policy with K base candidates). The coins ``uniform`` are an input, so the
-    caller owns the randomness (a ``torch.Generator`` cannot be exported). This is what
+    caller owns the randomness (a ``torch.Generator`` cannot be exported); ``episode_key`` is carried as given
+    (:func:`~torchrl_multicalf.modules.rule.episode_key` of an episode's first observation gives the key that
+    :func:`~torchrl_multicalf.modules.rule.counter_coins` turns into the module's coins). This is what
     :func:`~torchrl_multicalf.export_policy` traces; it reuses the policy's own branches and rule.
 
     Args:
@@ -47,7 +50,7 @@ class MultiCALFStepFunction(nn.Module):
         ...          torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64)]
         >>> out = step(torch.ones(2, 2), torch.ones(2, 1, dtype=torch.bool), torch.zeros(2, 1), *state)
         >>> len(out), out[0].flatten().tolist(), out[4].flatten().tolist()  # action, ..., next step
-        (7, [-1.0, -1.0], [1, 1])
+        (8, [-1.0, -1.0], [1, 1])
     """
 
     def __init__(self, policy: MultiCALFModule, *, observation_key: NestedKey = "observation") -> None:
@@ -165,11 +168,7 @@ def export_policy(
     inputs = _example_inputs(example_observation, step)
     with set_exploration_type(exploration_type), torch.no_grad():
         program = torch.export.export(step, inputs, strict=False)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.pt2")
-    torch.export.save(program, tmp)
-    os.replace(tmp, path)
+    path = atomic_write(path, lambda f: torch.export.save(program, f))
     if aoti_package_path is not None:
         from torch._inductor import aoti_compile_and_package
 

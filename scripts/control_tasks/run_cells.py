@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import subprocess
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -20,6 +19,7 @@ from pathlib import Path
 import torch
 
 from torchrl_multicalf.agents.checkpoint import library_versions
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.experiments.control_cells import (
     FALLBACK_VALUES,
     MODES,
@@ -42,6 +42,7 @@ from torchrl_multicalf.experiments.control_cells_page import (
     registered_cells,
 )
 from torchrl_multicalf.experiments.control_tasks import TASKS
+from torchrl_multicalf.provenance import source_state
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -63,17 +64,15 @@ def parse_args() -> argparse.Namespace:
     return parser.parse_args()
 
 
-#: The files a cell's decisions depend on; the JSON names those that differed from the commit when it ran.
-RULE_FILES = ("torchrl_multicalf/functional.py", "torchrl_multicalf/modules", "torchrl_multicalf/experiments")
-
-
-def commit() -> dict:
-    """The commit the cell ran on, and which of :data:`RULE_FILES` differed from it."""
-    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    changed = subprocess.run(
-        ["git", "diff", "--name-only", "HEAD", "--", *RULE_FILES], cwd=ROOT, capture_output=True, text=True
-    ).stdout.split()
-    return {"head": head or "unknown", "changed_from_head": changed}
+def cell_is_complete(path: Path) -> bool:
+    """Whether ``path`` holds a whole cell (a JSON with every trial); a truncated or foreign file is run again."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return (
+        isinstance(data, dict) and isinstance(data.get("returns"), list) and len(data["returns"]) == data.get("trials")
+    )
 
 
 def run_one(cell: Cell, components: dict[tuple[str, str], tuple]) -> dict:
@@ -118,7 +117,7 @@ def run_one(cell: Cell, components: dict[tuple[str, str], tuple]) -> dict:
         **outcome.to_dict(),
         "wall_s": time.perf_counter() - start,
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": commit(),
+        "commit": source_state(),
         "machine": platform.processor() or platform.machine(),
         "versions": library_versions(),
     }
@@ -132,7 +131,7 @@ def write_tables(page: Path, cells: Path, published: Path) -> None:
         raise SystemExit(f"{page} has no table markers ({TABLE_BEGIN!r} ... {TABLE_END!r}); add them first.")
     head, rest = text.split(TABLE_BEGIN, 1)
     _, tail = rest.split(TABLE_END, 1)
-    page.write_text(f"{head}{TABLE_BEGIN}\n\n{tables}\n{TABLE_END}{tail}")
+    atomic_write(page, f"{head}{TABLE_BEGIN}\n\n{tables}\n{TABLE_END}{tail}")
     figure = page.with_suffix("") / "gains.png"
     gain_figure(loaded).savefig(figure, dpi=110)
     print(f"wrote {page} and {figure}")
@@ -151,12 +150,12 @@ def main() -> None:
             and (cell.stage is None or cell.stage in args.stages)
             and (cell.mode is None or cell.mode in args.modes)
         ]
-        todo = [cell for cell in wanted if not (args.cells / f"{cell.name}.json").is_file()]
+        todo = [cell for cell in wanted if not cell_is_complete(args.cells / f"{cell.name}.json")]
         print(f"{len(wanted)} cells asked for, {len(wanted) - len(todo)} already in {args.cells}, {len(todo)} to run")
         for i, cell in enumerate(todo, 1):
             payload = run_one(cell, components)
             path = args.cells / f"{cell.name}.json"
-            path.write_text(json.dumps(payload, indent=1) + "\n")
+            atomic_write(path, json.dumps(payload, indent=1) + "\n")
             print(
                 f"[{i}/{len(todo)}] {cell.name}: {payload['mean_return']:.2f} +- {payload['ci95']:.2f}, "
                 f"goal {100 * payload['goal_rate']:.0f}%, fallback {100 * payload['fallback_share']:.1f}% "

@@ -9,7 +9,14 @@ import logging
 from torchrl_multicalf.agents.checkpoint import sha256_of
 from torchrl_multicalf.experiments.episode_cache import cache_file, cached_episodes
 
-SETTINGS = {"env": "Hopper-v5", "seed": 1, "num_envs": 100, "max_episode_steps": 1000}
+SETTINGS = {
+    "env": "Hopper-v5",
+    "seed": 1,
+    "num_envs": 100,
+    "max_episode_steps": 1000,
+    "batch_mode": "vector",
+    "versions": {"torch": "2.13.0", "mujoco": "4.1.0"},
+}
 EPISODES = {"returns": [1.0, 2.0], "lengths": [3, 4], "falls": [True, False], "finished": [True, True]}
 
 
@@ -21,9 +28,16 @@ def test_the_key(tmp_path):
     assert cache_file(str(tmp_path / "cache"), str(tmp_path / "a.pt"), **SETTINGS) == expected
     others = {
         cache_file(tmp_path, tmp_path / "a.pt", **{**SETTINGS, k: v})
-        for k, v in [("env", "Walker2d-v5"), ("seed", 2), ("num_envs", 30), ("max_episode_steps", 500)]
+        for k, v in [
+            ("env", "Walker2d-v5"),
+            ("seed", 2),
+            ("num_envs", 30),
+            ("max_episode_steps", 500),
+            ("batch_mode", "parallel"),
+            ("versions", {"torch": "2.13.0", "mujoco": "3.3.0"}),
+        ]
     }
-    assert len(others) == 4 and expected.name not in {p.name for p in others}
+    assert len(others) == 6 and expected.name not in {p.name for p in others}
     (tmp_path / "b.pt").write_bytes(b"other weights")
     assert cache_file(tmp_path / "cache", tmp_path / "b.pt", **SETTINGS) != expected
 
@@ -53,3 +67,15 @@ def test_a_cache_without_the_finished_flag_is_run_again(tmp_path):
     path.write_text(json.dumps({"checkpoint": "ckpt.pt", "episodes": old}))
     assert cached_episodes(path, "ckpt.pt", lambda: EPISODES) == EPISODES
     assert json.loads(path.read_text())["episodes"] == EPISODES
+
+
+def test_default_versions_include_mujoco(tmp_path):
+    import mujoco
+
+    (tmp_path / "a.pt").write_bytes(b"weights")
+    settings = {k: v for k, v in SETTINGS.items() if k != "versions"}
+    default = cache_file(tmp_path, tmp_path / "a.pt", **settings)
+    from torchrl_multicalf.agents.checkpoint import library_versions
+
+    explicit = {**library_versions(), "mujoco": mujoco.__version__}
+    assert default == cache_file(tmp_path, tmp_path / "a.pt", **settings, versions=explicit)

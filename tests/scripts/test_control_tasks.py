@@ -48,3 +48,24 @@ def test_train_then_select(tmp_path):
     # a second selection reads the table instead of running the snapshots again
     again = run_script("control_tasks/select_stages.py", "pendulum", "--run", str(run))
     assert "goal" not in again.stdout.split("{", 1)[0]
+
+
+def test_a_truncated_cell_is_run_again(tmp_path):
+    # a killed run leaves no truncated cell behind (atomic writes), and a truncated or foreign file is not "done"
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "run_cells", Path(__file__).resolve().parents[2] / "scripts" / "control_tasks" / "run_cells.py"
+    )
+    run_cells = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run_cells)
+    whole = tmp_path / "whole.json"
+    whole.write_text(json.dumps({"trials": 2, "returns": [1.0, 2.0]}))
+    truncated = tmp_path / "truncated.json"
+    truncated.write_text(whole.read_text()[:20])
+    short = tmp_path / "short.json"
+    short.write_text(json.dumps({"trials": 3, "returns": [1.0]}))
+    assert run_cells.cell_is_complete(whole)
+    assert not run_cells.cell_is_complete(truncated) and not run_cells.cell_is_complete(short)
+    assert not run_cells.cell_is_complete(tmp_path / "missing.json")

@@ -11,11 +11,11 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from torchrl_multicalf.agents.checkpoint import sha256_of
+from torchrl_multicalf.agents.checkpoint import library_versions, sha256_of
+from torchrl_multicalf.atomic_write import atomic_write
 
 __all__ = ["cache_file", "cached_episodes"]
 
@@ -30,8 +30,14 @@ def cache_file(
     seed: int,
     num_envs: int,
     max_episode_steps: int,
+    batch_mode: str,
+    versions: dict[str, str] | None = None,
 ) -> Path:
-    """Where ``checkpoint``'s episodes alone are cached: keyed by its SHA-256 and every env setting.
+    """Where ``checkpoint``'s episodes alone are cached: keyed by its SHA-256, every env setting and the libraries.
+
+    The batch mode is in the key (``vector`` and ``serial`` give the same episodes bit for bit here, but a
+    ``parallel`` env's workers need not), and so are the library versions, MuJoCo's included: another MuJoCo
+    release moves deterministic Hopper returns by a few points.
 
     Args:
         folder (path-like): the cache folder.
@@ -42,6 +48,9 @@ def cache_file(
         seed (int): the env seed.
         num_envs (int): the number of episodes (one per sub-env).
         max_episode_steps (int): the rollout's length.
+        batch_mode (str): the batched env's mode (``vector``, ``serial``, ``parallel``).
+        versions (dict, optional): the library versions in the key. Defaults to ``None``:
+            :func:`~torchrl_multicalf.agents.checkpoint.library_versions` with MuJoCo's.
 
     Examples:
         >>> import tempfile
@@ -49,12 +58,17 @@ def cache_file(
         >>> _ = (folder / "a.pt").write_bytes(b"weights")
         >>> _ = (folder / "copy.pt").write_bytes(b"weights")
         >>> settings = {"env": "Hopper-v5", "seed": 0, "num_envs": 30, "max_episode_steps": 1000}
+        >>> settings["batch_mode"] = "vector"
         >>> path = cache_file(folder / "cache", folder / "a.pt", **settings)
         >>> path.parent == folder / "cache", len(path.stem), path.suffix
         (True, 24, '.json')
         >>> path == cache_file(folder / "cache", folder / "copy.pt", **settings)  # same content, same file
         True
         >>> path == cache_file(folder / "cache", folder / "a.pt", **{**settings, "seed": 1})
+        False
+        >>> path == cache_file(folder / "cache", folder / "a.pt", **{**settings, "batch_mode": "parallel"})
+        False
+        >>> path == cache_file(folder / "cache", folder / "a.pt", **settings, versions={"mujoco": "0.0"})
         False
     """
     key = json.dumps(
@@ -64,10 +78,21 @@ def cache_file(
             "seed": seed,
             "num_envs": num_envs,
             "max_episode_steps": max_episode_steps,
+            "batch_mode": batch_mode,
+            "versions": _versions() if versions is None else versions,
         },
         sort_keys=True,
     )
     return Path(folder) / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.json"
+
+
+def _versions() -> dict[str, str]:
+    versions = library_versions()
+    try:
+        import mujoco
+    except ImportError:
+        return versions
+    return {**versions, "mujoco": str(mujoco.__version__)}
 
 
 def cached_episodes(
@@ -104,9 +129,6 @@ def cached_episodes(
             (log or _log).info("single-policy episodes of %s read from %s", checkpoint, path)
             return cached
     episodes = run()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump({"checkpoint": str(checkpoint), "episodes": episodes}, f)
-    os.replace(tmp, path)  # concurrent jobs may both write: same content, last rename wins
+    # concurrent jobs may both write: same content, last rename wins
+    atomic_write(path, json.dumps({"checkpoint": str(checkpoint), "episodes": episodes}))
     return episodes

@@ -299,7 +299,8 @@ class MultiCALFModule(TensorDictModuleBase):
         state = tensordict.get(("next", *self._key_prefix()), None)
         if state is None:
             raise KeyError(
-                f"MultiCALFModule.next_state: {('next', self.state_key)!r} not found; call the policy on the tensordict "
+                f"MultiCALFModule.next_state: {('next', self.state_key)!r} not found; call the policy on the "
+                "tensordict "
                 "first (it writes the next state there)."
             )
         is_init = tensordict.get(self.is_init_key)
