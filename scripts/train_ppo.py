@@ -27,9 +27,10 @@ from omegaconf import DictConfig
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import ClipTransform, VecNorm
 
+from torchrl_multicalf.experiments.training import check_env_id
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
-from torchrl_multicalf.experiments.cli import continue_in, report_errors
+from torchrl_multicalf.experiments.cli import ResumedConfig, continue_in, report_errors
 from torchrl_multicalf.experiments.ppo_learner import PPOLearner
 from torchrl_multicalf.experiments.training import (
     quiet_third_party_warnings,
@@ -117,7 +118,14 @@ def main(cfg: DictConfig) -> None:
     np.random.seed(cfg.env.seed)
     resume = None
     if cfg.checkpoint.resume:
-        resume = Resume.read(resolve_path(cfg.checkpoint.resume, get_original_cwd()), algo="ppo", env_id=cfg.env.name)
+        path = resolve_path(cfg.checkpoint.resume, get_original_cwd())
+        resume = Resume.read(path, algo="ppo", env_id=None)
+        # the run's own settings, with only the keys this command line gives changed (said in the log)
+        resumed = ResumedConfig.build(cfg, resume.payload.get("config", {}), HydraConfig.get().overrides.task)
+        cfg = resumed.cfg
+        log.info("%s", resumed.describe(path))
+        check_env_id(resume.payload, cfg.env.name, path)
+        torch.set_num_threads(cfg.optim.num_threads)
         run_dir = continue_in(resume.run_dir)  # logs, checkpoints and snapshots continue in the run's own folder
     frames = resume.frames if resume is not None else 0
     remaining = remaining_frames(cfg.collector.total_frames, frames)

@@ -38,9 +38,10 @@ from torchrl.collectors import Collector
 
 from torchrl_multicalf import MultiCALFModule, MultiCALFTransform, TwinQValue
 from torchrl_multicalf.agents import load_value
+from torchrl_multicalf.experiments.training import check_env_id
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs.gym_factory import make_gym_env
-from torchrl_multicalf.experiments.cli import config_key, continue_in, report_errors
+from torchrl_multicalf.experiments.cli import ResumedConfig, config_key, continue_in, report_errors
 from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.experiments.episode_max import EpisodeMax
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
@@ -141,7 +142,13 @@ def main(cfg: DictConfig) -> None:
     resume = None
     if cfg.checkpoint.resume:
         path = resolve_path(cfg.checkpoint.resume, get_original_cwd())
-        resume = Resume.read(path, algo="td3", env_id=cfg.env.name)
+        resume = Resume.read(path, algo="td3", env_id=None)
+        # the run's own settings, with only the keys this command line gives changed (said in the log)
+        resumed = ResumedConfig.build(cfg, resume.payload.get("config", {}), HydraConfig.get().overrides.task)
+        cfg = resumed.cfg
+        log.info("%s", resumed.describe(path))
+        check_env_id(resume.payload, cfg.env.name, path)
+        torch.set_num_threads(cfg.optim.num_threads)
         run_dir = continue_in(resume.run_dir)  # the job log and Hydra's record move there; no new run folder is left
     frames = resume.frames if resume is not None else 0
     remaining = remaining_frames(cfg.collector.total_frames, frames)

@@ -230,3 +230,47 @@ def test_resume_on_another_env_is_refused_with_both_names(tmp_path, td3_checkpoi
     )
     assert code != 0
     assert "was trained on 'Hopper-v5'; this run is on 'Walker2d-v5'" in err
+
+
+PENDULUM_TINY = [opt for opt in TD3_TINY if not opt.startswith("collector.init_random_frames")] + [
+    "env.name=Pendulum-v1",
+    "collector.init_random_frames=100",
+    "collector.total_frames=300",
+]
+
+
+def test_resume_restores_the_runs_settings(tmp_path):
+    # the first run's settings (Pendulum, 100 random frames, 16-16 networks) come back without being repeated; only
+    # the key given on the resume's command line changes, and the log says so
+    first = tmp_path / "first"
+    run("train_td3.py", *PENDULUM_TINY, f"hydra.run.dir={first}")
+    before = read_checkpoint(first / "td3.pt")
+    _, out, err = run(
+        "train_td3.py",
+        f"checkpoint.resume={first}/td3.pt",
+        "collector.total_frames=500",
+        "optim.compile_update=false",
+        f"hydra.run.dir={tmp_path / 'second'}",
+    )
+    after = read_checkpoint(first / "td3.pt")
+    assert after["frames"] == 500 and after["config"]["env"]["name"] == "Pendulum-v1"
+    assert after["config"]["collector"]["init_random_frames"] == 100  # not the default 25,000
+    assert after["config"]["network"]["hidden_sizes"] == [16, 16]
+    assert after["train_state"]["updates"] > before["train_state"]["updates"]  # it learned (no new warm-up)
+    assert "changed on the command line: collector.total_frames: 300 -> 500" in out + err
+
+
+def test_resume_with_other_networks_names_the_key(tmp_path):
+    first = tmp_path / "first"
+    run("train_td3.py", *PENDULUM_TINY, f"hydra.run.dir={first}")
+    code, _, err = run(
+        "train_td3.py",
+        f"checkpoint.resume={first}/td3.pt",
+        "collector.total_frames=500",
+        "network.hidden_sizes=[32,32]",
+        f"hydra.run.dir={tmp_path / 'second'}",
+        check=False,
+    )
+    assert code != 0
+    assert "network.hidden_sizes=[32, 32] differs from the resumed checkpoint's [16, 16]" in err
+    assert "TensorDict(" not in err  # the key, not a printed TensorDict

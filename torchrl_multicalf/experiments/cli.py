@@ -16,11 +16,12 @@ import logging
 import os
 import shutil
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "config_key", "continue_in", "report_errors"]
+__all__ = ["ConfigError", "ResumedConfig", "config_key", "continue_in", "report_errors"]
 
 log = logging.getLogger("torchrl_multicalf")
 
@@ -145,6 +146,98 @@ def continue_in(run_dir: str | os.PathLike) -> Path:
     if folder.is_dir() and not any(folder.iterdir()):
         folder.rmdir()
     return run_dir
+
+
+def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            flat.update(_flatten(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+#: Keys a resume never takes from the checkpoint: where to resume from.
+_NOT_RESTORED = ("checkpoint.resume",)
+
+
+@dataclass
+class ResumedConfig:
+    """A resumed run's settings: the checkpoint's own, with only the keys the command line gave changed.
+
+    A training checkpoint stores its run's resolved config. Resuming with ``checkpoint.resume=PATH`` and a
+    few overrides must continue *that* run: every key takes the checkpoint's value, then the command line's
+    overrides are applied again; keys the checkpoint does not know (added to the defaults after it was
+    written) keep the defaults. Overrides of ``network.*`` are refused (a resumed run keeps its networks,
+    whose weights the checkpoint holds), naming the key.
+
+    Attributes:
+        cfg (DictConfig): the config to run with.
+        changed (list of str): ``"key: checkpoint value -> new value"`` for every key the command line changed.
+        added (list of str): keys the checkpoint lacked, with the default they take.
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> defaults = OmegaConf.create({"collector": {"total_frames": 1000, "init_random_frames": 25000},
+        ...                              "checkpoint": {"resume": None}, "logger": {"new_key": 1}})
+        >>> saved = {"collector": {"total_frames": 3000, "init_random_frames": 1000}, "checkpoint": {"resume": None}}
+        >>> r = ResumedConfig.build(defaults, saved, ["checkpoint.resume=run/td3.pt", "collector.total_frames=5000"])
+        >>> r.cfg.collector.init_random_frames, r.cfg.collector.total_frames, r.cfg.checkpoint.resume
+        (1000, 5000, 'run/td3.pt')
+        >>> r.changed, r.added
+        (['collector.total_frames: 3000 -> 5000'], ['logger.new_key = 1'])
+    """
+
+    cfg: Any
+    changed: list[str] = field(default_factory=list)
+    added: list[str] = field(default_factory=list)
+
+    @classmethod
+    def build(cls, cfg: Any, saved: Mapping[str, Any], overrides: Sequence[str]) -> ResumedConfig:
+        """``cfg`` (this launch's composed config) with the checkpoint's ``saved`` values, then ``overrides`` (the
+        command line's ``key=value`` strings, e.g. ``HydraConfig.get().overrides.task``) applied again."""
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+        from omegaconf import OmegaConf, open_dict
+
+        new = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+        current = _flatten(OmegaConf.to_container(cfg, resolve=True))  # type: ignore[arg-type]
+        old = _flatten(saved)
+        with open_dict(new):
+            for key, value in old.items():
+                if key in current and key not in _NOT_RESTORED:
+                    OmegaConf.update(new, key, value, merge=False)
+            given = OverridesParser.create().parse_overrides(list(overrides))
+            for override in given:
+                key = override.key_or_group
+                if key.startswith("hydra.") or key.startswith("hydra/"):
+                    continue
+                if key.startswith("network.") and key in old and override.value() != old[key]:
+                    raise ConfigError(
+                        f"{key}={override.value()!r} differs from the resumed checkpoint's {old[key]!r}: a resumed "
+                        "run keeps its networks (the checkpoint holds their weights); drop the override, or start a "
+                        "new run."
+                    )
+                if override.is_delete():
+                    continue
+                OmegaConf.update(new, key, override.value(), merge=False)
+        final = _flatten(OmegaConf.to_container(new, resolve=True))  # type: ignore[arg-type]
+        changed = [
+            f"{key}: {old[key]!r} -> {final[key]!r}"
+            for key in final
+            if key in old and key not in _NOT_RESTORED and old[key] != final[key]
+        ]
+        added = [f"{key} = {final[key]!r}" for key in final if key not in old]
+        return cls(new, changed, added)
+
+    def describe(self, path: str | os.PathLike) -> str:
+        """One log line: what the resumed run takes from ``path`` and what the command line changed."""
+        changed = "; ".join(self.changed) if self.changed else "none"
+        line = f"resuming {path} with the run's own settings; changed on the command line: {changed}"
+        if self.added:
+            line += f"; not in the checkpoint (defaults): {'; '.join(self.added)}"
+        return line
 
 
 def report_errors(what: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:

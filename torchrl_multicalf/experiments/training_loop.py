@@ -126,10 +126,12 @@ class Resume:
     eval_history: list = field(default_factory=list)
 
     @classmethod
-    def read(cls, path: str | os.PathLike, *, algo: str, env_id: str) -> Resume:
-        """Reads a resumable checkpoint of ``algo`` trained on ``env_id``; a clear error otherwise."""
+    def read(cls, path: str | os.PathLike, *, algo: str, env_id: str | None) -> Resume:
+        """Reads a resumable checkpoint of ``algo`` trained on ``env_id`` (``None``: any env, e.g. before the run's
+        own config names it); a clear error otherwise."""
         payload = read_checkpoint(path, algo=algo)
-        check_env_id(payload, env_id, path)
+        if env_id is not None:
+            check_env_id(payload, env_id, path)
         ts = dict(check_resumable(payload, path))
         if "buffer_dir" in ts:
             raise CheckpointError(
