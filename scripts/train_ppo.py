@@ -27,12 +27,12 @@ from omegaconf import DictConfig
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import ClipTransform, VecNorm
 
-from torchrl_multicalf.experiments.training import check_env_id
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.experiments.cli import ResumedConfig, continue_in, report_errors
 from torchrl_multicalf.experiments.ppo_learner import PPOLearner
 from torchrl_multicalf.experiments.training import (
+    check_env_id,
     quiet_third_party_warnings,
     resolve_path,
     worker_init,

@@ -38,7 +38,6 @@ from torchrl.collectors import Collector
 
 from torchrl_multicalf import MultiCALFModule, MultiCALFTransform, TwinQValue
 from torchrl_multicalf.agents import load_value
-from torchrl_multicalf.experiments.training import check_env_id
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.experiments.cli import ResumedConfig, config_key, continue_in, report_errors
@@ -48,6 +47,7 @@ from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.linear_system import make_linear_system_env
 from torchrl_multicalf.experiments.td3_learner import TD3Learner
 from torchrl_multicalf.experiments.training import (
+    check_env_id,
     quiet_third_party_warnings,
     resolve_path,
 )
