@@ -63,6 +63,7 @@ def test_paired_over_the_pairs_where_both_ended():
         "ci_high": hi,
         "p_value": paired_sign_flip_test(torch.tensor([2.0, 3.0, 4.0]), torch.tensor([1.0, 2.0, 3.0])),
         "verdict": "too few episodes",  # 3 pairs: no sign-flip test can reach p < 0.05
+        "margin": 0.1 * float(torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64).std(unbiased=False)),
         "min_pairs": 6,
         "episodes_to_resolve": 6,  # no spread: the fewest pairs any verdict needs
     }
@@ -137,3 +138,18 @@ def test_paired_difference():
     assert d["p"] == 0.25
     with pytest.raises(ValueError, match="the paired returns must have one shape"):
         paired_difference(np.zeros(3), np.zeros(4))
+
+
+def test_no_meaningful_difference():
+    # the case: a significant +0.08 per episode on returns of about -330 that spread by about 50
+    base = [-330.0 + 50.0 * ((i * 7) % 11 - 5) / 5 for i in range(30)]
+    gain = {"returns": [r + 0.08 + 0.001 * (i % 3) for i, r in enumerate(base)], "finished": [True] * 30}
+    other = {"returns": base, "finished": [True] * 30}
+    c = paired_comparison(gain, other, "base", **STATS)
+    assert c["p_value"] < 0.05 and c["ci_low"] > 0  # significant ...
+    assert c["verdict"] == "no meaningful difference" and round(c["margin"], 4) == 3.1826  # ... and negligible
+    assert paired_comparison(gain, other, "base", **STATS, meaningful=0.0)["verdict"] == "pays"
+    extra = {"level": 0.95, "base_count_mean": 0.9, "relax_total": 80.0}
+    assert "**no meaningful difference**: the whole CI lies within the minimum meaningful difference (+-3.2" in (
+        recommendation(c, extra)
+    )

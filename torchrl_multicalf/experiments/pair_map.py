@@ -16,7 +16,17 @@ from typing import Any
 
 from torchrl_multicalf.experiments.stats import format_p, min_pairs
 
-__all__ = ["PAIR_KEYS", "VERDICTS", "cell_label", "pair_table", "verdict", "verdict_counts", "write_pair_map"]
+__all__ = [
+    "MEANINGFUL_FRACTION",
+    "PAIR_KEYS",
+    "VERDICTS",
+    "cell_label",
+    "meaningful_margin",
+    "pair_table",
+    "verdict",
+    "verdict_counts",
+    "write_pair_map",
+]
 
 #: The swept keys that make a sweep a sweep over pairs (the third is optional).
 PAIR_KEYS = ("agents.base", "agents.alt", "agents.swap")
@@ -45,16 +55,40 @@ COLUMNS = (
 
 
 #: The outcomes of a paired comparison against the better component.
-VERDICTS = ("pays", "costs", "inconclusive", "too few episodes")
+VERDICTS = ("pays", "costs", "no meaningful difference", "inconclusive", "too few episodes")
+#: The default minimum meaningful difference: this fraction of the compared component's per-episode standard
+#: deviation (a gain of +0.08 on returns of about -330 that spread by about 50 is no gain a user would act on).
+MEANINGFUL_FRACTION = 0.1
 
 
-def verdict(ci_low: float, ci_high: float, p_value: float, pairs: int, *, alpha: float = 0.05) -> str:
+def meaningful_margin(component_returns, fraction: float = MEANINGFUL_FRACTION) -> float:
+    """The minimum meaningful difference against a component: ``fraction`` times its returns' population standard
+    deviation (0 for ``fraction = 0``: every significant difference counts).
+
+    Examples:
+        >>> round(meaningful_margin([-300.0, -360.0, -330.0, -330.0]), 6)   # 0.1 of a spread of 21.2
+        2.12132
+        >>> meaningful_margin([1.0, 3.0], fraction=0.0)
+        0.0
+    """
+    import numpy as np
+
+    if not (isinstance(fraction, (int, float)) and fraction >= 0):
+        raise ValueError(f"the meaningful fraction must be a number >= 0; got {fraction!r}.")
+    return float(fraction * np.asarray(component_returns, dtype=np.float64).std())
+
+
+def verdict(
+    ci_low: float, ci_high: float, p_value: float, pairs: int, *, alpha: float = 0.05, margin: float = 0.0
+) -> str:
     """The outcome of Multi-CALF minus the better component: the bootstrap CI and the sign-flip test must agree.
 
+    ``"too few episodes"`` below :func:`~torchrl_multicalf.experiments.stats.min_pairs` pairs (no sample that
+    small can reach ``p < alpha``, while a percentile bootstrap on 3 or 4 pairs can exclude 0); ``"no meaningful
+    difference"`` when the whole CI lies inside ``(-margin, margin)`` (the minimum meaningful difference,
+    :func:`meaningful_margin`; a significant +0.08 per episode on returns of -330 is not a gain to act on);
     ``"pays"`` when the CI lies above 0 *and* the test gives ``p < alpha``, ``"costs"`` when it lies below 0 and
-    ``p < alpha``, ``"too few episodes"`` below :func:`~torchrl_multicalf.experiments.stats.min_pairs` pairs (no
-    sample that small can reach ``p < alpha``, while a percentile bootstrap on 3 or 4 pairs can exclude 0),
-    else ``"inconclusive"``.
+    ``p < alpha``; else ``"inconclusive"``.
 
     Args:
         ci_low (float): lower end of the CI of the paired difference.
@@ -64,6 +98,7 @@ def verdict(ci_low: float, ci_high: float, p_value: float, pairs: int, *, alpha:
 
     Keyword Args:
         alpha (float): significance level (``1 -`` the CI's level). Defaults to ``0.05``.
+        margin (float): the minimum meaningful difference (>= 0). Defaults to ``0.0`` (none).
 
     Examples:
         >>> verdict(0.5, 3.0, 0.01, 30), verdict(-3.0, -0.5, 0.01, 30), verdict(-1.0, 1.0, 0.5, 30)
@@ -72,9 +107,13 @@ def verdict(ci_low: float, ci_high: float, p_value: float, pairs: int, *, alpha:
         'too few episodes'
         >>> verdict(0.5, 3.0, 0.07, 30)  # the CI and the test disagree
         'inconclusive'
+        >>> verdict(0.02, 0.15, 0.001, 30, margin=5.0)   # significant, but inside the minimum meaningful difference
+        'no meaningful difference'
     """
     if pairs < min_pairs(alpha):
         return "too few episodes"
+    if margin > 0 and -margin < ci_low and ci_high < margin:
+        return "no meaningful difference"
     if p_value < alpha and ci_low > 0:
         return "pays"
     if p_value < alpha and ci_high < 0:
@@ -87,7 +126,7 @@ def verdict_counts(rows: Sequence[dict[str, Any]]) -> dict[str, int]:
 
     Examples:
         >>> verdict_counts([{"verdict": "pays"}, {"verdict": "costs"}, {"verdict": "pays"}])
-        {'pays': 2, 'costs': 1, 'inconclusive': 0, 'too few episodes': 0}
+        {'pays': 2, 'costs': 1, 'no meaningful difference': 0, 'inconclusive': 0, 'too few episodes': 0}
     """
     return {v: sum(r["verdict"] == v for r in rows) for v in VERDICTS}
 

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from torchrl_multicalf.experiments.evaluation import finished_mask
-from torchrl_multicalf.experiments.pair_map import verdict
+from torchrl_multicalf.experiments.pair_map import MEANINGFUL_FRACTION, meaningful_margin, verdict
 from torchrl_multicalf.experiments.stats import (
     bootstrap_ci,
     format_p,
@@ -50,6 +50,9 @@ def summarize_policy(
         level (float): the bootstrap CI's level. Defaults to ``0.95``.
         resamples (int): bootstrap resamples. Defaults to ``10_000``.
         seed (int): the bootstrap's seed. Defaults to ``0``.
+        meaningful (float): the minimum meaningful difference as a fraction of the component's per-episode standard
+            deviation (:func:`~torchrl_multicalf.experiments.pair_map.meaningful_margin`; ``margin`` in the result).
+            Defaults to ``0.1``; ``0`` counts every significant difference.
 
     Returns:
         ``policy``, ``episodes``, ``unfinished``, ``mean_return``, ``std_return``, the bootstrap CI of the mean
@@ -95,6 +98,7 @@ def paired_comparison(
     level: float = 0.95,
     resamples: int = 10_000,
     seed: int = 0,
+    meaningful: float = MEANINGFUL_FRACTION,
 ) -> dict[str, Any]:
     """Multi-CALF minus one component, paired by episode over the pairs where both episodes ended.
 
@@ -126,6 +130,7 @@ def paired_comparison(
     lo, hi = bootstrap_ci(diff, level=level, resamples=resamples, seed=seed)
     p_value = paired_sign_flip_test(mc_returns, other_returns)
     alpha = 1 - level
+    margin = meaningful_margin(other_returns.numpy(), meaningful)
     return {
         "against": against,
         "pairs": int(diff.numel()),
@@ -134,20 +139,26 @@ def paired_comparison(
         "ci_low": lo,
         "ci_high": hi,
         "p_value": p_value,
-        "verdict": verdict(lo, hi, p_value, int(diff.numel()), alpha=alpha),
+        "verdict": verdict(lo, hi, p_value, int(diff.numel()), alpha=alpha, margin=margin),
+        "margin": margin,
         "min_pairs": min_pairs(alpha),
         "episodes_to_resolve": pairs_to_resolve(diff, alpha=alpha),
     }
 
 
 def paired_difference(
-    combined: Sequence[float] | np.ndarray, component: Sequence[float] | np.ndarray
+    combined: Sequence[float] | np.ndarray,
+    component: Sequence[float] | np.ndarray,
+    *,
+    meaningful: float = MEANINGFUL_FRACTION,
 ) -> dict[str, Any]:
     """Trial-by-trial ``combined - component``: mean, bootstrap 95% CI, sign-flip p and the verdict.
 
     Bootstrap: 10,000 percentile resamples, seed 0; sign flips: 100,000 patterns, seed 0;
-    :func:`~torchrl_multicalf.experiments.pair_map.verdict` at alpha 0.05. The control cells and the K-policies
-    study compare this way; :func:`paired_comparison` is the evaluation's version over episode dicts.
+    :func:`~torchrl_multicalf.experiments.pair_map.verdict` at alpha 0.05 with the minimum meaningful difference
+    ``meaningful`` times the component's per-trial standard deviation (``margin``; default 0.1, ``0`` for none).
+    The control cells and the K-policies study compare this way; :func:`paired_comparison` is the evaluation's
+    version over episode dicts.
 
     Examples:
         >>> d = paired_difference(np.arange(30, dtype=np.float32) + 1.0, np.zeros(30, dtype=np.float32))
@@ -161,11 +172,13 @@ def paired_difference(
     diff = a - b
     lo, hi = bootstrap_ci(diff, resamples=10_000, seed=0)
     p = paired_sign_flip_test(a, b, resamples=100_000, seed=0)
+    margin = meaningful_margin(b.numpy(), meaningful)
     return {
         "mean": float(diff.mean()),
         "ci95": [lo, hi],
         "p": p,
-        "verdict": verdict(lo, hi, p, int(diff.numel())),
+        "verdict": verdict(lo, hi, p, int(diff.numel()), margin=margin),
+        "margin": margin,
     }
 
 
@@ -192,6 +205,10 @@ resolve the observed spread (env.num_envs=9). It spent 2.0 base actions per epis
         ),
         "inconclusive": (
             f"**inconclusive**: the CI of the difference contains 0 or the sign-flip test gives p >= {alpha}"
+        ),
+        "no meaningful difference": (
+            "**no meaningful difference**: the whole CI lies within the minimum meaningful difference "
+            f"(+-{best.get('margin', 0.0):.1f} per episode, 0.1 of the component's spread); either policy will do"
         ),
         "too few episodes": f"**too few episodes for a verdict** (n = {best['pairs']}; at least {best['min_pairs']} "
         f"needed for p < {alpha})",
