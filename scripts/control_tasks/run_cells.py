@@ -75,6 +75,10 @@ def cell_is_complete(path: Path) -> bool:
     )
 
 
+#: The code this process runs, read once at start: files edited while the cells run do not change what ran.
+SOURCE = source_state()
+
+
 def run_one(cell: Cell, components: dict[tuple[str, str], tuple]) -> dict:
     """One cell's JSON payload."""
     start = time.perf_counter()
@@ -117,7 +121,7 @@ def run_one(cell: Cell, components: dict[tuple[str, str], tuple]) -> dict:
         **outcome.to_dict(),
         "wall_s": time.perf_counter() - start,
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": source_state(),
+        "commit": SOURCE,
         "machine": platform.processor() or platform.machine(),
         "versions": library_versions(),
     }
