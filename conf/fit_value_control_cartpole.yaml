@@ -9,4 +9,4 @@ env:
 loss:
   gamma: 0.98                  # the base PPO's discount (the published one)
 checkpoint:
-  path: checkpoints/fallback_values/cartpole_swing_up_value.pt  # output file (relative to the repository root)
+  path: checkpoints/fallback_values/cartpole_swing_up_value.pt  # output file (relative to the launch folder: run from the repository root)

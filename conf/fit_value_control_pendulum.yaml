@@ -7,4 +7,4 @@ env:
 loss:
   gamma: 0.98                  # the base PPO's discount (the published one)
 checkpoint:
-  path: checkpoints/fallback_values/pendulum_energy_swing_up_value.pt  # output file (relative to the repository root)
+  path: checkpoints/fallback_values/pendulum_energy_swing_up_value.pt  # output file (relative to the launch folder: run from the repository root)

@@ -13,6 +13,7 @@ from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
 from torchrl_multicalf.controllers.treasure_collecting_robot import TreasureCollectingRobotController
 
 __all__ = [
+    "CONTROLLERS",
     "CartPoleSwingUpController",
     "ContaminatedZoneAUVController",
     "EnergySwingUpController",
@@ -21,4 +22,29 @@ __all__ = [
     "QuadraticValue",
     "TreasureCollectingRobotController",
     "lqr_gain",
+    "make_controller",
 ]
+
+#: The controllers that need no argument, by the name scripts and configs use (``controller:NAME``).
+CONTROLLERS = {
+    "energy_swing_up": EnergySwingUpController,
+    "cartpole_swing_up": CartPoleSwingUpController,
+    "contaminated_zone_auv": ContaminatedZoneAUVController,
+    "treasure_collecting_robot": TreasureCollectingRobotController,
+}
+
+
+def make_controller(name: str):
+    """The controller named ``name`` (a key of :data:`CONTROLLERS`, or its class name), with its published defaults.
+
+    Examples:
+        >>> type(make_controller("treasure_collecting_robot")).__name__
+        'TreasureCollectingRobotController'
+        >>> type(make_controller("EnergySwingUpController")).__name__   # the class name works too
+        'EnergySwingUpController'
+    """
+    by_class = {cls.__name__: cls for cls in CONTROLLERS.values()}
+    cls = CONTROLLERS.get(name) or by_class.get(name)
+    if cls is None:
+        raise ValueError(f"no controller named {name!r}; the controllers are {sorted(CONTROLLERS)}.")
+    return cls()
