@@ -137,6 +137,7 @@ def write_tables(page: Path, cells: Path, published: Path) -> None:
     _, tail = rest.split(TABLE_END, 1)
     atomic_write(page, f"{head}{TABLE_BEGIN}\n\n{tables}\n{TABLE_END}{tail}")
     figure = page.with_suffix("") / "gains.png"
+    figure.parent.mkdir(parents=True, exist_ok=True)
     gain_figure(loaded).savefig(figure, dpi=110)
     print(f"wrote {page} and {figure}")
 
