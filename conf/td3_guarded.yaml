@@ -24,7 +24,7 @@ multicalf:
   enabled: true                # guard the collector's policy
   mode: module                 # module: MultiCALFModule is the collector's policy | transform: MultiCALFTransform
   alternative: energy_swing_up # the certified alternative (Pendulum-v1)
-  value: checkpoints/pendulum-v1/energy_value.pt  # its fitted value (scripts/fit_value.py); relative to the repo root
+  value: shipped:pendulum-v1/energy_value.pt  # its fitted value (scripts/fit_value.py; shipped:FILE, or a path from the launch folder)
   base_reduce: min             # the base critic: min of TD3's live twin critics at the base's action
   p_relax: 0.8                 # rho_0 of rho_t = p_relax * decay**t
   decay: 0.99                  # lambda

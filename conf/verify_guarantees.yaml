@@ -6,9 +6,9 @@ pendulum:
   seed: 0                      # env seed
   goal_center: [1.0, 0.0, 0.0] # goal box centre in observation space (upright, at rest)
   goal_half_widths: [0.05, 0.05, 0.3]  # goal box half-widths
-  value: checkpoints/pendulum-v1/energy_value.pt  # the energy controller's fitted value (scripts/fit_value.py)
+  value: shipped:pendulum-v1/energy_value.pt  # the energy controller's fitted value (scripts/fit_value.py)
   bases: [td3, bad]            # bases combined with the energy controller: td3 (shipped, trained) | bad (stress case)
-  td3: checkpoints/pendulum-v1/td3.pt  # the TD3 base (scripts/train_td3.py env.name=Pendulum-v1, see its SHA256SUMS)
+  td3: shipped:pendulum-v1/td3.pt  # the TD3 base (scripts/train_td3.py env.name=Pendulum-v1, see its SHA256SUMS)
   td3_reduce: min              # how the TD3 twin critics are combined into the base critic: min | mean | max
   base_gain: 2.0               # torque of the bad base, which pumps energy away from upright
 env:

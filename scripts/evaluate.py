@@ -26,12 +26,14 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
 from torchrl.envs import Compose, EnvBase, InitTracker, RewardSum, StepCounter, TransformedEnv
 
 from torchrl_multicalf import MultiCALFModule
-from torchrl_multicalf.agents.loaders import agent_algo, load_agent
-from torchrl_multicalf.envs import make_gym_env
+from torchrl_multicalf.agents.components import Component, load_component
+from torchrl_multicalf.agents.value_fit import fit_value
+from torchrl_multicalf.envs import GoalFlag, make_gym_env
 from torchrl_multicalf.experiments.cli import config_key, report_errors
 from torchrl_multicalf.experiments.episode_cache import cache_file, cached_episodes
 from torchrl_multicalf.experiments.evaluation import (
@@ -46,12 +48,15 @@ from torchrl_multicalf.experiments.training import repo_relative, resolve_path
 from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 
-REPO_ROOT = Path(__file__).resolve().parents[1]  # config paths are relative to it
+REPO_ROOT = Path(__file__).resolve().parents[1]  # the tables name shipped files relative to it
 log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's evaluate.log
 
 
 def make_env(cfg: DictConfig, primer) -> EnvBase:
     extra = [primer] if primer is not None else []
+    if cfg.env.goal_box is not None:  # the goal flag first: a goal-locked policy reads it
+        with config_key("env.goal_box", "box"):
+            extra.insert(0, GoalFlag(box=tuple(tuple(float(v) for v in side) for side in cfg.env.goal_box)))
     if cfg.env.name == "mock":
         lengths = [cfg.env.max_episode_steps - (i % 3) for i in range(cfg.env.num_envs)]
         return TransformedEnv(MockEnv(lengths), Compose(StepCounter(), InitTracker(), RewardSum(), *extra))
@@ -65,34 +70,74 @@ def make_env(cfg: DictConfig, primer) -> EnvBase:
     )
 
 
-def agent_paths(cfg: DictConfig) -> tuple[Path, Path]:
-    """The base's and the alternative's checkpoint paths (``agents.swap`` exchanges them)."""
-    base, alt = (resolve_path(p, REPO_ROOT) for p in (cfg.agents.base, cfg.agents.alt))
-    return (alt, base) if cfg.agents.swap else (base, alt)
-
-
-def make_agents(cfg: DictConfig):
+def load_components(cfg: DictConfig) -> dict[str, Component]:
+    """The base and the alternative (``agents.swap`` exchanges them): this package's checkpoints, SB3 zips or
+    ``controller:NAME`` (with ``agents.base_value`` / ``agents.alt_value``, or fitted on the spot); relative paths
+    start at the folder the user launched from."""
     if cfg.env.name == "mock":  # base pushes x up (reward +0.5), alternative gives reward 0.2
-        base = (ConstantActor([0.5]), LinearValue([0.0, 1.0, 1.0], in_keys=["observation", "action"]))
-        alt = (ConstantActor([0.2]), LinearValue([0.1, 0.0], bias=1.0))
-        return base, alt
-    with config_key("agents.base_reduce", "reduce"):
-        return tuple(load_agent(p, reduce=cfg.agents.base_reduce, env_id=cfg.env.name) for p in agent_paths(cfg))
+        base = Component(
+            ConstantActor([0.5]), LinearValue([0.0, 1.0, 1.0], in_keys=["observation", "action"]), "td3", "base", None
+        )
+        alt = Component(ConstantActor([0.2]), LinearValue([0.1, 0.0], bias=1.0), "ppo", "alternative", None)
+        return {"base": base, "alt": alt}
+    specs = {"base": (cfg.agents.base, cfg.agents.base_value), "alt": (cfg.agents.alt, cfg.agents.alt_value)}
+    if cfg.agents.swap:
+        specs = {"base": specs["alt"], "alt": specs["base"]}
+    out = {}
+    for role, (spec, value) in specs.items():
+        with config_key(f"agents.{role}", "spec"), config_key("agents.base_reduce", "reduce"):
+            out[role] = load_component(
+                spec, root=launch_folder(), value=value, env_id=cfg.env.name, reduce=cfg.agents.base_reduce
+            )
+        if out[role].value is None:  # a controller without a value file: fit it on its own returns, here
+            out[role].value = fit_controller_value(cfg, out[role])
+    if out["base"].name == out["alt"].name:
+        out["base"].name, out["alt"].name = f"{out['base'].name} (base)", f"{out['alt'].name} (alternative)"
+    return out
 
 
-def policy_names(cfg: DictConfig) -> dict[str, str]:
-    """Table names: the algorithms (``TD3``, ``PPO``), with the role added when both are the same algorithm."""
-    if cfg.env.name == "mock":
-        return {"base": "base", "alt": "alternative"}
-    base, alt = (agent_algo(p).upper() for p in agent_paths(cfg))
-    if base == alt:
-        return {"base": f"{base} (base)", "alt": f"{alt} (alternative)"}
-    return {"base": base, "alt": alt}
+def launch_folder() -> Path:
+    """The folder the user launched from (Hydra's original working directory; the current one outside Hydra)."""
+    try:
+        return Path(get_original_cwd())
+    except ValueError:  # not inside a Hydra app (e.g. evaluate() called from a test)
+        return Path.cwd()
 
 
-def make_multicalf(cfg: DictConfig, base, alt) -> MultiCALFModule:
+def fit_controller_value(cfg: DictConfig, component: Component):
+    """A controller's value, fitted on its own returns on this env (``agents.value_gamma``: the base critic's
+    discount; ``agents.value_rounds`` rollouts of ``env.num_envs`` episodes)."""
+    log.info(
+        "fitting %s's value on its own returns (gamma %s, %d x %d episodes of %s)",
+        component.name,
+        cfg.agents.value_gamma,
+        cfg.agents.value_rounds,
+        cfg.env.num_envs,
+        cfg.env.name,
+    )
+    env = make_env(cfg, None)
+    with config_key("agents.value_gamma", "gamma"):
+        fitted = fit_value(
+            env,
+            component.actor,
+            gamma=cfg.agents.value_gamma,
+            max_episode_steps=cfg.env.max_episode_steps,
+            rounds=cfg.agents.value_rounds,
+        )
+    env.close()
+    log.info("fitted: validation R^2 %.3f, RMSE %.3g", fitted.stats["validation_r2"], fitted.stats["validation_rmse"])
+    return fitted.value
+
+
+def make_multicalf(cfg: DictConfig, base: Component, alt: Component) -> MultiCALFModule:
     """The Multi-CALF policy of the config's ``multicalf`` block (:meth:`MultiCALFOptions.from_mapping`)."""
-    return MultiCALFModule(*base, *alt, options=MultiCALFOptions.from_mapping(cfg.multicalf))
+    options = MultiCALFOptions.from_mapping(cfg.multicalf)
+    if cfg.multicalf.goal_lock and cfg.env.goal_box is None:
+        raise ValueError(
+            "multicalf.goal_lock=true needs env.goal_box (the goal set the lock hands to the alternative)."
+        )
+    goal_key = "in_goal" if cfg.multicalf.goal_lock else None
+    return MultiCALFModule(base.actor, base.value, alt.actor, alt.value, options=options, goal_key=goal_key)
 
 
 def run_policy(cfg: DictConfig, policy, primer=None, *, name: str = "policy"):
@@ -115,7 +160,7 @@ def single_policy_results(cfg: DictConfig, policy, checkpoint: Path | None, *, n
     if checkpoint is None or cfg.cache.dir is None:
         return run()
     env = {k: cfg.env[k] for k in ("seed", "num_envs", "max_episode_steps", "batch_mode")}
-    path = cache_file(resolve_path(cfg.cache.dir, REPO_ROOT), checkpoint, env=cfg.env.name, **env)
+    path = cache_file(resolve_path(cfg.cache.dir, launch_folder()), checkpoint, env=cfg.env.name, **env)
     return cached_episodes(path, checkpoint, run, log=log)
 
 
@@ -135,12 +180,11 @@ def main(cfg: DictConfig) -> dict:
 
 def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
     torch.set_num_threads(cfg.num_threads)
-    base, alt = make_agents(cfg)
+    components = load_components(cfg)
+    base, alt = components["base"], components["alt"]
     multicalf = make_multicalf(cfg, base, alt)
-    names = policy_names(cfg)
-    files: dict[str, Path | None] = {"base": None, "alt": None}
-    if cfg.env.name != "mock":
-        files["base"], files["alt"] = agent_paths(cfg)
+    names = {role: c.name for role, c in components.items()}
+    files: dict[str, Path | None] = {role: c.file for role, c in components.items()}
 
     unknown = set(cfg.policies) - {"base", "alt", "multicalf"}
     if unknown or "multicalf" not in cfg.policies:
@@ -149,15 +193,15 @@ def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
         )
     paths = {k: repo_relative(f, REPO_ROOT) if f is not None else None for k, f in files.items()}
     roles = {"base": "base", "alt": "alternative"}
-    components = [(names[k], roles[k], paths[k]) for k in ("base", "alt") if k in cfg.policies]
+    shown = [(names[k], roles[k], paths[k]) for k in ("base", "alt") if k in cfg.policies]
     env = {"env": cfg.env.name, "seed": cfg.env.seed, "max_episode_steps": cfg.env.max_episode_steps}
-    log.info(start_line(components, episodes=cfg.env.num_envs, out=out, **env))
+    log.info(start_line(shown, episodes=cfg.env.num_envs, out=out, **env))
     stats = {"level": cfg.stats.level, "resamples": cfg.stats.bootstrap_resamples, "seed": cfg.stats.seed}
     steps = cfg.env.max_episode_steps
     rows, episodes_of = [], {}
     for key, agent in (("base", base), ("alt", alt)):
         if key in cfg.policies:
-            episodes_of[names[key]] = single_policy_results(cfg, agent[0], files[key], name=names[key])
+            episodes_of[names[key]] = single_policy_results(cfg, agent.actor, files[key], name=names[key])
             rows.append(summarize_policy(names[key], episodes_of[names[key]], max_episode_steps=steps, **stats))
     mc_rollout = run_policy(cfg, multicalf, multicalf.make_tensordict_primer(), name="Multi-CALF")
     mc_episodes = episode_results(mc_rollout)
@@ -171,6 +215,7 @@ def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
         "level": cfg.stats.level,
         "max_episode_steps": steps,
         **base_action_stats(use_base, alive),
+        "alt_share": 1.0 - float((use_base & alive).sum()) / max(int(alive.sum()), 1),
         "relax_total": multicalf.relax.total(),
         "pair": {
             "base": paths["base"] or names["base"],

@@ -38,6 +38,7 @@ from torchrl.collectors import Collector
 
 from torchrl_multicalf import MultiCALFModule, MultiCALFTransform, TwinQValue
 from torchrl_multicalf.agents import load_value
+from torchrl_multicalf.agents.components import resolve
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs.gym_factory import make_gym_env
 from torchrl_multicalf.experiments.cli import ResumedConfig, config_key, continue_in, report_errors
@@ -54,7 +55,6 @@ from torchrl_multicalf.experiments.training import (
 from torchrl_multicalf.experiments.training_loop import Resume, TrainingLoop, remaining_frames
 from torchrl_multicalf.modules.options import MultiCALFOptions
 
-REPO_ROOT = Path(__file__).resolve().parents[1]  # multicalf.value is relative to it
 log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's train_*.log
 LINEAR_SYSTEM = "LinearSystem"  # env.name of the native linear system (not a Gymnasium id)
 ALTERNATIVES = {"energy_swing_up": "Pendulum-v1", "lqr": LINEAR_SYSTEM}  # multicalf.alternative -> its env.name
@@ -88,7 +88,7 @@ def check_bookkeeping(cfg: DictConfig) -> None:
 
 def energy_alternative(m: DictConfig) -> tuple:
     """Pendulum-v1: the energy swing-up controller and its fitted value (``multicalf.value``)."""
-    return EnergySwingUpController(), load_value(resolve_path(m.value, REPO_ROOT))
+    return EnergySwingUpController(), load_value(resolve(m.value, get_original_cwd()))
 
 
 def lqr_alternative(cfg: DictConfig) -> tuple:

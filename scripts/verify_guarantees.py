@@ -27,12 +27,11 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
 
 from torchrl_multicalf.experiments.cli import report_errors
 from torchrl_multicalf.experiments.guarantee_report import verify_linear, verify_pendulum
-
-REPO_ROOT = Path(__file__).resolve().parents[1]  # config paths are relative to it
 
 
 @hydra.main(config_path="../conf", config_name="verify_guarantees", version_base="1.3")
@@ -41,7 +40,7 @@ def main(cfg: DictConfig) -> dict:
     out = Path(cfg.output.dir) if cfg.output.dir else Path(HydraConfig.get().runtime.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     if cfg.task == "pendulum":
-        report, md = verify_pendulum(cfg, out, REPO_ROOT)
+        report, md = verify_pendulum(cfg, out, get_original_cwd())  # relative paths: from the launch folder
     elif cfg.task == "linear":
         report, md = verify_linear(cfg, out)
     else:

@@ -64,13 +64,16 @@ def test_shipped_checkpoints(tmp_path, script_runner):
 
 @pytest.mark.mujoco
 def test_checkpoint_paths_resolve_from_any_working_directory(tmp_path):
-    """``agents.base`` / ``agents.alt`` are relative to the repository root, not to the launch folder."""
+    """The defaults (``shipped:...``) work from any folder; a relative ``agents.base`` starts at the launch folder,
+    as ``checkpoint.resume`` does."""
     import os
+    import shutil
     import subprocess
     import sys
 
     from .conftest import ROOT
 
+    shutil.copy(ROOT / "checkpoints" / "hopper-v5" / "td3.pt", tmp_path / "mytd3.pt")
     proc = subprocess.run(
         [
             sys.executable,
@@ -78,6 +81,7 @@ def test_checkpoint_paths_resolve_from_any_working_directory(tmp_path):
             "env.num_envs=2",
             "env.max_episode_steps=5",
             "output.figures=false",
+            "agents.base=mytd3.pt",
             f"hydra.run.dir={tmp_path / 'out'}",
         ],
         cwd=tmp_path,
@@ -157,3 +161,41 @@ def test_says_what_it_runs_and_shows_progress(tmp_path, script_runner):
         "evaluate.py", *MOCK, "output.figures=false", "output.progress_bar=false", f"hydra.run.dir={tmp_path}/q"
     )
     assert "episodes):" not in quiet.stderr
+
+
+def test_own_pair_sb3_zip_and_a_controller(tmp_path, script_runner):
+    # a user's own pair: an SB3 model zip as the base, a controller as the alternative with its value fitted on the
+    # spot (agents.alt_value unset), the goal box and the goal lock; no rollout written by the user
+    proc = script_runner(
+        "evaluate.py",
+        "env.name=Pendulum-v1",
+        "env.max_episode_steps=200",
+        "env.num_envs=6",
+        "agents.base=shipped:control_tasks/pendulum/ppo_high_60000_steps.zip",
+        "agents.alt=controller:energy_swing_up",
+        "agents.value_rounds=1",
+        "env.goal_box=[[1.0,0.0,0.0],[0.05,0.05,0.3]]",
+        "multicalf.goal_lock=true",
+        "multicalf.nu=0.015502",
+        "output.figures=false",
+        f"hydra.run.dir={tmp_path}",
+    )
+    r = results(tmp_path)
+    assert [row["policy"] for row in r["rows"]] == ["SB3 PPO", "EnergySwingUpController", "Multi-CALF"]
+    assert all("goal_rate" in row for row in r["rows"]) and r["rows"][1]["goal_rate"] == 1.0
+    assert 0.0 < r["alt_share"] < 1.0 and r["comparison"]["margin"] > 0
+    md = (tmp_path / "results.md").read_text()
+    assert "| goal reached |" in md and "the alternative acted at" in md
+    assert "fitting EnergySwingUpController's value on its own returns (gamma 0.99" in proc.stdout + proc.stderr
+
+
+def test_a_file_that_is_not_a_component(tmp_path):
+    from .conftest import script_error
+
+    err = script_error("evaluate.py", "agents.base=README.md", f"hydra.run.dir={tmp_path}")
+    assert (
+        "README.md is not a checkpoint of this package (a TD3/PPO .pt), an SB3 model (.zip) or 'controller:NAME'" in err
+    )
+    assert "weights_only=False" not in err
+    err = script_error("evaluate.py", "agents.alt=controller:pid", f"hydra.run.dir={tmp_path}")
+    assert "no controller named 'pid'" in err

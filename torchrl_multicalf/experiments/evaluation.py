@@ -117,12 +117,17 @@ def episode_results(rollout: TensorDictBase) -> dict[str, list]:
         {'returns': [3.0, 3.0], 'lengths': [2, 3], 'falls': [True, False], 'finished': [True, False]}
     """
     returns, lengths, finished = first_episode_stats(rollout)
-    return {
+    out = {
         "returns": returns.reshape(-1).tolist(),
         "lengths": lengths.reshape(-1).tolist(),
         "falls": first_episode_falls(rollout).reshape(-1).tolist(),
         "finished": finished.reshape(-1).tolist(),
     }
+    if ("next", "in_goal") in rollout.keys(True):  # a goal flag (GoalFlag): in the goal set at the episode's last step
+        mask = first_episode_mask(rollout.get(("next", "done")))
+        last = (mask.cumsum(-2) == mask.sum(-2, keepdim=True)) & mask
+        out["goal"] = (rollout.get(("next", "in_goal")) & last).any(-2).reshape(-1).tolist()
+    return out
 
 
 def finished_mask(episodes: Mapping[str, Sequence[Any]]) -> torch.Tensor:

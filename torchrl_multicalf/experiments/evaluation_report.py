@@ -96,15 +96,19 @@ comparisons below): base 1.
         <BLANKLINE>
     """
     level = round(100 * extra["level"])
+    goal = all("goal_rate" in r for r in rows) and bool(rows)
     lines = [
-        f"| policy | mean return | std | {level}% bootstrap CI | mean episode length | falls | episodes |",
-        "|---|---|---|---|---|---|---|",
+        f"| policy | mean return | std | {level}% bootstrap CI | mean episode length | falls | "
+        + ("goal reached | " if goal else "")
+        + "episodes |",
+        "|---|---|---|---|---|---|" + ("---|" if goal else "") + "---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['policy']} | {r['mean_return']:.1f} | {r['std_return']:.1f} | "
             f"[{r['ci_low']:.1f}, {r['ci_high']:.1f}] | {r['mean_length']:.1f} | {r['fall_rate']:.0%} | "
-            f"{r['episodes']} |"
+            + (f"{r['goal_rate']:.0%} | " if goal else "")
+            + f"{r['episodes']} |"
         )
     unfinished = [f"{r['policy']} {r['unfinished']}" for r in rows if r.get("unfinished")]
     if unfinished:
@@ -124,7 +128,8 @@ comparisons below): base 1.
     lines += [
         "",
         f"Multi-CALF base actions per episode: mean {extra['base_count_mean']:.2f}, max {extra['base_count_max']}, "
-        f"bound relax.total() = {extra['relax_total']:.2f}.",
+        f"bound relax.total() = {extra['relax_total']:.2f}"
+        + (f"; the alternative acted at {extra['alt_share']:.1%} of the steps." if "alt_share" in extra else "."),
     ]
     if comparisons:
         lines += ["", recommendation(comparisons[0], extra)]

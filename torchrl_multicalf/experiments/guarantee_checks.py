@@ -24,6 +24,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, EnvBase, ExplorationType, InitTracker, Transform, TransformedEnv, set_exploration_type
 
 from torchrl_multicalf import MultiCALFModule
+from torchrl_multicalf.agents.components import resolve
 from torchrl_multicalf.agents.loaders import load_td3, load_value
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.controllers.lqr import LQRController
@@ -335,7 +336,8 @@ def pendulum_bases(cfg: DictConfig, root: str | os.PathLike) -> dict[str, Policy
 
     Args:
         cfg (DictConfig): the ``conf/verify_guarantees.yaml`` config.
-        root (path-like): the folder the config's paths are relative to (the repository).
+        root (path-like): the folder the config's relative paths start at (the launch folder); ``shipped:FILE``
+            names a shipped checkpoint from anywhere.
 
     Raises:
         ValueError: an unknown or no base.
@@ -356,9 +358,9 @@ def pendulum_bases(cfg: DictConfig, root: str | os.PathLike) -> dict[str, Policy
     for name in pc.bases:
         if name == "td3":
             with config_key("pendulum.td3_reduce", "reduce"):
-                bases["TD3"] = load_td3(root / pc.td3, reduce=pc.td3_reduce)
+                bases["TD3"] = load_td3(resolve(pc.td3, root), reduce=pc.td3_reduce)
         elif name == "bad":
-            bases["bad"] = (AntiSwingController(gain=pc.base_gain), NegatedValue(load_value(root / pc.value)))
+            bases["bad"] = (AntiSwingController(gain=pc.base_gain), NegatedValue(load_value(resolve(pc.value, root))))
         else:
             raise ValueError(f"pendulum.bases: expected entries from ['td3', 'bad']; got {name!r}.")
     if not bases:

@@ -86,6 +86,11 @@ def summarize_policy(
         "ci_high": hi,
         "mean_length": float(torch.tensor(episodes["lengths"], dtype=torch.float64)[done].mean()),
         "fall_rate": float(torch.tensor(episodes["falls"], dtype=torch.float64)[done].mean()),
+        **(
+            {"goal_rate": float(torch.tensor(episodes["goal"], dtype=torch.float64)[done].mean())}
+            if "goal" in episodes
+            else {}
+        ),
         "returns": [float(r) for r in returns],
     }
 
