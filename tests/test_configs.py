@@ -98,7 +98,7 @@ _GUARDED = [*GUARD_KEYS[:5], "p_relax", "decay", "nu", "coins", "seed", *GUARD_K
 
 #: Every config's ``multicalf`` block, its keys in order (``None``: the config has no block).
 MULTICALF_KEYS = {
-    "evaluate": ["p_relax", "decay", "budget", "nu", "improvement", "monotone_guard", "coins", "seed"],
+    "evaluate": ["p_relax", "decay", "budget", "nu", "improvement", "monotone_guard", "coins", "seed", "goal_lock"],
     "fit_value": None,
     "fit_value_control_cartpole": None,
     "fit_value_control_pendulum": None,
@@ -135,7 +135,9 @@ def test_multicalf_keys_are_the_options_and_the_scripts(name):
     assert list(m) == MULTICALF_KEYS[name]
     # what the rule does not read is exactly what the guarded training script reads, and nothing else
     script_keys = [k for k in m if k not in CONFIG_KEYS]
-    assert script_keys == (GUARD_KEYS if name.startswith("td3_guarded") else [])
+    # (evaluate reads goal_lock itself: it builds the module's goal_key from it and env.goal_box)
+    expected = GUARD_KEYS if name.startswith("td3_guarded") else ["goal_lock"] if name == "evaluate" else []
+    assert script_keys == expected
     options = MultiCALFOptions.from_mapping(m)
     assert options.relax.p_relax == m.p_relax and options.nu == m.nu
     if m.get("budget") is None:

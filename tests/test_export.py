@@ -181,7 +181,8 @@ def test_every_option_reaches_the_exported_program(tmp_path):
     ro = env.rollout(12, policy, break_when_any_done=False)
     use = ro["multicalf", "use_base"]
     assert use.any() and not use.all()
-    state = [torch.zeros(3, 1, dtype=torch.int64 if n in ("step", "base_count") else torch.float32) for n in STATE_KEYS]
+    ints = ("step", "base_count", "episode_key")
+    state = [torch.zeros(3, 1, dtype=torch.int64 if n in ints else torch.float32) for n in STATE_KEYS]
     for t in range(12):
         action, use_base, *state = step_function(
             ro["observation"][:, t], ro["is_init"][:, t], ro["multicalf", "uniform"][:, t], *state

@@ -29,9 +29,9 @@ class MultiCALFStepFunction(nn.Module):
     (:data:`~torchrl_multicalf.keys.STATE_KEYS`, then ``commit_left`` and ``commit_choice`` with ``commit > 1``), each
     ``[*batch, 1]`` (``step``, ``base_count`` and ``episode_key`` int64; ``v_dagger_base`` and ``value_base_init``
     ``[*batch, K]`` for a policy with K base candidates). The coins ``uniform`` are an input, so the
-    caller owns the randomness (a ``torch.Generator`` cannot be exported); ``episode_key`` is carried as given
-    (:func:`~torchrl_multicalf.modules.rule.episode_key` of an episode's first observation gives the key that
-    :func:`~torchrl_multicalf.modules.rule.counter_coins` turns into the module's coins). This is what
+    caller owns the randomness (a ``torch.Generator`` cannot be exported); ``episode_key`` is computed from the
+    observation at an episode's first step as the module does (with ``seed=`` coins keyed by the observation), and
+    :func:`~torchrl_multicalf.modules.rule.counter_coins` of it and ``step`` gives the module's coins. This is what
     :func:`~torchrl_multicalf.export_policy` traces; it reuses the policy's own branches and rule.
 
     Args:
@@ -94,6 +94,7 @@ class MultiCALFStepFunction(nn.Module):
             uniform=uniform,
             value_base_at_alt=value_at_alt,
             in_goal=in_goal,
+            observation=observation if self.rule.keys_by_observation else None,
         )
         return (action, diagnostics["use_base"], *[next_state.get(name).clone() for name in self.rule.state_keys])
 

@@ -170,6 +170,7 @@ class TestTrainTD3:
             "train_td3.py",
             *TD3_TINY,
             "collector.total_frames=400",
+            "env.bookkeeping=false",  # a resume keeps the run's settings but the keys given here
             f"checkpoint.resume={resumed}/td3.pt",
             f"hydra.run.dir={resumed}",
         )

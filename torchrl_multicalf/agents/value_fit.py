@@ -100,7 +100,7 @@ def fit_value(
         >>> from torchrl_multicalf.envs import make_gym_env
         >>> _ = torch.manual_seed(0)
         >>> env = make_gym_env("Pendulum-v1", num_envs=8, seed=0, max_episode_steps=200)
-        >>> fitted = fit_value(env, EnergySwingUpController(), gamma=0.99, max_episode_steps=200, rounds=1, epochs=5)
+        >>> fitted = fit_value(env, EnergySwingUpController(), gamma=0.99, max_episode_steps=200, rounds=1, epochs=50)
         >>> fitted.stats["samples"], fitted.stats["gamma"], fitted.stats["validation_r2"] > 0.5
         (1600, 0.99, True)
     """

@@ -18,6 +18,7 @@ import torch
 from omegaconf import DictConfig
 
 from torchrl_multicalf import GeometricRelax
+from torchrl_multicalf.agents.components import resolve
 from torchrl_multicalf.agents.loaders import load_value
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
@@ -274,7 +275,7 @@ def verify_pendulum(cfg: DictConfig, out: str | os.PathLike, root: str | os.Path
     """
     out = Path(out)
     pc = cfg.pendulum
-    alt = (EnergySwingUpController(), load_value(Path(root) / pc.value))
+    alt = (EnergySwingUpController(), load_value(resolve(pc.value, root)))
     relax = GeometricRelax(cfg.multicalf.p_relax, cfg.multicalf.decay)
     goal = BoxGoalDistance(list(pc.goal_center), list(pc.goal_half_widths))
     runs: list[tuple[str, Any, bool | None, str]] = [("alternative alone", alt[0], None, "")]
