@@ -113,10 +113,10 @@ print(all(torch.equal(fast[key], slow[key]) for key in ("action", ("multicalf", 
 # ---------------------------------
 # For a robot or C++, :func:`~torchrl_multicalf.export_policy` writes one step as a ``torch.export``
 # program with explicit state: inputs ``(observation, is_init, uniform, *state)``, outputs
-# ``(action, use_base, *next_state)``. The caller owns the state (feed ``next_state`` back; the five
-# tensors are ``v_dagger_base``, ``v_dagger_alt``, ``step``, ``base_count`` and ``value_base_init``, each
-# ``[batch, 1]``, the two counters int64), marks an episode's first step with ``is_init=True`` and draws the
-# coins ``uniform`` in ``[0, 1)``. The batch size is the example's (2 here).
+# ``(action, use_base, *next_state)``. The caller owns the state (feed ``next_state`` back; the six
+# tensors are ``v_dagger_base``, ``v_dagger_alt``, ``step``, ``base_count``, ``value_base_init`` and
+# ``episode_key``, each ``[batch, 1]``, the counters and the key int64), marks an episode's first step
+# with ``is_init=True`` and draws the coins ``uniform`` in ``[0, 1)``. The batch size is the example's (2 here).
 
 import os  # noqa: E402
 import subprocess  # noqa: E402
@@ -139,7 +139,7 @@ coins = torch.Generator().manual_seed(0)
 obs = torch.zeros(2, 2)
 is_init = torch.ones(2, 1, dtype=torch.bool)
 state = [torch.zeros(2, 1), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64),
-         torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1)]
+         torch.zeros(2, 1, dtype=torch.int64), torch.zeros(2, 1), torch.zeros(2, 1, dtype=torch.int64)]
 for t in range(6):
     action, use_base, *state = step(obs, is_init, torch.rand(2, 1, generator=coins), *state)
     print(t, use_base.flatten().int().tolist(), [round(a, 3) for a in action.flatten().tolist()])

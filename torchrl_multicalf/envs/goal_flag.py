@@ -55,8 +55,8 @@ class GoalFlag(Transform):
             flag. Defaults to ``None``: give ``box``.
 
     Keyword Args:
-        box (tuple of two sequences, optional): ``(center, half_widths)`` of a box on the observation. Defaults to
-            ``None``: give ``in_goal``.
+        box (tuple, optional): ``(center, half_widths)``, two sequences of floats: a box on the observation.
+            Defaults to ``None``: give ``in_goal``.
         in_key (NestedKey): the observation. Defaults to ``"observation"``.
         out_key (NestedKey): the flag. Defaults to ``"in_goal"``.
 
