@@ -1,0 +1,109 @@
+"""Evaluate a held-out task's TD3 snapshots alone on the 100 registered trials (stage candidates, stopping rule).
+
+``python -m studies.held_out_tasks.evaluate_snapshots auv /path/to/run/snapshots`` runs every snapshot not yet in
+``docs/results/held_out_tasks/<task>_snapshots.csv`` (the base alone: deterministic actions, the published accounting,
+``torchrl_multicalf.evaluation.run_published_trials``), appends its row (frames, SHA-256, mean return, half-width,
+goal rate), and says whether the registered stopping rule is met (``registration.STOPPING``). No combined policy is
+run here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import re
+from pathlib import Path
+
+import torch
+
+from studies.held_out_tasks.registration import STOPPING, TASKS, TRIAL_SEEDS
+from torchrl_multicalf.agents import load_td3
+from torchrl_multicalf.agents.checkpoint import sha256_of
+from torchrl_multicalf.atomic_write import atomic_write
+from torchrl_multicalf.envs.contaminated_zone_auv import ContaminatedZoneAUVEnv
+from torchrl_multicalf.envs.treasure_collecting_robot import TreasureCollectingRobotEnv
+from torchrl_multicalf.evaluation import run_published_trials
+
+RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "held_out_tasks"
+GOAL = {"auv": ContaminatedZoneAUVEnv.in_goal, "robot": TreasureCollectingRobotEnv.in_goal}
+FIELDS = ["frames", "file", "sha256", "mean_return", "ci95", "goal_rate"]
+
+
+def snapshot_frames(path: Path) -> int:
+    """The frame count in a snapshot's name (``td3_00170000.pt``).
+
+    Examples:
+        >>> snapshot_frames(Path("snapshots/td3_00170000.pt"))
+        170000
+    """
+    match = re.fullmatch(r"td3_(\d+)", path.stem)
+    if match is None:
+        raise ValueError(f"not a snapshot name (td3_<frames>.pt): {path.name}")
+    return int(match.group(1))
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def stopping_met(rows: list[dict[str, str]], high_return: float, window: int) -> int | None:
+    """The frame count at which ``window`` consecutive snapshots first reached ``high_return``, else ``None``.
+
+    Examples:
+        >>> rows = [{"frames": str(f), "mean_return": str(r)} for f, r in [(1, -9), (2, -1), (3, -2), (4, -3)]]
+        >>> stopping_met(rows, -3.0, 2), stopping_met(rows, -1.0, 2)
+        (3, None)
+    """
+    run = 0
+    for row in sorted(rows, key=lambda r: int(r["frames"])):
+        run = run + 1 if float(row["mean_return"]) >= high_return else 0
+        if run >= window:
+            return int(row["frames"])
+    return None
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("task", choices=sorted(TASKS))
+    parser.add_argument("snapshots", type=Path, help="the training run's snapshot folder")
+    parser.add_argument("--out", type=Path, default=None, help="the CSV (default: docs/results/held_out_tasks/)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    task = TASKS[args.task]
+    out = args.out or RESULTS / f"{args.task}_snapshots.csv"
+    rows = read_rows(out)
+    done = {row["file"] for row in rows}
+    for path in sorted(args.snapshots.glob("td3_*.pt")):
+        if path.name in done:
+            continue
+        actor, _ = load_td3(path)
+        trials = run_published_trials(task.env_id, actor, TRIAL_SEEDS, GOAL[args.task])
+        frames = snapshot_frames(path)
+        row = {
+            "frames": str(frames),
+            "file": path.name,
+            "sha256": sha256_of(path),
+            "mean_return": repr(trials.mean_return),
+            "ci95": repr(trials.ci95),
+            "goal_rate": repr(trials.goal_rate),
+        }
+        rows.append(row)
+        print(f"{path.name}: {trials.mean_return:.2f} +- {trials.ci95:.2f}, goal {100 * trials.goal_rate:.0f}%")
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(sorted(rows, key=lambda r: int(r["frames"])))
+        atomic_write(out, buffer.getvalue())
+    stop = stopping_met(rows, task.stage_returns["High"], STOPPING.window)
+    print(
+        f"{len(rows)} snapshots in {out}; stopping rule ({STOPPING.window} in a row at or above the published High "
+        f"{task.stage_returns['High']:.1f}): " + (f"met at {stop} frames" if stop is not None else "not met")
+    )
+
+
+if __name__ == "__main__":
+    main()

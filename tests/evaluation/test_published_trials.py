@@ -1,0 +1,39 @@
+import numpy as np
+import pytest
+
+from torchrl_multicalf.controllers import ContaminatedZoneAUVController, TreasureCollectingRobotController
+from torchrl_multicalf.envs import AUV_ID, ROBOT_ID
+from torchrl_multicalf.envs.contaminated_zone_auv import ContaminatedZoneAUVEnv
+from torchrl_multicalf.envs.treasure_collecting_robot import TreasureCollectingRobotEnv
+from torchrl_multicalf.evaluation import TrialOutcome, run_published_trials
+from torchrl_multicalf.testing import ConstantActor
+
+
+class TestRunPublishedTrials:
+    def test_masks_after_the_end(self):
+        # the robot's trials end at different steps: each return stops there (the published 103 and 90)
+        out = run_published_trials(
+            ROBOT_ID, TreasureCollectingRobotController(), [20260801, 20260802], TreasureCollectingRobotEnv.in_goal
+        )
+        assert isinstance(out, TrialOutcome)
+        assert out.lengths.tolist() == [103, 90] and out.goal.tolist() == [True, True]
+        assert out.mean_return == float(out.returns.mean(dtype=np.float64)) and out.goal_rate == 1.0
+
+    def test_goal_not_reached(self):
+        # turning in place never reaches the goal: 1000 steps, truncated, outside the goal set
+        out = run_published_trials(ROBOT_ID, ConstantActor([3.0]), [1], TreasureCollectingRobotEnv.in_goal)
+        assert out.lengths.tolist() == [1000] and out.goal.tolist() == [False]
+
+    def test_max_steps_cuts_off(self):
+        out = run_published_trials(
+            AUV_ID, ContaminatedZoneAUVController(), [20260801], ContaminatedZoneAUVEnv.in_goal, max_steps=10
+        )
+        assert out.lengths.tolist() == [10] and out.goal.tolist() == [False]
+
+    def test_half_width(self):
+        out = TrialOutcome(np.arange(4), np.array([1.0, 2.0, 3.0, 4.0], dtype=np.float32), np.ones(4), np.ones(4, bool))
+        assert out.ci95 == pytest.approx(1.96 * np.std([1.0, 2.0, 3.0, 4.0]) / 2)
+
+    def test_no_seeds(self):
+        with pytest.raises(ValueError, match="seeds must hold at least one trial's seed"):
+            run_published_trials(ROBOT_ID, ConstantActor([0.0]), [], TreasureCollectingRobotEnv.in_goal)
