@@ -33,8 +33,9 @@ from torchrl.envs import Compose, EnvBase, InitTracker, RewardSum, StepCounter, 
 from torchrl_multicalf import MultiCALFModule
 from torchrl_multicalf.agents.components import Component, load_component
 from torchrl_multicalf.agents.value_fit import fit_value
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.envs import GoalFlag, make_gym_env
-from torchrl_multicalf.experiments.cli import config_key, report_errors
+from torchrl_multicalf.experiments.cli import ConfigError, config_key, report_errors
 from torchrl_multicalf.experiments.episode_cache import cache_file, cached_episodes
 from torchrl_multicalf.experiments.evaluation import (
     base_action_stats,
@@ -173,13 +174,31 @@ def main(cfg: DictConfig) -> dict:
     overrides = " ".join(hydra_cfg.overrides.task) or "(none)"
     try:
         return evaluate(cfg, out, overrides=overrides)
+    except KeyboardInterrupt:  # one line, and the run folder says it was cut short
+        atomic_write(out / "interrupted.txt", "interrupted (Ctrl-C) before the results were written\n")
+        log.error("evaluation interrupted (Ctrl-C); %s holds no results (interrupted.txt)", out)
+        raise SystemExit(130) from None
     except Exception as err:  # recorded for scripts/aggregate.py; report_errors logs it
-        (out / "error.txt").write_text(f"{type(err).__name__}: {err}\n")
+        atomic_write(out / "error.txt", f"{type(err).__name__}: {err}\n")
         raise
+
+
+def check_env_name(name: str) -> None:
+    """A clear error for an env id Gymnasium does not know, with its closest registered ids."""
+    import difflib
+
+    import gymnasium as gym
+
+    if name == "mock" or name in gym.registry:
+        return
+    close = difflib.get_close_matches(name, list(gym.registry), n=3)
+    hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+    raise ConfigError(f"env.name={name!r} is not a registered Gymnasium env{hint}")
 
 
 def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
     torch.set_num_threads(cfg.num_threads)
+    check_env_name(cfg.env.name)
     components = load_components(cfg)
     base, alt = components["base"], components["alt"]
     multicalf = make_multicalf(cfg, base, alt)

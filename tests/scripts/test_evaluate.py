@@ -199,3 +199,47 @@ def test_a_file_that_is_not_a_component(tmp_path):
     assert "weights_only=False" not in err
     err = script_error("evaluate.py", "agents.alt=controller:pid", f"hydra.run.dir={tmp_path}")
     assert "no controller named 'pid'" in err
+
+
+def test_unknown_env_names_the_env(tmp_path):
+    from .conftest import script_error
+
+    err = script_error("evaluate.py", "env.name=Hoper-v5", f"hydra.run.dir={tmp_path}")
+    assert "env.name='Hoper-v5' is not a registered Gymnasium env; did you mean 'Hopper-v5'" in err
+    assert "checkpoint" not in err.split("env.name=")[-1]
+
+
+@pytest.mark.mujoco
+def test_ctrl_c_exits_with_one_line_and_marks_the_folder(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from .conftest import ROOT
+
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "evaluate.py"),
+            "output.progress_bar=false",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "RL_WARNINGS": "0"},
+    )
+    deadline = time.time() + 120
+    while not (tmp_path / "evaluate.log").is_file() or "evaluating" not in (tmp_path / "evaluate.log").read_text():
+        assert proc.poll() is None and time.time() < deadline
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in out + err
+    assert "evaluation interrupted (Ctrl-C)" in out + err
+    assert (tmp_path / "interrupted.txt").is_file() and not (tmp_path / "results.json").exists()
