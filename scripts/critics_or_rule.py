@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.experiments.critics_or_rule import (
     ARMS,
     CONFIRM_EPISODES,
@@ -124,9 +125,7 @@ def claim(path: Path) -> bool:
 
 
 def save(path: Path, result: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result))
-    tmp.replace(path)
+    atomic_write(path, json.dumps(result))
     path.with_suffix(".running").unlink()
 
 
@@ -174,11 +173,11 @@ def main() -> None:
                     flush=True,
                 )
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "summary.md").write_text(table(args.out))
+    atomic_write((args.out / "summary.md"), table(args.out))
     if args.confirm:  # the registration confirms arms; the diagnosis is of the 30-episode runs
         print(f"wrote {args.out / 'summary.md'}")
         return
-    (args.out / "diagnosis.md").write_text(diagnosis_table(args.out))
+    atomic_write((args.out / "diagnosis.md"), diagnosis_table(args.out))
     print(f"wrote {args.out / 'summary.md'} and diagnosis.md")
 
 

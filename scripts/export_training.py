@@ -13,6 +13,7 @@ import argparse
 import shutil
 from pathlib import Path
 
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.experiments.training import plot_learning_curve
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,7 +52,7 @@ def _append(target: Path, csv: Path) -> None:
     last = float(old[-1].split(",")[0]) if old else float("-inf")
     new = [row for row in csv.read_text().splitlines() if row and float(row.split(",")[0]) > last]
     target.parent.mkdir(parents=True, exist_ok=True)
-    target.write_text("\n".join([*old, *new]) + "\n")
+    atomic_write(target, "\n".join([*old, *new]) + "\n")
 
 
 if __name__ == "__main__":

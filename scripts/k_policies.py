@@ -28,6 +28,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents import load_agent, load_td3, load_value
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.experiments.evaluation import first_episode_falls, first_episode_mask, first_episode_stats
@@ -101,8 +102,8 @@ def hopper(out: Path) -> str:
         + f". {HOPPER_EPISODES} episodes, env seed {HOPPER_SEED}, lambda 0.99, p_relax 0.8, nu 0.01, coin seed 0."
     )
     md, best, table = hopper_markdown(singles, runs, header=header, budget=RELAX.total())
-    (out / "hopper.md").write_text(md)
-    (out / "hopper.json").write_text(json.dumps({"singles": singles, "runs": table, "best": best}, indent=2))
+    atomic_write((out / "hopper.md"), md)
+    atomic_write((out / "hopper.json"), json.dumps({"singles": singles, "runs": table, "best": best}, indent=2))
     return md
 
 
@@ -145,9 +146,9 @@ def goal_rates(out: Path, task: str) -> str:
             rows.append(s)
             print(f"{task} {comparator} K={k}: {s['reached_G']}/{s['episodes']}", flush=True)
     md = goal_rates_markdown(rows)
-    (out / f"{task}.md").write_text(md)
+    atomic_write((out / f"{task}.md"), md)
     keep = [{k: v for k, v in r.items() if not isinstance(v, list)} for r in rows]
-    (out / f"{task}.json").write_text(json.dumps(keep, indent=2))
+    atomic_write((out / f"{task}.json"), json.dumps(keep, indent=2))
     return md
 
 

@@ -27,6 +27,7 @@ import torch
 
 from torchrl_multicalf.agents import from_sb3
 from torchrl_multicalf.agents.checkpoint import sha256_of
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.experiments.control_tasks import TASKS, ControlTask
 from torchrl_multicalf.experiments.control_trials import run_trials
 
@@ -139,9 +140,10 @@ def main() -> None:
             if sha256_of(args.ship / name) != chosen["selected_sha256"]:
                 raise RuntimeError(f"{name}: the copy's hash differs from the evaluated snapshot's.")
             lines.append(f"{chosen['selected_sha256']}  {name}")
-        (args.ship / "SHA256SUMS").write_text("\n".join(lines) + "\n")
-        (args.ship / "stages.json").write_text(
-            json.dumps({k: v for k, v in summary.items() if k != "evaluation_wall_s"}, indent=2) + "\n"
+        atomic_write((args.ship / "SHA256SUMS"), "\n".join(lines) + "\n")
+        atomic_write(
+            (args.ship / "stages.json"),
+            json.dumps({k: v for k, v in summary.items() if k != "evaluation_wall_s"}, indent=2) + "\n",
         )
 
 

@@ -28,6 +28,7 @@ from stable_baselines3.common.logger import configure
 
 import torchrl_multicalf.envs  # noqa: F401  (registers the cart-pole swing-up)
 from torchrl_multicalf.agents.checkpoint import library_versions
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.experiments.control_tasks import TASKS, make_base_ppo
 
 SNAPSHOT_EVERY = 3_000
@@ -83,7 +84,7 @@ def main() -> None:
         "cpu": _cpu_name(),
         "cpu_count": os.cpu_count(),
     }
-    (args.out / "run.json").write_text(json.dumps(run, indent=2) + "\n")
+    atomic_write((args.out / "run.json"), json.dumps(run, indent=2) + "\n")
 
 
 if __name__ == "__main__":

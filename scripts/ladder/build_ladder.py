@@ -24,6 +24,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_multicalf.agents.checkpoint import read_checkpoint, sha256_of
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.experiments.evaluation import first_episode_stats
 
@@ -52,7 +53,7 @@ def read_manifest(path: Path) -> list[dict]:
 
 def write_sums(ladder: Path) -> None:
     files = sorted(p for p in ladder.glob("*.pt"))
-    (ladder / "SHA256SUMS").write_text("".join(f"{sha256_of(p)}  {p.name}\n" for p in files))
+    atomic_write((ladder / "SHA256SUMS"), "".join(f"{sha256_of(p)}  {p.name}\n" for p in files))
 
 
 def main() -> None:

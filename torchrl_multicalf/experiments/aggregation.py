@@ -26,6 +26,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.experiments.pair_map import PAIR_KEYS, write_pair_map
 from torchrl_multicalf.experiments.stats import mean_ci
 
@@ -499,7 +500,7 @@ def write_markdown(sweep: Sweep, path: Path) -> None:
     lines.append(f"{n - bad} of {n} jobs finished; {bad} failed or left no result.")
     if sweep.unlisted:
         lines.append(f"Jobs that never started cannot be listed: {sweep.unlisted}.")
-    path.write_text("\n".join(lines) + "\n")
+    atomic_write(path, "\n".join(lines) + "\n")
 
 
 def public(row: dict[str, Any]) -> dict[str, Any]:
@@ -636,7 +637,7 @@ def aggregate(root: Path, out: Path | None = None, *, replicate_keys: Sequence[s
         "groups": [public(g) for g in sweep.groups],
         "jobs": [public(j) for j in sweep.jobs],
     }
-    (out / "sweep.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
+    atomic_write((out / "sweep.json"), json.dumps(summary, indent=2, sort_keys=True))
     for old in (*out.glob("pairs_*.png"), out / "pairs.md", out / "pairs.csv"):
         old.unlink(missing_ok=True)
     if any(k in sweep.columns for k in PAIR_KEYS[:2]):  # a sweep over pairs: the map instead of lambda x p_relax

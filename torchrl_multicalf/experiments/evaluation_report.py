@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.experiments.paired_comparison import recommendation
 from torchrl_multicalf.experiments.stats import format_p
 from torchrl_multicalf.schedules import RelaxSchedule
@@ -171,7 +172,7 @@ def write_tables(
     """
     out = Path(out)
     md = results_markdown(rows, comparisons, extra)
-    (out / "results.md").write_text(md)
+    atomic_write((out / "results.md"), md)
     with open(out / "results.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=[k for k in rows[0] if k != "returns"])
         writer.writeheader()
@@ -179,7 +180,7 @@ def write_tables(
             writer.writerow({k: v for k, v in r.items() if k != "returns"})
     comparison = comparisons[0] if comparisons else None
     payload = {"rows": rows, "comparison": comparison, "comparisons": comparisons, **extra}
-    (out / "results.json").write_text(json.dumps(payload, indent=2))
+    atomic_write((out / "results.json"), json.dumps(payload, indent=2))
     return md
 
 

@@ -20,6 +20,7 @@ from omegaconf import DictConfig
 from torchrl_multicalf import GeometricRelax
 from torchrl_multicalf.agents.components import resolve
 from torchrl_multicalf.agents.loaders import load_value
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.guarantee_checks import (
@@ -198,7 +199,7 @@ def verify_linear(cfg: DictConfig, out: str | os.PathLike) -> tuple[dict[str, An
         "overshoot": overshoot,
         "relax_total": relax.total(),
     }
-    (out / "report.json").write_text(json.dumps(report, indent=2))
+    atomic_write((out / "report.json"), json.dumps(report, indent=2))
     lines = [
         "| policy | reached G | rate | 95% Clopper-Pearson | mean max d_G | base actions mean / p99 / max "
         "| last base step (max) |",
@@ -236,7 +237,7 @@ def verify_linear(cfg: DictConfig, out: str | os.PathLike) -> tuple[dict[str, An
         f"tau_f ranges {overshoot['tau_f_min']}..{overshoot['tau_f_max']} steps.",
     ]
     md = "\n".join(lines) + "\n"
-    (out / "report.md").write_text(md)
+    atomic_write((out / "report.md"), md)
     if cfg.output.figures:
         plot_goal_distance(out / "goal_distance.png", distances["Multi-CALF (guard on)"], use_guarded, 200)
         _plot_cdf(out / "reaching_time_cdf.png", cdf_rows)
@@ -304,7 +305,7 @@ def verify_pendulum(cfg: DictConfig, out: str | os.PathLike, root: str | os.Path
         times = torch.tensor(results[v["policy"]]["reaching_time_d_star"])
         v["reaching_time_median"] = float(times[times >= 0].double().median()) if (times >= 0).any() else -1.0
         v["reaching_time_max"] = int(times.max())
-    (out / "report.json").write_text(json.dumps(report, indent=2))
+    atomic_write((out / "report.json"), json.dumps(report, indent=2))
     lines = [
         "| policy | reached G | rate | 95% Clopper-Pearson | reaching time median / max | base actions mean / max "
         "| return, first 200 steps |",
@@ -318,5 +319,5 @@ def verify_pendulum(cfg: DictConfig, out: str | os.PathLike, root: str | os.Path
             f"| {r['return_200_mean']:.1f} +/- {r['return_200_std']:.1f} |"
         )
     md = "\n".join([*lines, "", f"relax.total() = {relax.total():.1f}"]) + "\n"
-    (out / "report.md").write_text(md)
+    atomic_write((out / "report.md"), md)
     return report, md

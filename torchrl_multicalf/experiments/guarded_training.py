@@ -18,6 +18,7 @@ import torch
 from omegaconf import DictConfig
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
@@ -234,7 +235,8 @@ def summarize(cfg: DictConfig, task: str, runs: Path, out: Path) -> str:
     early = cfg.collector.total_frames // 5  # the first fifth of training
     alone = alternative_alone(cfg)
     rows, curves, worst_curves = run_rows(cfg, runs, early=early)
-    (out / "summary.json").write_text(
+    atomic_write(
+        (out / "summary.json"),
         json.dumps(
             {
                 "task": task,
@@ -244,12 +246,12 @@ def summarize(cfg: DictConfig, task: str, runs: Path, out: Path) -> str:
                 "worst_distance": {f"{a}_s{s}": c for (a, s), c in worst_curves.items()},
             },
             indent=2,
-        )
+        ),
     )
     budget = GeometricRelax(p_relax=cfg.multicalf.p_relax, decay=cfg.multicalf.decay).total()
     name = "LQR controller" if cfg.env.name == "LinearSystem" else "energy controller"
     md = summary_markdown(rows, alone, early=early, budget=budget, name=name)
-    (out / "summary.md").write_text(md)
+    atomic_write((out / "summary.md"), md)
 
     colors = {"plain": "C0", "guarded": "C1", "transform": "C2"}
     styles = {"plain": "-", "guarded": "-", "transform": "--"}

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.experiments.stats import format_p, min_pairs
 
 __all__ = [
@@ -224,7 +225,7 @@ def write_pair_map(jobs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
             f"| {r['verdict'] or ''} | {_fmt(r['base_fall_rate'], '.0%')} | {_fmt(r['alt_fall_rate'], '.0%')} "
             f"| {_fmt(r['base_count_mean'], '.1f')} |"
         )
-    written[1].write_text("\n".join(lines) + "\n")
+    atomic_write(written[1], "\n".join(lines) + "\n")
 
     gains = [r["gain"] for r in rows if r["gain"] is not None]
     scale = max((abs(g) for g in gains), default=1.0) or 1.0

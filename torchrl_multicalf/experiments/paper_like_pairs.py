@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.experiments.pair_map import verdict_counts
 from torchrl_multicalf.experiments.stats import format_p
 
@@ -215,5 +216,5 @@ def write_summary(pairs: Sequence[tuple[dict[str, Any], dict[str, Any]]], out: s
         writer.writeheader()
         writer.writerows(rows)
     md = summary_markdown(rows)
-    (out / "summary.md").write_text(md)
+    atomic_write((out / "summary.md"), md)
     return md
