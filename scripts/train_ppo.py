@@ -29,12 +29,10 @@ from torchrl.envs import ClipTransform, VecNorm
 
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
-from torchrl_multicalf.experiments.cli import ResumedConfig, continue_in, report_errors
+from torchrl_multicalf.experiments.cli import continue_in, report_errors
 from torchrl_multicalf.experiments.ppo_learner import PPOLearner
 from torchrl_multicalf.experiments.training import (
-    check_env_id,
     quiet_third_party_warnings,
-    resolve_path,
     worker_init,
 )
 from torchrl_multicalf.experiments.training_loop import Resume, TrainingLoop, remaining_frames
@@ -116,15 +114,10 @@ def main(cfg: DictConfig) -> None:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     torch.manual_seed(cfg.env.seed)
     np.random.seed(cfg.env.seed)
-    resume = None
-    if cfg.checkpoint.resume:
-        path = resolve_path(cfg.checkpoint.resume, get_original_cwd())
-        resume = Resume.read(path, algo="ppo", env_id=None)
-        # the run's own settings, with only the keys this command line gives changed (said in the log)
-        resumed = ResumedConfig.build(cfg, resume.payload.get("config", {}), HydraConfig.get().overrides.task)
-        cfg = resumed.cfg
-        log.info("%s", resumed.describe(path))
-        check_env_id(resume.payload, cfg.env.name, path)
+    # a resumed run takes its checkpoint's settings, with only the keys this command line gives changed (logged)
+    overrides = HydraConfig.get().overrides.task
+    resume, cfg = Resume.for_config(cfg, algo="ppo", overrides=overrides, launch_dir=get_original_cwd())
+    if resume is not None:
         torch.set_num_threads(cfg.optim.num_threads)
         run_dir = continue_in(resume.run_dir)  # logs, checkpoints and snapshots continue in the run's own folder
     frames = resume.frames if resume is not None else 0

@@ -41,16 +41,14 @@ from torchrl_multicalf.agents import load_value
 from torchrl_multicalf.agents.components import resolve
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
 from torchrl_multicalf.envs.gym_factory import make_gym_env
-from torchrl_multicalf.experiments.cli import ResumedConfig, config_key, continue_in, report_errors
+from torchrl_multicalf.experiments.cli import config_key, continue_in, report_errors
 from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.experiments.episode_max import EpisodeMax
 from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
 from torchrl_multicalf.experiments.linear_system import make_linear_system_env
 from torchrl_multicalf.experiments.td3_learner import TD3Learner
 from torchrl_multicalf.experiments.training import (
-    check_env_id,
     quiet_third_party_warnings,
-    resolve_path,
 )
 from torchrl_multicalf.experiments.training_loop import Resume, TrainingLoop, remaining_frames
 from torchrl_multicalf.modules.options import MultiCALFOptions
@@ -139,15 +137,10 @@ def main(cfg: DictConfig) -> None:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     torch.manual_seed(cfg.env.seed)
     np.random.seed(cfg.env.seed)
-    resume = None
-    if cfg.checkpoint.resume:
-        path = resolve_path(cfg.checkpoint.resume, get_original_cwd())
-        resume = Resume.read(path, algo="td3", env_id=None)
-        # the run's own settings, with only the keys this command line gives changed (said in the log)
-        resumed = ResumedConfig.build(cfg, resume.payload.get("config", {}), HydraConfig.get().overrides.task)
-        cfg = resumed.cfg
-        log.info("%s", resumed.describe(path))
-        check_env_id(resume.payload, cfg.env.name, path)
+    # a resumed run takes its checkpoint's settings, with only the keys this command line gives changed (logged)
+    overrides = HydraConfig.get().overrides.task
+    resume, cfg = Resume.for_config(cfg, algo="td3", overrides=overrides, launch_dir=get_original_cwd())
+    if resume is not None:
         torch.set_num_threads(cfg.optim.num_threads)
         run_dir = continue_in(resume.run_dir)  # the job log and Hydra's record move there; no new run folder is left
     frames = resume.frames if resume is not None else 0

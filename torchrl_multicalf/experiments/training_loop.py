@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -36,6 +36,7 @@ from torchrl_multicalf.agents.checkpoint import (
     set_rng_state,
     write_snapshot,
 )
+from torchrl_multicalf.experiments.cli import ResumedConfig
 from torchrl_multicalf.experiments.episode_tracker import EpisodeTracker
 from torchrl_multicalf.experiments.training import (
     StopRequest,
@@ -148,6 +149,23 @@ class Resume:
             updates=int(ts["updates"]),
             eval_history=list(ts.get("eval_history", [])),
         )
+
+    @classmethod
+    def for_config(
+        cls, cfg: Any, *, algo: str, overrides: Sequence[str], launch_dir: str | os.PathLike
+    ) -> tuple[Resume | None, Any]:
+        """The checkpoint a training config resumes from (``checkpoint.resume``, relative to ``launch_dir``) and the
+        config to run with: the checkpoint's own settings with only ``overrides`` (the command line's) applied
+        (:class:`~torchrl_multicalf.experiments.cli.ResumedConfig`, logged), its env checked against the result.
+        ``(None, cfg)`` when the config does not resume."""
+        if not cfg.checkpoint.resume:
+            return None, cfg
+        path = resolve_path(cfg.checkpoint.resume, launch_dir)
+        resume = cls.read(path, algo=algo, env_id=None)
+        resumed = ResumedConfig.build(cfg, resume.payload.get("config", {}), overrides)
+        log.info("%s", resumed.describe(path))
+        check_env_id(resume.payload, resumed.cfg.env.name, path)
+        return resume, resumed.cfg
 
     def restore_rng(self) -> None:
         """Puts back the torch, NumPy and Python RNG states of the checkpoint: call it after everything is built,
