@@ -18,6 +18,7 @@ __all__ = [
     "COMPARATORS",
     "IMPROVEMENTS",
     "MultiCALFStep",
+    "clip_value",
     "multicalf_select",
     "multicalf_step",
     "safe_reference",
@@ -178,6 +179,18 @@ def _updated_reference(value, v_dagger, finite, nu):
     return torch.where((value - v_dagger >= nu) & finite, value, v_dagger)
 
 
+def clip_value(value: torch.Tensor, value_clip: float | None) -> torch.Tensor:
+    """``value`` bounded above by ``value_clip`` (the CALF wrapper's critic bound; ``None``: unchanged; NaN stays NaN).
+
+    Examples:
+        >>> clip_value(torch.tensor([-1.0, 2.0, float("nan")]), 0.0).tolist()
+        [-1.0, 0.0, nan]
+    """
+    if value_clip is None:
+        return value
+    return torch.where(value > value_clip, value_clip, value)
+
+
 def safe_reference(value: torch.Tensor) -> torch.Tensor:
     """``value`` where finite, else ``-inf``: the first finite value then replaces it.
 
@@ -210,9 +223,9 @@ class MultiCALFStep(NamedTuple):
     value_base_init: torch.Tensor
     uniform: torch.Tensor
     choice: torch.Tensor
+    value_base: torch.Tensor  # the base values the rule compared (clipped at value_clip)
     next_commit_left: torch.Tensor | None = None
     next_commit_choice: torch.Tensor | None = None
-    value_base: torch.Tensor | None = None  # the base values the rule compared (clipped at value_clip)
 
 
 def _margin(comparator, value_base, value_alt, v_dagger_base, v_dagger_alt, value_base_at_alt, eps, nu=0.0):
@@ -381,8 +394,7 @@ def multicalf_step(
             if commit_left is None or commit_choice is None:
                 raise ValueError(f"commit={commit} needs the commit_left and commit_choice state ([*batch, 1] int64).")
             _check_shapes((*value_base.shape[:-1], 1), commit_left=commit_left, commit_choice=commit_choice)
-    if value_clip is not None:  # an upper bound on the base critic (NaN stays NaN)
-        value_base = torch.where(value_base > value_clip, value_clip, value_base)
+    value_base = clip_value(value_base, value_clip)
     finite_base, finite_alt = _finite(value_base), _finite(value_alt)
     step = torch.where(is_init, 0, step)
     base_count = torch.where(is_init, 0, base_count)
@@ -449,7 +461,7 @@ def multicalf_step(
         value_base_init=value_base_init,
         uniform=uniform,
         choice=choice,
+        value_base=value_base,
         next_commit_left=next_commit_left,
         next_commit_choice=next_commit_choice,
-        value_base=value_base,
     )

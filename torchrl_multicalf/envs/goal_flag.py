@@ -13,15 +13,18 @@ from torchrl.envs import Transform
 __all__ = ["GoalFlag", "in_goal_box"]
 
 
-def in_goal_box(observation: torch.Tensor, center: Sequence[float], half_widths: Sequence[float]) -> torch.Tensor:
+def in_goal_box(
+    observation: torch.Tensor, center: Sequence[float] | torch.Tensor, half_widths: Sequence[float] | torch.Tensor
+) -> torch.Tensor:
     r"""Whether each observation lies strictly inside a box: :math:`|o_i - c_i| < h_i` for every coordinate.
 
     Compared in float64 (a float32 observation converts exactly), ``[*batch, 1]`` bool.
 
     Args:
         observation (torch.Tensor): ``[*batch, obs_dim]``.
-        center (sequence of float): the box's centre, ``obs_dim`` values.
-        half_widths (sequence of float): its half-widths, ``obs_dim`` values.
+        center (sequence of float or torch.Tensor): the box's centre, ``obs_dim`` values (a float64 tensor on the
+            observation's device is used as it is).
+        half_widths (sequence of float or torch.Tensor): its half-widths, ``obs_dim`` values.
 
     Examples:
         >>> obs = torch.tensor([[1.0, 0.0, 0.29], [1.0, 0.0, 0.31]])   # the Pendulum goal box: |omega| < 0.3
@@ -92,11 +95,15 @@ class GoalFlag(Transform):
         super().__init__(in_keys=[in_key], out_keys=[out_key])
         self._in_goal = in_goal
         self.box = None if box is None else (tuple(float(c) for c in box[0]), tuple(float(h) for h in box[1]))
+        # the box as float64 tensors once, not at every step (moved with the observation's device when it differs)
+        self._box = None if self.box is None else tuple(torch.tensor(side, dtype=torch.float64) for side in self.box)
 
     def in_goal(self, observation: torch.Tensor) -> torch.Tensor:
         """The flag of each observation, bool ``[*batch, 1]`` (``ValueError`` if the callable gives another shape)."""
-        if self.box is not None:
-            return in_goal_box(observation, *self.box)
+        if self._box is not None:
+            if self._box[0].device != observation.device:
+                self._box = tuple(side.to(observation.device) for side in self._box)
+            return in_goal_box(observation, *self._box)
         assert self._in_goal is not None
         flag = torch.as_tensor(self._in_goal(observation), device=observation.device)
         batch = observation.shape[:-1]

@@ -213,7 +213,7 @@ resolve the observed spread (env.num_envs=9). It spent 2.0 base actions per epis
         ),
         "no meaningful difference": (
             "**no meaningful difference**: the whole CI lies within the minimum meaningful difference "
-            f"(+-{best.get('margin', 0.0):.1f} per episode, 0.1 of the component's spread); either policy will do"
+            f"(+-{best.get('margin', 0.0):.1f} per episode); either policy will do"
         ),
         "too few episodes": f"**too few episodes for a verdict** (n = {best['pairs']}; at least {best['min_pairs']} "
         f"needed for p < {alpha})",

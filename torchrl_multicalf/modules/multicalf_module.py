@@ -235,8 +235,7 @@ class MultiCALFModule(TensorDictModuleBase):
     monotone_guard = property(lambda self: self.rule.monotone_guard)
 
     def _key(self, name: str) -> tuple[str, ...]:
-        prefix = self.state_key if isinstance(self.state_key, tuple) else (self.state_key,)
-        return (*prefix, name)
+        return (*self._key_prefix(), name)
 
     def initial_state(
         self, batch_size: Sequence[int] | torch.Size, *, device=None, dtype: torch.dtype = torch.float32
@@ -300,8 +299,7 @@ class MultiCALFModule(TensorDictModuleBase):
         if state is None:
             raise KeyError(
                 f"MultiCALFModule.next_state: {('next', self.state_key)!r} not found; call the policy on the "
-                "tensordict "
-                "first (it writes the next state there)."
+                "tensordict first (it writes the next state there)."
             )
         is_init = tensordict.get(self.is_init_key)
         return TensorDict(

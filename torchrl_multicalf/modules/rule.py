@@ -12,7 +12,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 
-from torchrl_multicalf.functional import multicalf_step
+from torchrl_multicalf.functional import clip_value, multicalf_step
 from torchrl_multicalf.keys import select_diagnostics, state_keys, state_shape
 from torchrl_multicalf.modules.branch import TensorDictBranch
 from torchrl_multicalf.modules.options import MultiCALFOptions
@@ -134,9 +134,15 @@ def counter_coins(
 
 
 def _seeded_coins(
-    seed: int, dtype: torch.dtype, stream: torch.Tensor | None, step: torch.Tensor, value_base_init: torch.Tensor
+    seed: int,
+    dtype: torch.dtype,
+    stream: torch.Tensor | None,
+    key: torch.Tensor | None,
+    step: torch.Tensor,
+    value_base_init: torch.Tensor,
 ) -> torch.Tensor:
-    return counter_coins(seed, value_base_init, step, stream=stream, dtype=dtype)
+    # ``key``: the episode key (coins keyed by the observation); ``None``: the clipped V_b(S_0) multicalf_step passes
+    return counter_coins(seed, value_base_init if key is None else key, step, stream=stream, dtype=dtype)
 
 
 def _batch_index(like: torch.Tensor) -> torch.Tensor:
@@ -355,6 +361,11 @@ class MultiCALFRule(nn.Module):
         carried = state.get("episode_key")
         if not self.keys_by_observation:
             return carried
+        # eager on the CPU, a step where no episode starts keeps its key without hashing (the hash is the costlier
+        # part of the rule's step: 1.2-1.6x the rule's time at batch 1 and 64); compiled or on an accelerator the
+        # key is computed and selected, with no branch and no host sync
+        if not torch.compiler.is_compiling() and is_init.device.type == "cpu" and not bool(is_init.any()):
+            return carried
         if observation is None:
             raise ValueError(
                 f"{self.owner}: coin_key={self.options.coin_key!r} keys the coins of seed= by the episode's first "
@@ -386,9 +397,7 @@ class MultiCALFRule(nn.Module):
             if self.keys_by_observation:
                 key = self.next_episode_key(is_init, state, observation)
             else:
-                value = value_base[..., :1]
-                if options.value_clip is not None:
-                    value = torch.where(value > options.value_clip, options.value_clip, value)
+                value = clip_value(value_base[..., :1], options.value_clip)
                 key = torch.where(is_init, value, state.get("value_base_init")[..., :1])
             return counter_coins(options.seed, key, step, stream=self._stream(is_init), dtype=value_base.dtype)
         if options.generator is not None:
@@ -437,12 +446,11 @@ class MultiCALFRule(nn.Module):
             next_key = self.next_episode_key(is_init, state, observation)
         if uniform is not None:
             coins = uniform
-        elif self.keys_by_observation and options.seed is not None:
-            step = torch.where(is_init, 0, state.get("step"))
-            coins = counter_coins(options.seed, next_key, step, stream=self._stream(is_init), dtype=value_base.dtype)
-        elif self.options.seed is not None:
-            # keyed by the counters multicalf_step resets, so the reset is not computed twice
-            coins = functools.partial(_seeded_coins, self.options.seed, value_base.dtype, self._stream(is_init))
+        elif options.seed is not None:
+            # keyed by the step counter multicalf_step resets (so the reset is not computed twice) and by the
+            # episode key, or with coin_key="initial_value" by the clipped V_b(S_0) it resets
+            key = next_key if self.keys_by_observation else None
+            coins = functools.partial(_seeded_coins, options.seed, value_base.dtype, self._stream(is_init), key)
         else:
             coins = self.coins(is_init, state, value_base)
         out = multicalf_step(
@@ -475,7 +483,7 @@ class MultiCALFRule(nn.Module):
             "use_base": out.use_base,
             "choice": out.choice,
             "rho": out.rho,
-            "value_base": value_base if out.value_base is None else out.value_base,
+            "value_base": out.value_base,
             "value_alt": value_alt,
             "uniform": out.uniform,
             "nonfinite": out.nonfinite,
