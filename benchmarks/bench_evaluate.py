@@ -32,7 +32,7 @@ import torch
 from torchrl_multicalf import MultiCALFModule
 from torchrl_multicalf.agents.loaders import load_agent
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.experiments.evaluation import deterministic_rollout
+from torchrl_multicalf.evaluation.episodes import deterministic_rollout
 from torchrl_multicalf.modules.options import MultiCALFOptions
 
 ROOT = Path(__file__).resolve().parents[1]

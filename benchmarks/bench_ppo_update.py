@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/bench_ppo_update.py [--threads 1] [--steps 64] [--rounds 5]``.
 
-The step is :class:`~torchrl_multicalf.experiments.ppo_update.PPOUpdate`'s, as ``scripts/train_ppo.py`` runs it
+The step is :class:`~torchrl_multicalf.training.ppo_update.PPOUpdate`'s, as ``scripts/train_ppo.py`` runs it
 320 times per 2,048-frame batch: ``ClipPPOLoss`` on a minibatch of 64 from a Hopper-v5 rollout of the
 shipped architecture (64x64 tanh actor and value), backward, the gradient-norm clip at 0.5 and Adam. Variants, side
 by side in this process, interleaved in rounds, from the same initial weights: ``eager`` (``compile=False``),
@@ -25,7 +25,7 @@ from torchrl.objectives.value import GAE
 
 from torchrl_multicalf.agents import make_ppo_actor, make_ppo_loss, make_ppo_value
 from torchrl_multicalf.envs.gym_factory import make_gym_env
-from torchrl_multicalf.experiments.ppo_update import PPOUpdate
+from torchrl_multicalf.training.ppo_update import PPOUpdate
 
 FRAMES, MINIBATCH = 2048, 64
 

@@ -25,7 +25,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_multicalf.agents.loaders import load_ppo, load_td3
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.experiments.simulator_critic import SimulatorCritic
+from torchrl_multicalf.modules.simulator_critic import SimulatorCritic
 
 
 def main() -> None:

@@ -44,7 +44,7 @@ from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_multicalf.agents import make_td3_actor, make_td3_loss, make_td3_qvalue
-from torchrl_multicalf.experiments.td3_update import TD3Update
+from torchrl_multicalf.training.td3_update import TD3Update
 
 OBS, ACT, BATCH = 11, 3, 256
 
@@ -70,7 +70,7 @@ def make_buffer(size: int = 20_000) -> TensorDictReplayBuffer:
 
 
 class TorchRLUpdate:
-    """Our training script's update (:class:`~torchrl_multicalf.experiments.td3_update.TD3Update`), optionally
+    """Our training script's update (:class:`~torchrl_multicalf.training.td3_update.TD3Update`), optionally
     compiled by it (``compile=True``) or the way TorchRL's sota script does it (``sota_compile=True``)."""
 
     def __init__(

@@ -32,4 +32,4 @@ multicalf:
   coins: seed                  # seed: counter-based coins keyed by (seed, V_b(S_0), step) | generator: a torch.Generator seeded with seed
   seed: 0                      # the coins' seed (see coins)
   goal_center: [1.0, 0.0, 0.0] # goal box centre: upright at rest (observation space), for the logged goal rate
-  goal_half_widths: [0.05, 0.05, 0.3]  # goal box half-widths (as in conf/verify_guarantees.yaml)
+  goal_half_widths: [0.05, 0.05, 0.3]  # goal box half-widths (as in studies/guarantees/conf/verify_guarantees.yaml)

@@ -4,10 +4,10 @@ defaults:
   - td3_guarded                # the guard's keys as in conf/td3_guarded.yaml
   - _self_                     # then these
 env:
-  name: LinearSystem           # the native double integrator (torchrl_multicalf.experiments.linear_system)
+  name: LinearSystem           # the native double integrator (torchrl_multicalf.envs.linear_system)
   max_episode_steps: 100       # StepCounter horizon (10 s at dt = 0.1; the LQR settles within 40 steps)
   seed: 0                      # seeds torch, numpy and the envs
-  linear:                      # LinearSystemEnv settings, as in conf/verify_guarantees.yaml except u_max
+  linear:                      # LinearSystemEnv settings, as in studies/guarantees/conf/verify_guarantees.yaml except u_max
     dt: 0.1                    # time step
     w_max: 0.002               # noise bound |w|_inf
     x0_max: 1.0                # initial states uniform in [-x0_max, x0_max]^2

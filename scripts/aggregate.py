@@ -22,8 +22,8 @@ A sweep over pairs (``agents.base`` and ``agents.alt`` swept, e.g. ``+sweep=pair
 ``pairs.md`` / ``pairs.csv`` (per cell: Multi-CALF minus the better component with its paired CI, the
 return gap and each component's fall rate), ``pairs_heatmap_*.png`` (one per role assignment,
 ``agents.swap``) and ``pairs_scatter.png`` (the gain against the gap and against the fall rates); see
-:func:`torchrl_multicalf.experiments.pair_map.write_pair_map`. The aggregation itself is
-:mod:`torchrl_multicalf.experiments.aggregation`.
+:func:`torchrl_multicalf.evaluation.pair_map.write_pair_map`. The aggregation itself is
+:mod:`torchrl_multicalf.evaluation.aggregation`.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from torchrl_multicalf.experiments.aggregation import aggregate, problem_report
+from torchrl_multicalf.evaluation.aggregation import aggregate, problem_report
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -15,7 +15,7 @@ the checkpoint's SHA-256 and the env settings) and reused by later jobs, e.g. ac
 Outputs, in the run folder: ``results.{md,csv,json}``, ``returns.png``, ``base_fraction.png`` (fraction of base
 actions against the step index, beside ``rho_t``), ``base_count.png`` (base actions per episode
 against ``relax.total()``) and ``policy_states.png`` (which policy acted in which states): see
-:mod:`torchrl_multicalf.experiments.paired_comparison`, ``episode_cache`` and ``evaluation_report``.
+:mod:`torchrl_multicalf.evaluation.paired_comparison`, ``episode_cache`` and ``evaluation_report``.
 """
 
 from __future__ import annotations
@@ -34,20 +34,20 @@ from torchrl_multicalf import MultiCALFModule
 from torchrl_multicalf.agents.components import Component, load_component
 from torchrl_multicalf.agents.value_fit import fit_value
 from torchrl_multicalf.atomic_write import atomic_write
+from torchrl_multicalf.cli import ConfigError, config_key, report_errors
 from torchrl_multicalf.envs import GoalFlag, make_gym_env
-from torchrl_multicalf.experiments.cli import ConfigError, config_key, report_errors
-from torchrl_multicalf.experiments.episode_cache import cache_file, cached_episodes
-from torchrl_multicalf.experiments.evaluation import (
+from torchrl_multicalf.evaluation.episode_cache import cache_file, cached_episodes
+from torchrl_multicalf.evaluation.episodes import (
     base_action_stats,
     deterministic_rollout,
     episode_results,
     first_episode_mask,
 )
-from torchrl_multicalf.experiments.evaluation_report import start_line, write_figures, write_tables
-from torchrl_multicalf.experiments.paired_comparison import paired_comparison, summarize_policy
-from torchrl_multicalf.experiments.training import repo_relative, resolve_path
+from torchrl_multicalf.evaluation.paired_comparison import paired_comparison, summarize_policy
+from torchrl_multicalf.evaluation.report import start_line, write_figures, write_tables
 from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
+from torchrl_multicalf.training.helpers import repo_relative, resolve_path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]  # the tables name shipped files relative to it
 log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's evaluate.log

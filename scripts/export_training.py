@@ -14,7 +14,7 @@ import shutil
 from pathlib import Path
 
 from torchrl_multicalf.atomic_write import atomic_write
-from torchrl_multicalf.experiments.training import plot_learning_curve
+from torchrl_multicalf.training.helpers import plot_learning_curve
 
 ROOT = Path(__file__).resolve().parents[1]
 

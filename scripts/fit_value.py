@@ -21,10 +21,10 @@ from omegaconf import DictConfig
 
 from torchrl_multicalf.agents.checkpoint import library_versions, save_checkpoint
 from torchrl_multicalf.agents.value_fit import fit_value
+from torchrl_multicalf.cli import config_key, report_errors
 from torchrl_multicalf.controllers import make_controller
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.experiments.cli import config_key, report_errors
-from torchrl_multicalf.experiments.training import config_to_dict, resolve_path
+from torchrl_multicalf.training.helpers import config_to_dict, resolve_path
 
 
 @hydra.main(config_path="../conf", config_name="fit_value", version_base="1.3")

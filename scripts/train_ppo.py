@@ -27,15 +27,15 @@ from omegaconf import DictConfig
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import ClipTransform, VecNorm
 
+from torchrl_multicalf.cli import continue_in, report_errors
 from torchrl_multicalf.compile import compile_settings
 from torchrl_multicalf.envs.gym_factory import make_gym_env
-from torchrl_multicalf.experiments.cli import continue_in, report_errors
-from torchrl_multicalf.experiments.ppo_learner import PPOLearner
-from torchrl_multicalf.experiments.training import (
+from torchrl_multicalf.training.helpers import (
     quiet_third_party_warnings,
     worker_init,
 )
-from torchrl_multicalf.experiments.training_loop import Resume, TrainingLoop, remaining_frames
+from torchrl_multicalf.training.loop import Resume, TrainingLoop, remaining_frames
+from torchrl_multicalf.training.ppo_learner import PPOLearner
 
 log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's train_*.log
 

@@ -18,7 +18,7 @@ and applies ``MultiCALFTransform`` on the env side. Either way the replay buffer
 ``"action"`` (what ``TD3Loss`` learns from) and the base's proposal under ``("multicalf", "action_base")``
 (``("next", "multicalf", "action_base")`` in transform mode). The logs add, per finished episode, the base actions
 (``train/base_actions``, against ``relax.total()``), whether it ended in the goal set (``train/goal_at_end``) and its
-worst distance from it (``train/worst_distance``, from :class:`~torchrl_multicalf.experiments.episode_max.EpisodeMax`).
+worst distance from it (``train/worst_distance``, from :class:`~torchrl_multicalf.envs.episode_max.EpisodeMax`).
 ``--config-name td3_guarded_linear`` does the same on the linear system (``env.name=LinearSystem``, the double
 integrator of the guarantee checks) with the LQR controller and its exact cost-to-go as the alternative.
 """
@@ -39,19 +39,19 @@ from torchrl.collectors import Collector
 from torchrl_multicalf import MultiCALFModule, MultiCALFTransform, TwinQValue
 from torchrl_multicalf.agents import load_value
 from torchrl_multicalf.agents.components import resolve
+from torchrl_multicalf.cli import config_key, continue_in, report_errors
+from torchrl_multicalf.controllers.double_integrator_lqr import DoubleIntegratorLQR
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
+from torchrl_multicalf.envs.episode_max import EpisodeMax
+from torchrl_multicalf.envs.goal_distance import BoxGoalDistance
 from torchrl_multicalf.envs.gym_factory import make_gym_env
-from torchrl_multicalf.experiments.cli import config_key, continue_in, report_errors
-from torchrl_multicalf.experiments.double_integrator_lqr import DoubleIntegratorLQR
-from torchrl_multicalf.experiments.episode_max import EpisodeMax
-from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
-from torchrl_multicalf.experiments.linear_system import make_linear_system_env
-from torchrl_multicalf.experiments.td3_learner import TD3Learner
-from torchrl_multicalf.experiments.training import (
+from torchrl_multicalf.envs.linear_system import make_linear_system_env
+from torchrl_multicalf.modules.options import MultiCALFOptions
+from torchrl_multicalf.training.helpers import (
     quiet_third_party_warnings,
 )
-from torchrl_multicalf.experiments.training_loop import Resume, TrainingLoop, remaining_frames
-from torchrl_multicalf.modules.options import MultiCALFOptions
+from torchrl_multicalf.training.loop import Resume, TrainingLoop, remaining_frames
+from torchrl_multicalf.training.td3_learner import TD3Learner
 
 log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's train_*.log
 LINEAR_SYSTEM = "LinearSystem"  # env.name of the native linear system (not a Gymnasium id)

@@ -9,11 +9,13 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
-CONFIGS = sorted(p.stem for p in CONF.glob("*.yaml"))
+#: Every top-level config: the scripts' in ``conf/``, each study's in ``studies/<name>/conf/``.
+CONFIG_FILES = {p.stem: p for p in [*CONF.glob("*.yaml"), *CONF.parent.glob("studies/*/conf/*.yaml")]}
+CONFIGS = sorted(CONFIG_FILES)
 
 
 def load(name: str):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONFIG_FILES[name].parent), version_base="1.3"):
         return compose(config_name=name)
 
 
@@ -82,7 +84,7 @@ def test_training_configs_share_vocabulary():
 
 
 def test_every_key_is_commented():
-    for path in CONF.glob("*.yaml"):
+    for path in CONFIG_FILES.values():
         lines = path.read_text().splitlines()
         body = lines[: next((i for i, line in enumerate(lines) if line.startswith("hydra:")), len(lines))]
         for line in body:

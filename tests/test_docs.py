@@ -18,9 +18,11 @@ DOCS = sorted(
         *(ROOT / "docs").glob("*.rst"),
     ]
 )
-NAME = re.compile(r"\btorchrl_multicalf(?:\.[A-Za-z_]\w*)+")
+NAME = re.compile(r"\b(?:torchrl_multicalf|studies)(?:\.[A-Za-z_]\w*)+")
 # a path inside the repository: one of its top-level folders, then path characters (no placeholders)
-PATH = re.compile(r"(?<![\w/.-])(?:scripts|tests|docs|conf|checkpoints|benchmarks|torchrl_multicalf)/[\w./*-]*[\w*]")
+PATH = re.compile(
+    r"(?<![\w/.-])(?:scripts|studies|tests|docs|conf|checkpoints|benchmarks|torchrl_multicalf)/[\w./*-]*[\w*]"
+)
 
 
 def resolves(dotted: str) -> bool:

@@ -13,7 +13,7 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv
 
 from torchrl_multicalf import GeometricRelax, MultiCALFModule
 from torchrl_multicalf.agents.loaders import load_td3
-from torchrl_multicalf.experiments.evaluation import first_episode_stats
+from torchrl_multicalf.evaluation.episodes import first_episode_stats
 from torchrl_multicalf.modules import TwinQValue
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 

@@ -8,7 +8,7 @@
 defaults:
   - override /hydra/launcher: local
 env:
-  seed: 20261214                 # the ladder's evaluation states (scripts/ladder/build_ladder.py)
+  seed: 20261214                 # the ladder's evaluation states (studies/ladder/build_ladder.py)
   num_envs: 30                   # 30 episodes per cell
 cache:
   dir: outputs/pairs/cache       # single-policy episodes, shared by the cells

@@ -23,9 +23,9 @@ from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
 from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
 from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
 from torchrl_multicalf.envs import make_gym_env
-from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
-from torchrl_multicalf.experiments.guarantees import reaching_times
-from torchrl_multicalf.experiments.linear_system import LinearSystemEnv, double_integrator
+from torchrl_multicalf.envs.goal_distance import BoxGoalDistance
+from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
+from torchrl_multicalf.evaluation.guarantees import reaching_times
 
 A, B = double_integrator(0.1)
 K, P = lqr_gain(A, B, R=torch.eye(1, dtype=torch.float64) * 0.1)

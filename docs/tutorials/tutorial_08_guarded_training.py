@@ -11,7 +11,7 @@ guarantee then holds in every training episode, whatever the half-trained actor 
 This tutorial does it on the double integrator of the guarantee checks, with the LQR controller
 and its exact cost-to-go as the alternative, in a few thousand frames and small networks so that
 it runs in seconds. The full experiment (3 seeds, plain against guarded, module and transform
-modes, Pendulum-v1 too) is ``scripts/guarded_training.py``; its results are in
+modes, Pendulum-v1 too) is ``studies/guarded_training/run.py``; its results are in
 ``docs/results/guarded_training.md``.
 """
 
@@ -24,8 +24,8 @@ from torchrl_multicalf import GeometricRelax, MultiCALFModule, TwinQValue
 from torchrl_multicalf.agents import make_td3_actor, make_td3_exploration, make_td3_loss, make_td3_qvalue
 from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
 from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
-from torchrl_multicalf.experiments.episode_max import EpisodeMax
-from torchrl_multicalf.experiments.linear_system import double_integrator, make_linear_system_env
+from torchrl_multicalf.envs.episode_max import EpisodeMax
+from torchrl_multicalf.envs.linear_system import double_integrator, make_linear_system_env
 
 torch.manual_seed(0)
 torch.set_num_threads(1)
@@ -35,7 +35,7 @@ torch.set_num_threads(1)
 # --------------------------------------
 # ``x' = A x + B u + w`` with bounded noise, 100-step episodes, the goal set the ball of radius 0.1.
 # The LQR gain and the Riccati matrix ``P`` come in closed form; ``-x'Px`` is the LQR's cost-to-go,
-# the alternative's critic. :class:`~torchrl_multicalf.experiments.episode_max.EpisodeMax` records each
+# the alternative's critic. :class:`~torchrl_multicalf.envs.episode_max.EpisodeMax` records each
 # episode's worst distance from the goal set.
 
 A, B = double_integrator(0.1)

@@ -2,7 +2,7 @@
 
 ``python -m studies.held_out_tasks.evaluate_snapshots auv /path/to/run/snapshots`` runs every snapshot not yet in
 ``docs/results/held_out_tasks/<task>_snapshots.csv`` (the base alone: deterministic actions, the published accounting,
-``torchrl_multicalf.evaluation.run_published_trials``), appends its row (frames, SHA-256, mean return, half-width,
+``torchrl_multicalf.evaluation.run_trials``), appends its row (frames, SHA-256, mean return, half-width,
 goal rate), and says whether the registered stopping rule is met (``registration.STOPPING``). No combined policy is
 run here.
 """
@@ -23,7 +23,7 @@ from torchrl_multicalf.agents.checkpoint import sha256_of
 from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.envs.contaminated_zone_auv import ContaminatedZoneAUVEnv
 from torchrl_multicalf.envs.treasure_collecting_robot import TreasureCollectingRobotEnv
-from torchrl_multicalf.evaluation import run_published_trials
+from torchrl_multicalf.evaluation import run_trials
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "held_out_tasks"
 GOAL = {"auv": ContaminatedZoneAUVEnv.in_goal, "robot": TreasureCollectingRobotEnv.in_goal}
@@ -81,7 +81,7 @@ def main() -> None:
         if path.name in done:
             continue
         actor, _ = load_td3(path)
-        trials = run_published_trials(task.env_id, actor, TRIAL_SEEDS, GOAL[args.task])
+        trials = run_trials(task.env_id, actor, TRIAL_SEEDS, in_goal=GOAL[args.task])
         frames = snapshot_frames(path)
         row = {
             "frames": str(frames),

@@ -115,7 +115,7 @@ def test_corrupted_copy_fails_the_hash(tmp_path):
 
 
 def test_pendulum_td3_base():
-    # the TD3 base of scripts/verify_guarantees.py task=pendulum: 20k frames of the project's own TD3 recipe
+    # the TD3 base of studies/guarantees/verify.py task=pendulum: 20k frames of the project's own TD3 recipe
     assert verify_sha256(PENDULUM_TD3) is True
     payload = read_checkpoint(PENDULUM_TD3, algo="td3")
     assert payload["env_id"] == "Pendulum-v1" and payload["obs_dim"] == 3 and payload["frames"] == 20_000

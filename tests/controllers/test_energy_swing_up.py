@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from torchrl.envs import Compose, DoubleToFloat, GymEnv, SerialEnv, TransformedEnv
 
 from torchrl_multicalf.controllers.energy_swing_up import EnergySwingUpController
-from torchrl_multicalf.experiments.goal_distance import BoxGoalDistance
+from torchrl_multicalf.envs.goal_distance import BoxGoalDistance
 
 GOAL = ([1.0, 0.0, 0.0], [0.05, 0.05, 0.3])
 

@@ -11,7 +11,7 @@ import torch
 
 from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
 from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
-from torchrl_multicalf.experiments.linear_system import LinearSystemEnv, double_integrator
+from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
 
 R = torch.eye(1, dtype=torch.float64) * 0.1
 

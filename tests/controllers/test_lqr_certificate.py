@@ -14,7 +14,7 @@ import torch
 
 from torchrl_multicalf.controllers.lqr import lqr_gain
 from torchrl_multicalf.controllers.lqr_certificate import LQRCertificate
-from torchrl_multicalf.experiments.linear_system import double_integrator
+from torchrl_multicalf.envs.linear_system import double_integrator
 
 R = torch.eye(1, dtype=torch.float64) * 0.1
 

@@ -10,7 +10,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from torchrl_multicalf.controllers import QuadraticValue
 from torchrl_multicalf.controllers.lqr import lqr_gain
-from torchrl_multicalf.experiments.linear_system import double_integrator
+from torchrl_multicalf.envs.linear_system import double_integrator
 
 P2 = [[2.0, 1.0], [1.0, 3.0]]
 

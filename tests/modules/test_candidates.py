@@ -11,7 +11,7 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl_multicalf import GeometricRelax, MultiCALFModule, MultiCALFTransform
 from torchrl_multicalf.controllers.lqr import LQRController, lqr_gain
 from torchrl_multicalf.controllers.quadratic_value import QuadraticValue
-from torchrl_multicalf.experiments.linear_system import LinearSystemEnv, double_integrator
+from torchrl_multicalf.envs.linear_system import LinearSystemEnv, double_integrator
 from torchrl_multicalf.functional import multicalf_step
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 

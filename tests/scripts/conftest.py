@@ -38,9 +38,15 @@ ROOT = Path(__file__).resolve().parents[2]
 SCRIPT_ENV = {"RL_WARNINGS": "0", "HYDRA_FULL_ERROR": "1"}
 
 
+def _is_module(name: str) -> bool:
+    """A study's runner (``studies.NAME.RUNNER``, run as ``python -m``) rather than a file under ``scripts/``."""
+    return name.startswith("studies.")
+
+
 def _fresh(name: str, overrides: tuple[str, ...], timeout: int) -> subprocess.CompletedProcess:
+    command = ["-m", name] if _is_module(name) else [str(ROOT / "scripts" / name)]
     return subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / name), *overrides],
+        [sys.executable, *command, *overrides],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -93,7 +99,7 @@ def _process_state_restored() -> Iterator[None]:
 
 
 def _in_process(name: str, overrides: tuple[str, ...]) -> subprocess.CompletedProcess:
-    script = ROOT / "scripts" / name
+    script = ROOT.joinpath(*name.split(".")).with_suffix(".py") if _is_module(name) else ROOT / "scripts" / name
     argv = [str(script), *overrides]
     out, err = io.StringIO(), io.StringIO()
     code: int | str | None = 0
@@ -102,9 +108,14 @@ def _in_process(name: str, overrides: tuple[str, ...]) -> subprocess.CompletedPr
         os.environ.update(SCRIPT_ENV)
         os.chdir(ROOT)
         sys.argv = argv
-        sys.path.insert(0, str(script.parent))  # as `python scripts/NAME.py` puts the script's folder first
+        # `python scripts/NAME.py` puts the script's folder first, `python -m studies.NAME.RUNNER` the launch folder
+        sys.path.insert(0, str(ROOT if _is_module(name) else script.parent))
         try:
-            runpy.run_path(str(script), run_name="__main__")
+            if _is_module(name):
+                sys.modules.pop(name, None)  # imported by a doctest: run it afresh, as `python -m` would
+                runpy.run_module(name, run_name="__main__", alter_sys=True)
+            else:
+                runpy.run_path(str(script), run_name="__main__")
         except SystemExit as exit_:
             code = exit_.code
         except Exception:  # what the interpreter does with an uncaught exception
@@ -138,7 +149,8 @@ def _run(name: str, overrides: tuple[str, ...], timeout: int, fresh_process: boo
 def run_script(
     name: str, *overrides: str, timeout: int = 600, fresh_process: bool = False
 ) -> subprocess.CompletedProcess:
-    """Run ``scripts/NAME`` with Hydra ``overrides``; an ``AssertionError`` with its output if it fails.
+    """Run ``scripts/NAME`` (or the study runner ``studies.NAME.RUNNER``, as ``python -m``) with ``overrides``; an
+    ``AssertionError`` with its output if it fails.
 
     ``timeout`` applies to a fresh process only."""
     proc = _run(name, overrides, timeout, fresh_process)

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_multicalf.experiments.aggregation import aggregate
+from torchrl_multicalf.evaluation.aggregation import aggregate
 
-from ..experiments.test_aggregation import fake_job, fake_multirun_yaml
+from ..evaluation.test_aggregation import fake_job, fake_multirun_yaml
 from .conftest import run_in_test_process
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -42,7 +42,7 @@ def says_where_its_results_went(root: Path, algo: str, frames: int) -> None:
     evaluation = f"evaluation at {frames} frames: return {mean:.1f} +/- {std:.1f} (2 episodes)"
     last = stdout.splitlines()[-4:]
     assert last[0].endswith(f"[__main__][INFO] - {summary[0]}") and last[1:] == summary[1:]
-    assert f"[torchrl_multicalf.experiments.training_loop][INFO] - {evaluation}" in stdout  # the loop logs it
+    assert f"[torchrl_multicalf.training.loop][INFO] - {evaluation}" in stdout  # the loop logs it
     # Hydra's job log holds what the console shows (it was empty)
     log = (run / f"train_{algo}.log").read_text()
     assert evaluation in log and "\n".join(summary) in log
@@ -82,7 +82,7 @@ def test_ppo_compiled_anneals_resumes_and_reports(tmp_path):
 
 def test_td3_compiled_trains_resumes_and_reports(tmp_path):
     # the default, optim.compile_update=critic, end to end; the script hands the option to TD3Update unchanged, and
-    # true / dynamo are tested there (tests/experiments/test_td3_update.py: compile once, follow eager, two updates)
+    # true / dynamo are tested there (tests/training/test_td3_update.py: compile once, follow eager, two updates)
     defaults = [o for o in TD3_TINY if not o.startswith("optim.compile_update")]  # conf/td3.yaml's critic step
     train_and_resume("train_td3.py", *defaults, root=tmp_path, frames=200, then=400, fresh_process=True)
     says_where_its_results_went(tmp_path, "td3", 200)

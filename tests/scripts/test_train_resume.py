@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_multicalf.agents.checkpoint import read_checkpoint, save_checkpoint
-from torchrl_multicalf.experiments.training import _read_scalar_csv
+from torchrl_multicalf.training.helpers import _read_scalar_csv
 
 from .conftest import ROOT
 from .test_train_scripts import PPO_SINGLE, PPO_TINY, TD3_TINY

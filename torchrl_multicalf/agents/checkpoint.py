@@ -144,7 +144,7 @@ def checkpoint_payload(
 ) -> dict[str, Any]:
     """The checkpoint layout of the module docstring, filled in: the one place it is assembled.
 
-    :class:`~torchrl_multicalf.experiments.training_loop.TrainingLoop` builds every checkpoint and snapshot of the
+    :class:`~torchrl_multicalf.training.loop.TrainingLoop` builds every checkpoint and snapshot of the
     training scripts with it; :func:`read_checkpoint` and the loaders read it.
 
     Keyword Args:

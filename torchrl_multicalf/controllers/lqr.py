@@ -14,7 +14,7 @@ def lqr_gain(A, B, Q=None, R=None, *, iters: int = 10_000, tol: float = 1e-12) -
     r"""Infinite-horizon discrete LQR: ``(K, P)`` with :math:`u = -Kx` and the Riccati solution :math:`P`.
 
     Examples:
-        >>> from torchrl_multicalf.experiments.linear_system import double_integrator
+        >>> from torchrl_multicalf.envs.linear_system import double_integrator
         >>> K, P = lqr_gain(*double_integrator(0.1), R=torch.eye(1, dtype=torch.float64) * 0.1)
         >>> [round(k, 3) for k in K.flatten().tolist()]
         [2.586, 3.443]

@@ -10,6 +10,7 @@ no Gymnasium (the core: :class:`MultiCALFTransform`).
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 from typing import Any
 
@@ -20,11 +21,19 @@ __all__ = [
     "AUV_ID",
     "CARTPOLE_SWING_UP_ID",
     "ROBOT_ID",
+    "BoxGoalDistance",
+    "ControlTrialsEnv",
+    "EpisodeIndex",
+    "EpisodeMax",
     "GoalFlag",
     "GymBatchEnv",
+    "LinearSystemEnv",
     "MultiCALFTransform",
+    "SimulatorState",
+    "TrialBatch",
     "in_goal_box",
     "make_gym_env",
+    "make_linear_system_env",
 ]
 
 #: The Gymnasium id of :class:`~torchrl_multicalf.envs.cartpole_swing_up.CartPoleSwingUpEnv`.
@@ -48,14 +57,22 @@ if importlib.util.find_spec("gymnasium") is not None:
             gym.register(id=_id, entry_point=f"torchrl_multicalf.envs.{_entry}", max_episode_steps=_horizon)
 
 
+#: The public names imported on first use (they need Gymnasium or MuJoCo, which the core does not).
+_LAZY = {
+    "BoxGoalDistance": "goal_distance",
+    "ControlTrialsEnv": "control_trials",
+    "EpisodeIndex": "episode_index",
+    "EpisodeMax": "episode_max",
+    "GymBatchEnv": "gym_batch_env",
+    "LinearSystemEnv": "linear_system",
+    "SimulatorState": "simulator_state",
+    "TrialBatch": "trial_batch",
+    "make_gym_env": "gym_factory",
+    "make_linear_system_env": "linear_system",
+}
+
+
 def __getattr__(name: str) -> Any:
-    # make_gym_env and GymBatchEnv need Gymnasium: imported when first asked for, not with the package
-    if name == "make_gym_env":
-        from torchrl_multicalf.envs.gym_factory import make_gym_env
-
-        return make_gym_env
-    if name == "GymBatchEnv":
-        from torchrl_multicalf.envs.gym_batch_env import GymBatchEnv
-
-        return GymBatchEnv
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"torchrl_multicalf.envs.{_LAZY[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

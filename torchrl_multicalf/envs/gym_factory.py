@@ -37,8 +37,8 @@ BatchMode = Literal["serial", "parallel", "vector"]
 
 
 def _with_simulator_state(env: EnvBase) -> EnvBase:
-    """``env`` with :class:`~torchrl_multicalf.experiments.simulator_state.SimulatorState` on it (MuJoCo envs only)."""
-    from torchrl_multicalf.experiments.simulator_state import SimulatorState
+    """``env`` with :class:`~torchrl_multicalf.envs.simulator_state.SimulatorState` on it (MuJoCo envs only)."""
+    from torchrl_multicalf.envs.simulator_state import SimulatorState
 
     return TransformedEnv(env, SimulatorState())
 
@@ -88,7 +88,7 @@ def _double_to_float(base: EnvBase, simulator_state: bool) -> DoubleToFloat:
     """``DoubleToFloat()``; with ``simulator_state``, one that casts every float64 observation but the state."""
     if not simulator_state:
         return DoubleToFloat()
-    from torchrl_multicalf.experiments.simulator_state import SIMULATOR_STATE_KEY
+    from torchrl_multicalf.envs.simulator_state import SIMULATOR_STATE_KEY
 
     keys = [
         key
@@ -124,7 +124,7 @@ def make_gym_env(
     env writes no ``step_count``, ``is_init`` or ``episode_reward``. That is the training
     collectors' env: the four transforms cost about 200 us of a 430 us Hopper-v5 step here
     (``benchmarks/bench_env_step.py``), and the scripts count episodes from the batch instead
-    (:class:`~torchrl_multicalf.experiments.episode_tracker.EpisodeTracker`). A Multi-CALF policy
+    (:class:`~torchrl_multicalf.training.episode_tracker.EpisodeTracker`). A Multi-CALF policy
     needs ``is_init``: keep the default for it. With no ``extra_transforms`` either, the env comes back
     unwrapped (a ``TransformedEnv`` without transforms still costs about 57 us a step).
 
@@ -149,9 +149,9 @@ def make_gym_env(
         device (torch.device, optional): env device. Defaults to ``None``.
         bookkeeping (bool): add the four standard transforms. Defaults to ``True``.
         simulator_state (bool): each sub-env writes its MuJoCo state to ``"simulator_state"`` (float64,
-            :class:`~torchrl_multicalf.experiments.simulator_state.SimulatorState`, inside each sub-env so that
+            :class:`~torchrl_multicalf.envs.simulator_state.SimulatorState`, inside each sub-env so that
             parallel workers write it too), for
-            :class:`~torchrl_multicalf.experiments.simulator_critic.SimulatorCritic`; ``DoubleToFloat``
+            :class:`~torchrl_multicalf.modules.simulator_critic.SimulatorCritic`; ``DoubleToFloat``
             then casts the other float64 entries only. Gymnasium MuJoCo envs only. Defaults to ``False``.
 
     Examples:

@@ -1,5 +1,6 @@
-"""Evaluating policies as the published control-task protocol does: one env per trial, seeded, float32 returns."""
+"""Evaluating policies: rollouts and their first-episode statistics, the published trials, the paired comparison and its
+verdict, the statistics, the episode cache, the reports and the aggregation of a sweep."""
 
-from torchrl_multicalf.evaluation.published_trials import TrialOutcome, run_published_trials
+from torchrl_multicalf.evaluation.published_trials import TrialOutcome, run_trials
 
-__all__ = ["TrialOutcome", "run_published_trials"]
+__all__ = ["TrialOutcome", "run_trials"]

@@ -11,7 +11,13 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["TrialOutcome", "run_published_trials"]
+from torchrl_multicalf.envs.goal_flag import in_goal_box
+from torchrl_multicalf.envs.trial_batch import TrialBatch
+
+__all__ = ["TrialOutcome", "run_trials"]
+
+Policy = Callable[[torch.Tensor], torch.Tensor]
+GoalTest = Callable[[np.ndarray], "np.ndarray | bool"]
 
 
 @dataclass
@@ -22,13 +28,16 @@ class TrialOutcome:
         seeds (np.ndarray): each trial's reset seed, ``[N]``.
         returns (np.ndarray): float32 sums of the float32 rewards up to each trial's end, ``[N]``.
         lengths (np.ndarray): steps until ``terminated or truncated``, ``[N]``.
-        goal (np.ndarray): the goal reached (a terminal step in the goal set, or the final observation in it), ``[N]``.
+        goal (np.ndarray): the goal reached (the last step's observation in the goal set), ``[N]`` bool.
+        final_observation (np.ndarray): each trial's last observation, ``[N, obs_dim]`` float32 (``None`` when not
+            recorded).
     """
 
     seeds: np.ndarray
     returns: np.ndarray
     lengths: np.ndarray
     goal: np.ndarray
+    final_observation: np.ndarray | None = None
 
     @property
     def mean_return(self) -> float:
@@ -46,73 +55,101 @@ class TrialOutcome:
         return float(self.goal.mean())
 
 
-def run_published_trials(
+def _as_policy(policy: TensorDictModuleBase | Policy) -> Policy:
+    if isinstance(policy, TensorDictModuleBase):
+        module = policy
+
+        def act(observation: torch.Tensor) -> torch.Tensor:
+            return module(TensorDict(observation=observation, batch_size=observation.shape[:1])).get("action")
+
+        return act
+    if not callable(policy):
+        raise TypeError(
+            "policy must be a TensorDictModuleBase (reading 'observation', writing 'action') or a callable "
+            f"from observations to actions; got {type(policy).__name__}."
+        )
+    return policy
+
+
+def _goal_test(in_goal: GoalTest | tuple[Sequence[float], Sequence[float]]) -> Callable[[np.ndarray], np.ndarray]:
+    if isinstance(in_goal, tuple):
+        center, half_widths = in_goal
+
+        def box(observation: np.ndarray) -> np.ndarray:
+            return in_goal_box(torch.from_numpy(observation), center, half_widths)[..., 0].numpy()
+
+        return box
+    if not callable(in_goal):
+        raise TypeError(
+            "in_goal must be a callable (an observation [obs_dim] to whether it lies in the goal set) or a box "
+            f"(center, half_widths); got {type(in_goal).__name__}."
+        )
+    return lambda observation: np.array([bool(in_goal(o)) for o in observation], dtype=bool)
+
+
+def run_trials(
     env_id: str,
-    policy: TensorDictModuleBase,
+    policy: TensorDictModuleBase | Policy,
     seeds: Sequence[int],
-    in_goal: Callable[[np.ndarray], np.ndarray | bool],
     *,
-    max_steps: int | None = None,
+    in_goal: GoalTest | tuple[Sequence[float], Sequence[float]],
+    horizon: int | None = None,
 ) -> TrialOutcome:
     """Trial ``i`` is one episode of ``gymnasium.make(env_id)`` from ``reset(seed=seeds[i])``, all stepped together.
 
     Deterministic actions (``ExplorationType.DETERMINISTIC``, no gradients), the policy reading the float32
     observations of the trials still running, ``[n, obs_dim]``. The published accounting: a trial's float32
     rewards are summed step after step in float32 and masked after its first ``terminated or truncated``; the
-    goal is reached when that last step's observation lies in the goal set (``in_goal``), which covers both a
-    terminal goal event and a final state inside the set. A policy that keeps state across steps (a
-    :class:`~torchrl_multicalf.MultiCALFModule`) is not supported here: use a TorchRL env for it.
+    goal is reached when that last step's observation lies in the goal set, which covers both a terminal goal event
+    and a final state inside the set. The trials are stepped by :class:`~torchrl_multicalf.envs.TrialBatch` (one
+    Gymnasium env per trial; the cart-pole swing-up's on one batched state through its own dynamics). A policy that
+    keeps state across steps (a :class:`~torchrl_multicalf.MultiCALFModule`) needs a TorchRL env: use
+    :class:`~torchrl_multicalf.envs.ControlTrialsEnv`, stepped by the same code.
 
     Args:
         env_id (str): a registered Gymnasium id (its ``TimeLimit`` is the horizon).
-        policy (TensorDictModuleBase): reads ``"observation"``, writes ``"action"``.
+        policy (TensorDictModuleBase or callable): reads ``"observation"`` and writes ``"action"``, or maps an
+            observation tensor ``[n, obs_dim]`` to actions ``[n, action_dim]``.
         seeds (sequence of int): the trials' reset seeds.
-        in_goal (callable): an observation ``[obs_dim]`` to whether it lies in the goal set.
 
     Keyword Args:
-        max_steps (int, optional): stop after this many steps even if a trial is running (its return is then
-            partial and ``lengths`` says so). Defaults to ``None`` (each episode's own end).
+        in_goal (callable or tuple): an observation ``[obs_dim]`` to whether it lies in the goal set, or a goal box
+            ``(center, half_widths)`` (strictly inside, :func:`~torchrl_multicalf.envs.in_goal_box`).
+        horizon (int, optional): stop every trial after this many steps (its return is then partial and ``lengths``
+            says so). Defaults to ``None`` (each episode's own end).
 
     Examples:
         >>> import torchrl_multicalf.envs as envs
-        >>> from torchrl_multicalf.controllers import TreasureCollectingRobotController
+        >>> from torchrl_multicalf.controllers import CartPoleSwingUpController, TreasureCollectingRobotController
         >>> from torchrl_multicalf.envs.treasure_collecting_robot import TreasureCollectingRobotEnv
-        >>> out = run_published_trials(envs.ROBOT_ID, TreasureCollectingRobotController(), [20260801, 20260802],
-        ...                            TreasureCollectingRobotEnv.in_goal)
+        >>> out = run_trials(envs.ROBOT_ID, TreasureCollectingRobotController(), [20260801, 20260802],
+        ...                  in_goal=TreasureCollectingRobotEnv.in_goal)
         >>> out.returns.tolist(), out.lengths.tolist(), out.goal.tolist()   # the published first two trials
         ([-58.18675994873047, 40.618263244628906], [103, 90], [True, True])
+        >>> box = ((0.0, 0.0, 1.0, 0.0, 0.0), (0.3, 0.3, 0.05, 0.05, 0.05))
+        >>> ctrl = CartPoleSwingUpController(action_dtype=torch.float64)   # the published precision
+        >>> out = run_trials(envs.CARTPOLE_SWING_UP_ID, ctrl, [20260801, 20260803], in_goal=box)
+        >>> out.returns.tolist(), out.goal.tolist()   # published: -706.89679, -323.31802
+        ([-706.8967895507812, -323.3180236816406], [True, True])
     """
-    import gymnasium as gym
-
     import torchrl_multicalf.envs  # noqa: F401  (registers the ids)
 
-    if len(seeds) == 0:
-        raise ValueError("seeds must hold at least one trial's seed; got an empty sequence.")
-    envs = [gym.make(env_id) for _ in seeds]
-    observation = np.stack([env.reset(seed=int(seed))[0] for env, seed in zip(envs, seeds, strict=True)])
-    observation = observation.astype(np.float32)
-    n = len(seeds)
+    act = _as_policy(policy)
+    goal_test = _goal_test(in_goal)
+    trials = TrialBatch(env_id, seeds, horizon=horizon)
+    n = len(trials)
+    observation = trials.reset()
     returns = np.zeros(n, dtype=np.float32)
-    lengths = np.zeros(n, dtype=np.int64)
-    goal = np.zeros(n, dtype=bool)
-    active = np.ones(n, dtype=bool)
-    steps = 0
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        while active.any() and (max_steps is None or steps < max_steps):
-            idx = np.flatnonzero(active)
-            td = TensorDict(observation=torch.from_numpy(observation[idx]), batch_size=[idx.size])
-            action = policy(td).get("action").detach().cpu().numpy()
-            for j, i in enumerate(idx):
-                obs, reward, terminated, truncated, _ = envs[i].step(action[j])
-                returns[i] = np.float32(returns[i] + np.float32(reward))
-                lengths[i] += 1
-                observation[i] = obs
-                if terminated or truncated:
-                    active[i] = False
-                    goal[i] = bool(in_goal(obs))
-            steps += 1
-    for i in np.flatnonzero(active):  # cut off by max_steps: the final observation decides
-        goal[i] = bool(in_goal(observation[i]))
-    for env in envs:
-        env.close()
-    return TrialOutcome(np.asarray(seeds), returns, lengths, goal)
+    try:
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            while not trials.ended.all():
+                idx = np.flatnonzero(~trials.ended)
+                action = act(torch.from_numpy(observation[idx]))
+                rows = action.detach().cpu().numpy().reshape(idx.size, -1)
+                full = np.zeros((n, rows.shape[1]), dtype=rows.dtype)
+                full[idx] = rows
+                observation, reward, _, _ = trials.step(full)
+                returns = returns + reward
+    finally:
+        trials.close()
+    return TrialOutcome(np.asarray(trials.seeds), returns, trials.lengths.copy(), goal_test(observation), observation)

@@ -1,0 +1,46 @@
+"""studies/ladder/run_pairs.py end to end: it lists the pairs and summarizes the evaluated ones."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from studies.ladder.paper_like_pairs import pair_name, paper_like_pairs, read_manifest
+
+ROOT = Path(__file__).resolve().parents[3]
+MANIFEST = ROOT / "checkpoints" / "hopper-v5" / "ladder" / "manifest.csv"
+SHIPPED = ROOT / "docs" / "results" / "paper_like"
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        [sys.executable, "-m", "studies.ladder.run_pairs", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+        env={**os.environ, "RL_WARNINGS": "0"},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_list_prints_the_pairs():
+    pairs = paper_like_pairs(read_manifest(MANIFEST))
+    lines = run("--list").stdout.splitlines()
+    assert lines[-1] == f"{len(pairs)} paper-like pairs"
+    t, p = pairs[0]
+    assert lines[0] == f"{t['file']} ({t['eval_return_mean']:.1f})  {p['file']} ({p['eval_return_mean']:.1f})"
+
+
+def test_evaluated_pairs_are_summarized_not_run_again(tmp_path):
+    # every pair already has its results.json: the script runs none and writes the shipped summary
+    for t, p in paper_like_pairs(read_manifest(MANIFEST)):
+        shutil.copytree(SHIPPED / pair_name(t, p), tmp_path / pair_name(t, p))
+    proc = run("--out", str(tmp_path), "--cache", str(tmp_path / "cache"))
+    assert (tmp_path / "summary.md").read_text() == (SHIPPED / "summary.md").read_text()
+    assert proc.stdout.endswith((SHIPPED / "summary.md").read_text() + "\n")
+    assert not (tmp_path / "cache").exists()
