@@ -26,6 +26,14 @@ loss:
   loss_critic_type: l2         # value regression loss
   ppo_epochs: 10               # passes over each rollout
   mini_batch_size: 64          # minibatch size
+constraint:
+  enabled: false               # PPO-Lagrangian: P(episode ends outside the goal box) <= epsilon (PPOLagrangianLearner)
+  epsilon: 0.05                # the budget on that probability
+  goal_center: []              # goal box centre on the observation (the terminal cost is 1 outside it)
+  goal_half_widths: []         # goal box half-widths (strictly inside)
+  multiplier_lr: 0.1           # projected gradient ascent step on lambda, once per batch
+  multiplier_max: 1.0e4        # lambda's upper bound
+  cost_gae_lambda: 0.95        # the cost GAE's lambda (its gamma is 1: no discount, no bootstrap at any episode end)
 optim:
   lr: 3.0e-4                   # Adam learning rate (actor and critic)
   adam_eps: 1.0e-5             # Adam epsilon

@@ -35,18 +35,44 @@ from torchrl_multicalf.training.helpers import (
     worker_init,
 )
 from torchrl_multicalf.training.loop import Resume, TrainingLoop, remaining_frames
+from torchrl_multicalf.training.ppo_lagrangian_learner import PPOLagrangianLearner
 from torchrl_multicalf.training.ppo_learner import PPOLearner
 
 log = logging.getLogger(__name__)  # Hydra writes it to the console and to the job's train_*.log
 
 
+def constrained(cfg: DictConfig) -> bool:
+    """``constraint.enabled`` (a run saved before the block existed has none: unconstrained)."""
+    block = cfg.get("constraint")
+    if block is None:
+        return False
+    if not isinstance(block.enabled, bool):
+        raise ValueError(f"constraint.enabled must be true or false; got {block.enabled!r}.")
+    if block.enabled and len(block.goal_center) == 0:
+        raise ValueError(
+            "constraint.enabled=true needs the goal box: constraint.goal_center=[...] and goal_half_widths."
+        )
+    return block.enabled
+
+
+def learner_class(cfg: DictConfig) -> type[PPOLearner]:
+    """PPO, or PPO-Lagrangian with ``constraint.enabled=true``."""
+    return PPOLagrangianLearner if constrained(cfg) else PPOLearner
+
+
+def constraint_transforms(cfg: DictConfig) -> list:
+    """The terminal cost and the time fraction PPO-Lagrangian needs of the env (none without the constraint)."""
+    return PPOLagrangianLearner.env_transforms(cfg) if constrained(cfg) else []
+
+
 def make_train_env(cfg: DictConfig, *, seed: int | None, num_envs: int | None = None):
-    """The training env; ``VecNorm`` + clip on it only with ``env.normalizer=env``."""
-    extra = []
+    """The training env (with the constraint's transforms first); ``VecNorm`` + clip on it only with
+    ``env.normalizer=env``."""
+    extra = constraint_transforms(cfg)
     if cfg.env.normalize_observation and cfg.env.normalizer == "env":
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
-            extra = [
+            extra += [
                 VecNorm(in_keys=["observation"], decay=cfg.env.vecnorm_decay, eps=cfg.env.vecnorm_eps),
                 ClipTransform(in_keys=["observation"], low=-cfg.env.obs_clip, high=cfg.env.obs_clip),
             ]
@@ -124,14 +150,16 @@ def main(cfg: DictConfig) -> None:
     remaining = remaining_frames(cfg.collector.total_frames, frames)
 
     check_collection(cfg)
+    learner_class(cfg)  # checks the constraint block before any env is built
     train_env = make_train_env(cfg, seed=cfg.env.seed + frames)
     eval_env = make_gym_env(
         cfg.env.name,
         num_envs=cfg.logger.eval_episodes,
         max_episode_steps=cfg.env.max_episode_steps,
         seed=cfg.env.seed + 10_000,
+        extra_transforms=constraint_transforms(cfg),
     )
-    learner = PPOLearner.from_config(
+    learner = learner_class(cfg).from_config(
         cfg,
         train_env,
         train_state=resume.train_state if resume is not None else None,
@@ -149,7 +177,8 @@ def main(cfg: DictConfig) -> None:
     loop.run()
     eval_env.close()
     train_env.close(raise_if_closed=False)  # the collector's shutdown closes a ParallelEnv itself
-    log.info("%s", loop.report(title=f"PPO on {cfg.env.name}"))
+    algo = "PPO-Lagrangian" if constrained(cfg) else "PPO"
+    log.info("%s", loop.report(title=f"{algo} on {cfg.env.name}"))
 
 
 if __name__ == "__main__":

@@ -90,9 +90,10 @@ def make_ppo_value(
     hidden_sizes: Sequence[int] = (64, 64),
     activation: str = "tanh",
     observation_key: str = "observation",
+    out_key: str = "state_value",
     device: torch.device | str | None = None,
 ) -> ValueOperator:
-    """PPO state-value network writing ``"state_value"``.
+    """PPO state-value network writing ``"state_value"`` (or ``out_key``: ``"cost_state_value"`` for a cost head).
 
     Args:
         obs_dim (int): observation size.
@@ -101,11 +102,14 @@ def make_ppo_value(
         hidden_sizes (sequence of int): MLP widths. Defaults to ``(64, 64)``.
         activation (str): activation name. Defaults to ``"tanh"``.
         observation_key (str): input key. Defaults to ``"observation"``.
+        out_key (str): output key. Defaults to ``"state_value"``.
         device (torch.device, optional): parameter device. Defaults to ``None``.
 
     Examples:
         >>> make_ppo_value(11, hidden_sizes=(8,)).out_keys
         ['state_value']
+        >>> make_ppo_value(11, hidden_sizes=(8,), out_key="cost_state_value").out_keys
+        ['cost_state_value']
     """
     mlp = MLP(
         in_features=obs_dim,
@@ -115,7 +119,7 @@ def make_ppo_value(
         device=device,
     )
     _orthogonal_(mlp, 0.01)
-    return ValueOperator(mlp, in_keys=[observation_key])
+    return ValueOperator(mlp, in_keys=[observation_key], out_keys=[out_key])
 
 
 def make_ppo_loss(

@@ -11,8 +11,8 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModuleBase, set_interaction_type
 from tensordict.utils import NestedKey, unravel_key
 
-from torchrl_multicalf.envs.simulator_state import SIMULATOR_STATE_KEY, mujoco_env, read_state, state_spec
 from torchrl_multicalf.modules.branch import check_module, single_out_key
+from torchrl_multicalf.mujoco_state import SIMULATOR_STATE_KEY, mujoco_env, read_state, state_spec
 
 __all__ = ["SimulatorCritic"]
 

@@ -156,16 +156,7 @@ class PPOLearner:
             normalizer = RunningObservationNormalizer(
                 obs_dim, decay=cfg.env.vecnorm_decay, eps=cfg.env.vecnorm_eps, clip=cfg.env.obs_clip, out_key=NORMALIZED
             )
-        loss, gae = make_ppo_loss(
-            actor,
-            value,
-            gamma=cfg.loss.gamma,
-            gae_lambda=cfg.loss.gae_lambda,
-            clip_epsilon=cfg.loss.clip_epsilon,
-            critic_coeff=cfg.loss.critic_coeff,
-            entropy_coeff=cfg.loss.entropy_coeff,
-            loss_critic_type=cfg.loss.loss_critic_type,
-        )
+        loss, gae = cls.make_loss(cfg, actor, value, obs_dim=obs_dim, obs_key=obs_key, network=network)
         ts = train_state or {}
         optim = make_adam(
             loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=cfg.optim.fused, state=ts.get("optim")
@@ -207,6 +198,21 @@ class PPOLearner:
             updates=int(ts.get("updates", 0)),
         )
 
+    @classmethod
+    def make_loss(cls, cfg, actor, value, *, obs_dim: int, obs_key: str, network: dict[str, Any]):
+        """``(loss, advantage estimator)`` of ``conf/ppo.yaml``'s ``loss`` keys
+        (:func:`~torchrl_multicalf.agents.make_ppo_loss`)."""
+        return make_ppo_loss(
+            actor,
+            value,
+            gamma=cfg.loss.gamma,
+            gae_lambda=cfg.loss.gae_lambda,
+            clip_epsilon=cfg.loss.clip_epsilon,
+            critic_coeff=cfg.loss.critic_coeff,
+            entropy_coeff=cfg.loss.entropy_coeff,
+            loss_critic_type=cfg.loss.loss_critic_type,
+        )
+
     def learn(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
         if self.normalizer is not None:  # with the statistics the batch was collected with
             batch.set(("next", NORMALIZED), self.normalizer.normalize(batch.get(("next", "observation"))))
@@ -220,7 +226,7 @@ class PPOLearner:
                 self.updates += 1
                 losses.append(self.update(self.buffer.sample()))
         stacked: TensorDictBase = torch.stack(losses)  # type: ignore[arg-type]  # TensorDicts stack to one
-        metrics = {f"train/{key}": stacked[key].mean().item() for key in LOSS_KEYS}
+        metrics = {f"train/{key}": stacked[key].mean().item() for key in sorted({*LOSS_KEYS, *stacked.keys()})}
         metrics["train/lr"] = self.update.lr
         if self.normalizer is not None:  # then fold the batch in (the loop sends the statistics to the workers)
             self.normalizer.update(batch.get("observation"))

@@ -112,18 +112,22 @@ class PPOUpdate:
 
     def _eager_step(self, sample: TensorDictBase) -> TensorDictBase:
         out = self.loss(sample)
-        total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+        keys = [key for key in out.keys() if isinstance(key, str) and key.startswith("loss_")]
+        total = sum((out[key] for key in keys[1:]), out[keys[0]])
         total.backward()
         if self.max_grad_norm is not None:
             torch.nn.utils.clip_grad_norm_(self._params, self.max_grad_norm)
         self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
-        return out.select(*LOSS_KEYS).detach()
+        return out.select(*keys).detach()
 
     @torch.no_grad()
     def estimate(self, batch: TensorDictBase) -> TensorDictBase:
-        """``batch`` with the advantage and value target written (no gradients)."""
-        return self.advantage(batch)
+        """``batch`` with the advantage and value target written (no gradients), and the cost's too when the loss
+        has a ``cost_value_estimator`` (:class:`~torchrl_multicalf.objectives.PPOLagrangianLoss`)."""
+        batch = self.advantage(batch)
+        cost_estimator = getattr(self.loss, "cost_value_estimator", None)
+        return batch if cost_estimator is None else cost_estimator(batch)
 
     def __call__(self, sample: TensorDictBase) -> TensorDictBase:
         """The step on ``sample``; returns the loss terms (detached)."""
