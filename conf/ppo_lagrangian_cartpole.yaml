@@ -4,8 +4,8 @@
 # rollouts, SB3's 10 epochs of 64, vf_coef 0.5, no observation normalisation), and the multiplier's published step
 # (0.1, given for TD3-Lagrangian).
 defaults:
-  - ppo
-  - _self_
+  - ppo                        # conf/ppo.yaml, overridden below
+  - _self_                     # this file last
 env:
   name: torchrl_multicalf/CartPoleSwingUp-v0  # Gymnasium id (registered by torchrl_multicalf.envs)
   seed: 0                      # seeds torch, numpy and the envs

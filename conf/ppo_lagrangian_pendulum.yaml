@@ -3,8 +3,8 @@
 # published PPO base's settings (lr 1e-3, gamma 0.98, 2048-step rollouts, SB3's 10 epochs of 64, vf_coef 0.5, no
 # observation normalisation), and the multiplier's published step (0.1, given for TD3-Lagrangian).
 defaults:
-  - ppo
-  - _self_
+  - ppo                        # conf/ppo.yaml, overridden below
+  - _self_                     # this file last
 env:
   name: Pendulum-v1            # Gymnasium id
   seed: 0                      # seeds torch, numpy and the envs

@@ -25,7 +25,9 @@ GROUPS = {
     "fit_value": ["env", "loss", "optim", "network", "checkpoint"],
     "fit_value_control_cartpole": ["env", "loss", "optim", "network", "checkpoint"],
     "fit_value_control_pendulum": ["env", "loss", "optim", "network", "checkpoint"],
-    "ppo": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
+    "ppo": ["env", "collector", "loss", "constraint", "optim", "network", "logger", "checkpoint"],
+    "ppo_lagrangian_cartpole": ["env", "collector", "loss", "constraint", "optim", "network", "logger", "checkpoint"],
+    "ppo_lagrangian_pendulum": ["env", "collector", "loss", "constraint", "optim", "network", "logger", "checkpoint"],
     "td3": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
     "td3_auv": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
     "td3_robot": ["env", "collector", "loss", "optim", "network", "logger", "checkpoint"],
@@ -50,7 +52,7 @@ def test_composes(name):
 
 def test_training_configs_share_vocabulary():
     td3, ppo = load("td3"), load("ppo")
-    assert list(td3) == list(ppo)
+    assert list(td3) == [group for group in ppo if group != "constraint"]  # PPO's own: PPO-Lagrangian
     # the same logger and network keys; the same env and checkpoint keys apart from what one algorithm needs
     assert (
         set(td3.logger)
@@ -105,6 +107,8 @@ MULTICALF_KEYS = {
     "fit_value_control_cartpole": None,
     "fit_value_control_pendulum": None,
     "ppo": None,
+    "ppo_lagrangian_cartpole": None,
+    "ppo_lagrangian_pendulum": None,
     "td3": None,
     "td3_auv": None,
     "td3_robot": None,

@@ -19,7 +19,7 @@ import torch
 
 from studies.held_out_tasks.registration import STOPPING, TASKS, TRIAL_SEEDS
 from torchrl_multicalf.agents import load_td3
-from torchrl_multicalf.agents.checkpoint import sha256_of
+from torchrl_multicalf.agents.checkpoint import sha256_of, snapshot_frames
 from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.envs.contaminated_zone_auv import ContaminatedZoneAUVEnv
 from torchrl_multicalf.envs.treasure_collecting_robot import TreasureCollectingRobotEnv
@@ -28,19 +28,6 @@ from torchrl_multicalf.evaluation import run_trials
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "held_out_tasks"
 GOAL = {"auv": ContaminatedZoneAUVEnv.in_goal, "robot": TreasureCollectingRobotEnv.in_goal}
 FIELDS = ["frames", "file", "sha256", "mean_return", "ci95", "goal_rate"]
-
-
-def snapshot_frames(path: Path) -> int:
-    """The frame count in a snapshot's name (``td3_00170000.pt``).
-
-    Examples:
-        >>> snapshot_frames(Path("snapshots/td3_00170000.pt"))
-        170000
-    """
-    match = re.fullmatch(r"td3_(\d+)", path.stem)
-    if match is None:
-        raise ValueError(f"not a snapshot name (td3_<frames>.pt): {path.name}")
-    return int(match.group(1))
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:

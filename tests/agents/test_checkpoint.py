@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -169,3 +170,13 @@ def test_rng_state_is_torchrls_and_old_format_still_restores():
     a, b, c = torch.rand(2), np.random.rand(), random.random()
     set_rng_state(old)
     assert torch.equal(torch.rand(2), a) and np.random.rand() == b and random.random() == c
+
+
+def test_snapshot_frames_reads_write_snapshots_names(tmp_path):
+    from torchrl_multicalf.agents.checkpoint import snapshot_frames, write_snapshot
+
+    path = write_snapshot(tmp_path, {"algo": "ppo", "frames": 4096, "train_state": {}})
+    assert path.name == "ppo_00004096.pt" and snapshot_frames(path) == 4096
+    assert snapshot_frames(Path("run/snapshots/td3_00170000.pt")) == 170000
+    with pytest.raises(ValueError, match=r"not a snapshot name \(\{td3,ppo\}_<frames>.pt\): td3.pt"):
+        snapshot_frames(Path("td3.pt"))

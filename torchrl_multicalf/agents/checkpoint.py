@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import random
 from pathlib import Path
 from typing import Any
@@ -203,6 +204,19 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     """
     payload = {"format": FORMAT, "format_version": FORMAT_VERSION, **payload}
     return atomic_write(path, lambda f: torch.save(payload, f))
+
+
+def snapshot_frames(path: str | os.PathLike) -> int:
+    """The frame count in a snapshot's name, as :func:`write_snapshot` writes it (``{algo}_{frames:08d}.pt``).
+
+    Examples:
+        >>> snapshot_frames("snapshots/td3_00170000.pt"), snapshot_frames("ppo_00004096.pt")
+        (170000, 4096)
+    """
+    match = re.fullmatch(r"(?:td3|ppo)_(\d+)", Path(path).stem)
+    if match is None:
+        raise ValueError(f"not a snapshot name ({{td3,ppo}}_<frames>.pt): {Path(path).name}")
+    return int(match.group(1))
 
 
 def write_snapshot(directory: str | os.PathLike, payload: dict[str, Any]) -> Path:

@@ -214,6 +214,10 @@ def _bounds(model: Any) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.as_tensor(space.low, dtype=torch.float32), torch.as_tensor(space.high, dtype=torch.float32)
 
 
+def _zero(_progress_remaining: float) -> float:
+    return 0.0
+
+
 def from_sb3(
     model: BaseAlgorithm | str | os.PathLike,
     *,
@@ -310,7 +314,10 @@ def from_sb3(
                 f"algo is needed to load {str(model)!r} (e.g. algo='td3'): the .zip is loaded with that class's load()."
             )
         classes = {"ddpg": sb3.DDPG, "td3": sb3.TD3, "sac": sb3.SAC, "ppo": sb3.PPO, "a2c": sb3.A2C}
-        algorithm = classes[algo].load(model, device="cpu")
+        # the training schedules are not needed to act, and a schedule pickled by reference (a class of the script
+        # that trained the model) may not be importable here: SB3 then replaces them instead of unpickling them
+        unused = {"learning_rate": 0.0, "lr_schedule": _zero, "clip_range": _zero, "clip_range_vf": None}
+        algorithm = classes[algo].load(model, device="cpu", custom_objects=unused)
     kind = _algo_of(algorithm, sb3)
     if algo is not None and algo != kind:
         raise ValueError(f"algo={algo!r} was given, but the model is a {type(algorithm).__name__} ({kind!r}).")

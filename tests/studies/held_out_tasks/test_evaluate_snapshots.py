@@ -1,14 +1,4 @@
-from pathlib import Path
-
-import pytest
-
-from studies.held_out_tasks.evaluate_snapshots import snapshot_frames, stopping_met
-
-
-def test_snapshot_frames():
-    assert snapshot_frames(Path("run/snapshots/td3_00170000.pt")) == 170000
-    with pytest.raises(ValueError, match=r"not a snapshot name \(td3_<frames>.pt\): td3.pt"):
-        snapshot_frames(Path("td3.pt"))
+from studies.held_out_tasks.evaluate_snapshots import stopping_met
 
 
 def test_stopping_rule_needs_a_run_of_snapshots_at_the_high_stage():
