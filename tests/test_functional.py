@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from torchrl_multicalf.functional import _finite, multicalf_select, multicalf_step, safe_reference
+from torchrl_multicalf.functional import multicalf_select, multicalf_step, safe_reference
 
 NAN, INF = float("nan"), float("inf")
 
@@ -116,13 +116,6 @@ class TestSafeReference:
     def test_first_finite_value_replaces_it(self):
         _, nb, _ = select([3.0], [0.0], [-INF], [0.0])
         assert nb == [3.0]
-
-    @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32, torch.float64])
-    def test_finite_mask_is_isfinite(self, dtype):
-        # the rule's cheap finiteness test, (v - v) == 0, against torch.isfinite on the hard cases
-        info = torch.finfo(dtype)
-        v = torch.tensor([0.0, -0.0, 1.0, NAN, INF, -INF, info.max, -info.max, info.tiny, info.eps], dtype=dtype)
-        assert torch.equal(_finite(v), torch.isfinite(v))
 
 
 class TestMulticalfStep:

@@ -158,7 +158,7 @@ def multicalf_select(
         rho=rho,
         uniform=uniform,
     )
-    finite_base, finite_alt = _finite(value_base), _finite(value_alt)
+    finite_base, finite_alt = torch.isfinite(value_base), torch.isfinite(value_alt)
     margin = _margin(improvement, value_base, value_alt, v_dagger_base, v_dagger_alt, None, eps)
     _, use_base, _ = _choose(margin, finite_base, rho, uniform, finite_alt)
     return (
@@ -166,12 +166,6 @@ def multicalf_select(
         _updated_reference(value_base, v_dagger_base, finite_base, nu),
         _updated_reference(value_alt, v_dagger_alt, finite_alt, nu),
     )
-
-
-def _finite(value: torch.Tensor) -> torch.Tensor:
-    # == torch.isfinite for floating tensors (inf - inf and nan - nan are nan), in two cheap kernels
-    # instead of isfinite's composite: this runs on every env step
-    return (value - value) == 0
 
 
 def _updated_reference(value, v_dagger, finite, nu):
@@ -202,7 +196,7 @@ def safe_reference(value: torch.Tensor) -> torch.Tensor:
         >>> safe_reference(torch.tensor([1.0, float("nan"), float("inf")])).tolist()
         [1.0, -inf, -inf]
     """
-    return _safe_reference(value, _finite(value))
+    return _safe_reference(value, torch.isfinite(value))
 
 
 def _safe_reference(value: torch.Tensor, finite: torch.Tensor) -> torch.Tensor:
@@ -395,7 +389,7 @@ def multicalf_step(
                 raise ValueError(f"commit={commit} needs the commit_left and commit_choice state ([*batch, 1] int64).")
             _check_shapes((*value_base.shape[:-1], 1), commit_left=commit_left, commit_choice=commit_choice)
     value_base = clip_value(value_base, value_clip)
-    finite_base, finite_alt = _finite(value_base), _finite(value_alt)
+    finite_base, finite_alt = torch.isfinite(value_base), torch.isfinite(value_alt)
     step = torch.where(is_init, 0, step)
     base_count = torch.where(is_init, 0, base_count)
     v_dagger_base = torch.where(is_init, _safe_reference(value_base, finite_base), v_dagger_base)

@@ -38,3 +38,14 @@ class TestEpisodeIndex:
         spec = env.observation_spec["k"]
         assert spec.shape == (2, 1) and spec.dtype == torch.int64
         check_env_specs(env)
+
+
+def test_why_not_trajcounter():
+    # TorchRL's TrajCounter counts trajectories globally and does not restart at env.reset(): from a second rollout on,
+    # "traj_count < num_envs" marks no first episode. If TorchRL changes this, EpisodeIndex can give way to it.
+    from torchrl.envs import TrajCounter
+
+    env = TransformedEnv(MockEnv([2, 3]), TrajCounter())
+    env.rollout(6, break_when_any_done=False)
+    second = env.rollout(6, break_when_any_done=False)["traj_count"].squeeze(-1).tolist()
+    assert second == [[5, 5, 7, 7, 9, 9], [6, 6, 6, 8, 8, 8]]

@@ -68,6 +68,22 @@ class CheckpointError(ValueError):
 SHIPPED_DIR = Path(__file__).resolve().parents[2] / "checkpoints"
 
 
+#: An environment variable naming the shipped checkpoints' folder, for an install that is not a clone (a wheel).
+SHIPPED_ENV = "TORCHRL_MULTICALF_CHECKPOINTS"
+
+
+def shipped_dir() -> Path:
+    """The shipped checkpoints' folder: ``$TORCHRL_MULTICALF_CHECKPOINTS`` when set, else the repository's
+    ``checkpoints/`` beside the package (:data:`SHIPPED_DIR`, which a wheel install does not have).
+
+    Examples:
+        >>> shipped_dir() == SHIPPED_DIR or "TORCHRL_MULTICALF_CHECKPOINTS" in os.environ
+        True
+    """
+    override = os.environ.get(SHIPPED_ENV)
+    return Path(override) if override else SHIPPED_DIR
+
+
 def shipped_checkpoint(name: str) -> Path:
     """The path of a checkpoint shipped in the repository's ``checkpoints/`` folder, from any working directory.
 
@@ -75,8 +91,9 @@ def shipped_checkpoint(name: str) -> Path:
         name (str): the file under ``checkpoints/``, e.g. ``"hopper-v5/td3.pt"``.
 
     Raises:
-        CheckpointError: no such shipped file (the message lists the shipped ones), or no ``checkpoints/``
-            folder beside the package (an install that is not a clone of the repository).
+        CheckpointError: no such shipped file (the message lists the shipped ones), or no shipped folder
+            (:func:`shipped_dir`: an install that is not a clone of the repository, without
+            ``$TORCHRL_MULTICALF_CHECKPOINTS``).
 
     Examples:
         >>> path = shipped_checkpoint("hopper-v5/td3.pt")
@@ -89,14 +106,15 @@ def shipped_checkpoint(name: str) -> Path:
 ones are ... hopper-v5/ppo.pt, hopper-v5/td3.pt, pendulum-v1/energy_value.pt, pendulum-v1/td3.pt (and the ladder, \
 hopper-v5/ladder/*.pt).
     """
-    if not SHIPPED_DIR.is_dir():
+    folder = shipped_dir()
+    if not folder.is_dir():
         raise CheckpointError(
-            f"no shipped checkpoints: {str(SHIPPED_DIR)!r} does not exist. They live in the repository's "
-            "checkpoints/ folder; install the package from a clone (pip install -e .) to use them."
+            f"no shipped checkpoints: {str(folder)!r} does not exist. They live in the repository's checkpoints/ "
+            f"folder: install the package from a clone (pip install -e .), or point {SHIPPED_ENV} at that folder."
         )
-    path = SHIPPED_DIR / name
+    path = folder / name
     if not path.is_file():
-        shipped = sorted(p.relative_to(SHIPPED_DIR).as_posix() for p in SHIPPED_DIR.glob("*/*.pt"))
+        shipped = sorted(p.relative_to(folder).as_posix() for p in folder.glob("*/*.pt"))
         raise CheckpointError(
             f"no shipped checkpoint {name!r}; the shipped ones are {', '.join(shipped)} (and the ladder, "
             "hopper-v5/ladder/*.pt)."

@@ -24,6 +24,11 @@ class EpisodeIndex(Transform):
     The transform counts: a reset with a ``"_reset"`` mask (a rollout's automatic reset of the envs that are done)
     increments the index where the mask is set; a reset without one (``env.reset()``) sets every index to 0.
 
+    Why not TorchRL's :class:`~torchrl.envs.transforms.TrajCounter` (``traj_count < num_envs`` marks a first
+    episode): its count is global and survives ``env.reset()``, so from an env's second rollout on no episode is a
+    "first" one (measured with torchrl 0.14.1 on ``MockEnv([2, 3])``: the second 6-step rollout's counts are
+    ``[[5, 5, 7, 7, 9, 9], [6, 6, 6, 8, 8, 8]]``; ``tests/envs/test_episode_index.py`` pins it).
+
     Keyword Args:
         out_key (NestedKey): the entry written. Defaults to ``"episode_index"``.
 

@@ -1,0 +1,1 @@
+- logger.progress_bar=false
