@@ -16,11 +16,16 @@ Outputs, in the run folder: ``results.{md,csv,json}``, ``returns.png``, ``base_f
 actions against the step index, beside ``rho_t``), ``base_count.png`` (base actions per episode
 against ``relax.total()``) and ``policy_states.png`` (which policy acted in which states): see
 :mod:`torchrl_multicalf.evaluation.paired_comparison`, ``episode_cache`` and ``evaluation_report``.
+
+``python scripts/evaluate.py --render-only RUN_FOLDER [...]`` runs nothing: it writes each folder's tables again from
+its ``results.json``, the paired comparisons recomputed from the saved per-episode returns so that their verdicts
+follow the current rule (:func:`torchrl_multicalf.evaluation.report.rewrite_tables`).
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 import hydra
@@ -44,7 +49,7 @@ from torchrl_multicalf.evaluation.episodes import (
     first_episode_mask,
 )
 from torchrl_multicalf.evaluation.paired_comparison import paired_comparison, summarize_policy
-from torchrl_multicalf.evaluation.report import start_line, write_figures, write_tables
+from torchrl_multicalf.evaluation.report import rewrite_tables, start_line, write_figures, write_tables
 from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.testing import ConstantActor, LinearValue, MockEnv
 from torchrl_multicalf.training.helpers import repo_relative, resolve_path
@@ -252,5 +257,20 @@ def evaluate(cfg: DictConfig, out: Path, *, overrides: str = "(none)") -> dict:
     return {"rows": rows, "comparison": comparisons[0] if comparisons else None, "comparisons": comparisons, **extra}
 
 
+def render_only(folders: list[str]) -> int:
+    """``--render-only FOLDER [FOLDER ...]``: each run folder's tables written again from its ``results.json``, no
+    rollout, the verdicts by the current rule (:func:`torchrl_multicalf.evaluation.report.rewrite_tables`)."""
+    if not folders:
+        print("usage: python scripts/evaluate.py --render-only RUN_FOLDER [RUN_FOLDER ...]", file=sys.stderr)
+        return 2
+    for folder in folders:
+        _, verdicts = rewrite_tables(folder)
+        changed = [f"{against}: {old} -> {new}" for against, old, new in verdicts if old != new]
+        print(f"{folder}: {'; '.join(changed) if changed else 'no verdict changed'}")
+    return 0
+
+
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["--render-only"]:  # before Hydra, which takes no flags of its own
+        sys.exit(render_only(sys.argv[2:]))
     main()

@@ -21,7 +21,7 @@ from torchrl_multicalf.agents.loaders import load_agent
 from torchrl_multicalf.envs import make_gym_env
 from torchrl_multicalf.envs.episode_index import EpisodeIndex
 from torchrl_multicalf.evaluation.episodes import first_episode_falls, first_episode_mask, first_episode_stats
-from torchrl_multicalf.evaluation.pair_map import verdict
+from torchrl_multicalf.evaluation.pair_map import MEANINGFUL_FRACTION, meaningful_margin, verdict
 from torchrl_multicalf.evaluation.stats import bootstrap_ci, paired_sign_flip_test
 from torchrl_multicalf.functional import multicalf_select, safe_reference
 from torchrl_multicalf.modules.lookahead import LookaheadSelector
@@ -327,9 +327,30 @@ def arm_result(result: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def compare(returns: list[float], better: list[float]) -> dict[str, Any]:
-    """The paired difference ``returns - better`` with its 95% bootstrap CI, sign-flip p and the registered verdict."""
+def compare(returns: list[float], better: list[float], *, meaningful: float = MEANINGFUL_FRACTION) -> dict[str, Any]:
+    """The paired difference ``returns - better`` with its 95% bootstrap CI, sign-flip p and the verdict.
+
+    The registered verdict (CI and sign-flip test), with the minimum meaningful difference added since
+    (:func:`~torchrl_multicalf.evaluation.pair_map.verdict`): a CI wholly inside ``meaningful`` times the better
+    component's per-episode standard deviation (``margin``) is "no meaningful difference"; ``meaningful=0`` gives the
+    registered rule.
+
+    Examples:
+        >>> better = [3000.0 + 10 * (i % 5) for i in range(30)]
+        >>> same = compare(better, better)   # the oracle where one component wins every episode
+        >>> same["gain"], same["verdict"], round(same["margin"], 3)
+        (0.0, 'no meaningful difference', 1.414)
+        >>> compare(better, better, meaningful=0.0)["verdict"]
+        'inconclusive'
+    """
     diff = torch.tensor(returns) - torch.tensor(better)
     lo, hi = bootstrap_ci(diff)
     p = paired_sign_flip_test(torch.tensor(returns), torch.tensor(better))
-    return {"gain": float(diff.mean()), "ci": (lo, hi), "p": p, "verdict": verdict(lo, hi, p, len(returns))}
+    margin = meaningful_margin(better, meaningful)
+    return {
+        "gain": float(diff.mean()),
+        "ci": (lo, hi),
+        "p": p,
+        "verdict": verdict(lo, hi, p, len(returns), margin=margin),
+        "margin": margin,
+    }

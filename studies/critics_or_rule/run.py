@@ -8,7 +8,10 @@ substring), ``--pairs`` pairs by index (0-5). ``--table`` only writes ``summary.
 ``--confirm`` runs the given arms on the registered confirmation episodes (100, env seed 4) into ``OUT/confirm``.
 ``--diagnosis`` adds the critic diagnosis of each pair (``diagnosis.json``, table ``diagnosis.md``). Several
 processes may run the same command: each job is claimed by an exclusive ``.running`` file (left behind if a process
-is killed: delete it to run that job again).
+is killed: delete it to run that job again). ``--table`` runs nothing: the tables come from the saved episodes, their
+verdicts by the current rule (:func:`studies.critics_or_rule.arms.compare`), so it re-renders the shipped pages:
+
+    python -m studies.critics_or_rule.run --table && python -m studies.critics_or_rule.run --table --confirm
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ Clopper-Pearson intervals for each comparator that the bases' critics allow and 
 summaries are those of the guarantee checks (:mod:`studies.guarantees.checks`).
 
 Run from the repository root: ``python -m studies.k_policies.run --out docs/results/k_policies`` (``--only hopper``,
-``linear`` or ``pendulum`` runs one part).
+``linear`` or ``pendulum`` runs one part; ``--render-only`` runs nothing and writes the tables again from the JSON
+files in ``--out``).
 """
 
 from __future__ import annotations
@@ -80,6 +81,32 @@ def hopper_rollout(policy, primer=None) -> dict[str, list]:
     return out
 
 
+def hopper_header() -> str:
+    """The line above the Hopper tables: the files, the episodes and the setting."""
+    return (
+        f"Alternative: `{Path(ALT_FILE).stem}`; candidates in order: "
+        + ", ".join(f"`{Path(f).stem}`" for f in BASE_FILES)
+        + f". {HOPPER_EPISODES} episodes, env seed {HOPPER_SEED}, lambda 0.99, p_relax 0.8, nu 0.01, coin seed 0."
+    )
+
+
+def render(out: Path, part: str) -> str:
+    """``--render-only``: one part's table written again from its saved JSON (``hopper.json``: every episode's
+    return; ``linear.json`` / ``pendulum.json``: the goal counts), no rollout; Hopper's verdicts by the current rule
+    (:func:`~torchrl_multicalf.evaluation.paired_comparison.paired_difference`)."""
+    saved = json.loads((out / f"{part}.json").read_text())
+    if part != "hopper":
+        md = goal_rates_markdown(saved)
+    else:
+        keys = ("returns", "falls", "base_count", "choice_share")
+        runs = {(r["comparator"], r["K"]): {k: r[k] for k in keys} for r in saved["runs"]}
+        md, best, _ = hopper_markdown(saved["singles"], runs, header=hopper_header(), budget=RELAX.total())
+        if best != saved["best"]:
+            raise ValueError(f"{out / 'hopper.json'}: the best single policy is {best}, saved as {saved['best']}.")
+    atomic_write((out / f"{part}.md"), md)
+    return md
+
+
 def hopper(out: Path) -> str:
     alt_row = {"file": ALT_FILE}
     base_rows = [{"file": f} for f in BASE_FILES]
@@ -97,12 +124,7 @@ def hopper(out: Path) -> str:
             )
             runs[(comparator, k)] = hopper_rollout(policy, policy.make_tensordict_primer())
             print(f"{comparator} K={k}: {torch.tensor(runs[(comparator, k)]['returns']).mean():.1f}", flush=True)
-    header = (
-        f"Alternative: `{Path(alt_row['file']).stem}`; candidates in order: "
-        + ", ".join(f"`{Path(r['file']).stem}`" for r in base_rows)
-        + f". {HOPPER_EPISODES} episodes, env seed {HOPPER_SEED}, lambda 0.99, p_relax 0.8, nu 0.01, coin seed 0."
-    )
-    md, best, table = hopper_markdown(singles, runs, header=header, budget=RELAX.total())
+    md, best, table = hopper_markdown(singles, runs, header=hopper_header(), budget=RELAX.total())
     atomic_write((out / "hopper.md"), md)
     atomic_write((out / "hopper.json"), json.dumps({"singles": singles, "runs": table, "best": best}, indent=2))
     return md
@@ -158,12 +180,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "outputs" / "k_policies")
     parser.add_argument("--only", choices=["hopper", "linear", "pendulum"], default=None)
+    parser.add_argument(
+        "--render-only", action="store_true", help="run nothing: write the tables again from the saved JSON in --out"
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     for part in ("hopper", "linear", "pendulum"):
         if args.only in (None, part):
-            print(hopper(args.out) if part == "hopper" else goal_rates(args.out, part), flush=True)
+            if args.render_only:
+                print(render(args.out, part), flush=True)
+            else:
+                print(hopper(args.out) if part == "hopper" else goal_rates(args.out, part), flush=True)
     return 0
 
 

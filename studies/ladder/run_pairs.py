@@ -12,7 +12,9 @@ Run from the repository root:
     python -m studies.ladder.run_pairs --out docs/results/paper_like
 
 ``--list`` only prints the pairs. Pairs whose folder already has a ``results.json`` are not run again (a re-run
-after the ladder grows adds the new pairs); ``--rerun`` runs every pair.
+after the ladder grows adds the new pairs); ``--rerun`` runs every pair. ``--render-only`` runs none: it writes each
+pair's tables again from its ``results.json`` (the verdicts by the current rule,
+:func:`torchrl_multicalf.evaluation.report.rewrite_tables`), then the summary, and prints each changed verdict.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from studies.ladder.paper_like_pairs import (
     read_manifest,
     write_summary,
 )
+from torchrl_multicalf.evaluation.report import rewrite_tables
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 LADDER = REPO_ROOT / "checkpoints" / "hopper-v5" / "ladder"
@@ -55,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=REPO_ROOT / "outputs" / "paper_like" / "cache")
     parser.add_argument("--list", action="store_true", help="only print the pairs")
     parser.add_argument("--rerun", action="store_true", help="run pairs that already have results again")
+    parser.add_argument(
+        "--render-only", action="store_true", help="run no pair: write the tables again from each results.json"
+    )
     args = parser.parse_args(argv)
     pairs = paper_like_pairs(read_manifest(args.manifest))
     for t, p in pairs:
@@ -65,7 +71,16 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     for t, p in pairs:
         folder = args.out / pair_name(t, p)
-        if args.rerun or not (folder / "results.json").is_file():
+        if args.render_only:
+            if not (folder / "results.json").is_file():
+                print(
+                    f"{folder} has no results.json: nothing to render (run it without --render-only)", file=sys.stderr
+                )
+                return 1
+            for against, old, new in rewrite_tables(folder)[1]:
+                if old != new:
+                    print(f"{pair_name(t, p)}: Multi-CALF - {against}: {old} -> {new}")
+        elif args.rerun or not (folder / "results.json").is_file():
             run_pair(t, p, folder, args.cache)
     print(write_summary(pairs, args.out))
     return 0

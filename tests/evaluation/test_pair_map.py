@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
+import pytest
+
 from torchrl_multicalf.evaluation.pair_map import COLUMNS, cell_label, pair_table, write_pair_map
 
 
@@ -125,3 +128,69 @@ print(matplotlib.get_backend(), "matplotlib.pyplot" in sys.modules, len(written)
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True, cwd=root
     )
     assert proc.stdout.split() == ["pdf", "False", "5"]
+
+
+class TestRenderOnly:
+    """scripts/aggregate.py --render-only: the saved cells judged again, the margin from the cell or a manifest."""
+
+    def test_rejudge_applies_the_current_rule(self):
+        from torchrl_multicalf.evaluation.pair_map import rejudge
+
+        cell = {"job": "21", "gain_ci_low": -877.2, "gain_ci_high": -54.3, "gain_p": 0.0528, "episodes": 30.0}
+        new = rejudge({**cell, "verdict": "costs"}, 87.3)  # the CI alone said "costs"; p is above 0.05
+        assert (new["old_verdict"], new["verdict"], new["gain_margin"]) == ("costs", "inconclusive", 87.3)
+        close = {**cell, "gain_ci_low": -2.0, "gain_ci_high": -0.5, "gain_p": 0.001}
+        assert rejudge(close, 3.0)["verdict"] == "no meaningful difference"
+        assert rejudge(close, 0.0)["verdict"] == "costs"
+        with pytest.raises(ValueError, match="depends on the margin"):
+            rejudge(close, 2.0, margin_error=0.01)  # 2.01 holds the CI, 1.99 does not
+
+    def test_manifest_margin_takes_the_better_role_and_checks_the_episodes(self):
+        from torchrl_multicalf.evaluation.pair_map import manifest_margin, meaningful_margin
+
+        returns = [float(v) for v in range(30)]
+        sample_std = float(np.std(returns, ddof=1))
+        manifest = [
+            {
+                "file": "td3_a.pt",
+                "eval_return_mean": "14.50",
+                "eval_return_std": f"{sample_std:.2f}",
+                "eval_episodes": "30",
+            },
+            {"file": "ppo_b.pt", "eval_return_mean": "3.00", "eval_return_std": "1.00", "eval_episodes": "30"},
+        ]
+        cell = {"agents.base": "x/td3_a.pt", "agents.alt": "x/ppo_b.pt", "agents.swap": True}
+        cell.update(base_mean_return=3.0, alt_mean_return=14.5)  # swapped: PPO acts as the base, TD3 is better
+        margin, error = manifest_margin(cell, manifest)
+        assert abs(margin - meaningful_margin(returns)) <= error
+        with pytest.raises(ValueError, match="not the same episodes"):
+            manifest_margin({**cell, "alt_mean_return": 14.6}, manifest)
+
+    def test_shipped_map_is_its_jobs_judged_again(self):
+        from pathlib import Path
+
+        from torchrl_multicalf.evaluation.pair_map import manifest_margin, read_pair_jobs, rejudge
+
+        root = Path(__file__).resolve().parents[2]
+        shipped = root / "docs" / "results" / "pairs"
+        with open(root / "checkpoints" / "hopper-v5" / "ladder" / "manifest.csv", newline="") as f:
+            manifest = list(csv.DictReader(f))
+        judged = []
+        for j in read_pair_jobs(shipped / "jobs.csv"):
+            margin, error = manifest_margin(j, manifest)
+            judged.append(rejudge(j, margin, margin_error=error))
+        changed = [(j["job"], j["old_verdict"], j["verdict"]) for j in judged if j["old_verdict"] != j["verdict"]]
+        assert changed == [("21", "costs", "inconclusive")]  # docs/results/verdict_rule.md
+        with open(shipped / "pairs.csv", newline="") as f:
+            saved = list(csv.DictReader(f))
+        assert [(r["verdict"], float(r["gain_margin"])) for r in saved] == [
+            (r["verdict"], r["gain_margin"]) for r in pair_table(judged)
+        ]
+
+
+def test_header_counts_no_meaningful_difference(tmp_path):
+    write_pair_map([*JOBS, job("t3", "p1", False, 0.1, -0.2, 0.3, "no meaningful difference")], tmp_path)
+    assert (tmp_path / "pairs.md").read_text().splitlines()[0] == (
+        "4 cells: Multi-CALF **pays** against the better component in 1, **costs** in 1, inconclusive in 1, "
+        "no meaningful difference in 1 (95% paired bootstrap CI and sign-flip test, both)."
+    )

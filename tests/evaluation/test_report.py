@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import pytest
 import torch
 
 from torchrl_multicalf import GeometricRelax
-from torchrl_multicalf.evaluation.paired_comparison import recommendation
-from torchrl_multicalf.evaluation.report import results_markdown, start_line, write_figures, write_tables
+from torchrl_multicalf.evaluation.paired_comparison import paired_comparison, recommendation
+from torchrl_multicalf.evaluation.report import (
+    results_markdown,
+    rewrite_tables,
+    start_line,
+    write_figures,
+    write_tables,
+)
 
 ROW = {
     "policy": "base",
@@ -106,3 +114,77 @@ def test_write_figures(tmp_path):
     names = ["returns.png", "base_fraction.png", "policy_states.png", "base_count.png"]
     assert written == [tmp_path / n for n in names]
     assert all(p.read_bytes().startswith(b"\x89PNG") for p in written)
+
+
+class TestRewriteTables:
+    """The tables written again from a saved results.json: only the verdicts may change."""
+
+    @staticmethod
+    def saved_run(out, *, meaningful):
+        base = [-330.0 + 10.0 * (i % 7) for i in range(30)]
+        returns = {
+            "base": base,
+            "alt": [r - 40.0 for r in base],
+            "Multi-CALF": [r + 0.08 + 0.01 * (i % 2) for i, r in enumerate(base)],
+        }
+        rows = [
+            {
+                "policy": k,
+                "episodes": 30,
+                "unfinished": 0,
+                "mean_return": sum(v) / 30,
+                "std_return": 20.0,
+                "ci_low": 0.0,
+                "ci_high": 0.0,
+                "mean_length": 5.0,
+                "fall_rate": 0.0,
+                "returns": v,
+            }
+            for k, v in returns.items()
+        ]
+        eps = {k: {"returns": v, "finished": [True] * 30} for k, v in returns.items()}
+        comparisons = [
+            paired_comparison(eps["Multi-CALF"], eps[k], k, resamples=500, meaningful=meaningful)
+            for k in ("base", "alt")
+        ]
+        write_tables(out, rows, comparisons, EXTRA)
+        return comparisons
+
+    def test_a_verdict_from_before_the_margin_is_judged_again(self, tmp_path):
+        before = self.saved_run(tmp_path, meaningful=0.0)  # the old rule: +0.085 on returns of -300 "pays"
+        assert [c["verdict"] for c in before] == ["pays", "pays"]
+        md, verdicts = rewrite_tables(tmp_path, resamples=500)
+        assert verdicts == [("base", "pays", "no meaningful difference"), ("alt", "pays", "pays")]
+        saved = json.loads((tmp_path / "results.json").read_text())
+        assert saved["comparison"]["verdict"] == "no meaningful difference" and saved["comparison"]["margin"] > 0.085
+        assert "**no meaningful difference**" in md.splitlines()[-1]
+        assert rewrite_tables(tmp_path, resamples=500)[1][0] == (
+            "base",
+            "no meaningful difference",
+            "no meaningful difference",
+        )
+
+    def test_other_statistics_settings_are_refused(self, tmp_path):
+        self.saved_run(tmp_path, meaningful=0.0)
+        saved = json.loads((tmp_path / "results.json").read_text())
+        saved["comparisons"][1]["ci_low"] -= 1.0  # as if the run had bootstrapped otherwise
+        (tmp_path / "results.json").write_text(json.dumps(saved))
+        with pytest.raises(ValueError, match="Multi-CALF - alt: ci_low .* the run used other statistics settings"):
+            rewrite_tables(tmp_path, resamples=500)
+
+    def test_unpaired_episodes_are_refused(self, tmp_path):
+        self.saved_run(tmp_path, meaningful=0.1)
+        saved = json.loads((tmp_path / "results.json").read_text())
+        saved["rows"][0]["unfinished"] = 1
+        (tmp_path / "results.json").write_text(json.dumps(saved))
+        with pytest.raises(ValueError, match="cannot be paired again"):
+            rewrite_tables(tmp_path)
+
+
+def test_shipped_hopper_run_rerenders_to_its_page(tmp_path):
+    shipped = Path(__file__).resolve().parents[2] / "docs" / "results" / "hopper"
+    (tmp_path / "results.json").write_text((shipped / "results.json").read_text())
+    md, verdicts = rewrite_tables(tmp_path)
+    assert md == (shipped / "results.md").read_text()
+    assert verdicts == [("TD3", "costs", "costs"), ("PPO", "inconclusive", "inconclusive")]
+    assert (tmp_path / "results.json").read_text() == (shipped / "results.json").read_text()

@@ -243,3 +243,19 @@ def test_ctrl_c_exits_with_one_line_and_marks_the_folder(tmp_path):
     assert "Traceback" not in out + err
     assert "evaluation interrupted (Ctrl-C)" in out + err
     assert (tmp_path / "interrupted.txt").is_file() and not (tmp_path / "results.json").exists()
+
+
+def test_render_only_rewrites_the_tables_from_results_json(tmp_path, script_runner):
+    # the paper-like pair whose comparison against its other component was "costs" on the CI alone (p = 0.053)
+    shipped = ROOT / "docs" / "results" / "paper_like" / "td3_s2_00375000__ppo_s2_00800768"
+    saved = json.loads((shipped / "results.json").read_text())
+    for c in saved["comparisons"]:
+        for key in ("unfinished_pairs", "margin", "min_pairs", "episodes_to_resolve"):
+            c.pop(key)  # as written before the minimum meaningful difference
+    saved["comparisons"][1]["verdict"] = "costs"
+    saved["comparison"] = saved["comparisons"][0]
+    (tmp_path / "results.json").write_text(json.dumps(saved, indent=2))
+    proc = script_runner("evaluate.py", "--render-only", str(tmp_path))
+    assert proc.stdout == f"{tmp_path}: TD3: costs -> inconclusive\n"
+    for name in ("results.md", "results.json", "results.csv"):
+        assert (tmp_path / name).read_text() == (shipped / name).read_text()

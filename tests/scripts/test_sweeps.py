@@ -167,6 +167,35 @@ class TestAggregateCommandLine:
         ]
 
 
+class TestRenderOnly:
+    """scripts/aggregate.py --render-only: the shipped map written again from its jobs.csv under the current rule."""
+
+    def test_shipped_map_from_its_jobs(self, tmp_path):
+        shipped = ROOT / "docs" / "results" / "pairs"
+        (tmp_path / "jobs.csv").write_text((shipped / "jobs.csv").read_text())
+        manifest = ROOT / "checkpoints" / "hopper-v5" / "ladder" / "manifest.csv"
+        proc = run_aggregate(str(tmp_path), "--render-only", "--manifest", str(manifest))
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert proc.stdout.startswith("job 21 (") and " costs -> inconclusive: -464.6 [-877.2, -54.3]" in proc.stdout
+        for name in ("pairs.md", "pairs.csv"):
+            assert (tmp_path / name).read_text() == (shipped / name).read_text()
+        assert sorted(p.name for p in tmp_path.glob("*.png")) == [
+            "pairs_heatmap_swap=False.png",
+            "pairs_heatmap_swap=True.png",
+            "pairs_scatter.png",
+        ]
+        assert (tmp_path / "jobs.csv").read_text() == (shipped / "jobs.csv").read_text()  # the record, untouched
+
+    def test_a_cell_without_its_margin_needs_a_manifest(self, tmp_path):
+        (tmp_path / "jobs.csv").write_text(
+            "job,status,agents.base,agents.alt,agents.swap,gain,gain_ci_low,gain_ci_high,gain_p,episodes,verdict\n"
+            "0,ok,a.pt,b.pt,False,-2.0,-3.0,-1.0,0.01,30,costs\n"
+        )
+        proc = run_aggregate(str(tmp_path), "--render-only")
+        assert proc.returncode == 2
+        assert "job 0 has no gain_margin: give --manifest" in proc.stderr
+
+
 class TestPairMap:
     """A sweep over pairs (agents.base x agents.alt x agents.swap) gets the map instead of lambda x p_relax heatmaps."""
 

@@ -257,6 +257,7 @@ def read_job(job: Path) -> dict[str, Any]:
                 gain_ci_low=best["ci_low"],
                 gain_ci_high=best["ci_high"],
                 gain_p=best["p_value"],
+                **({"gain_margin": best["margin"]} if "margin" in best else {}),  # results.json since the margin
                 verdict=best["verdict"],
             )
     elif error.is_file():

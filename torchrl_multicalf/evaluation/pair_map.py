@@ -3,7 +3,8 @@
 One *cell* is one job of a sweep over pairs (``scripts/evaluate.py -m +sweep=pairs``): a base file, an
 alternative file and a role assignment (``agents.swap``), with Multi-CALF's paired difference against the better
 component (``gain`` and its CI), the components' mean returns and how often each falls. ``scripts/aggregate.py``
-collects the cells and calls :func:`write_pair_map`.
+collects the cells and calls :func:`write_pair_map`; ``scripts/aggregate.py --render-only`` writes the map again from
+a saved ``jobs.csv`` (:func:`read_pair_jobs`), each cell judged again by the current :func:`verdict` (:func:`rejudge`).
 """
 
 from __future__ import annotations
@@ -22,8 +23,11 @@ __all__ = [
     "PAIR_KEYS",
     "VERDICTS",
     "cell_label",
+    "manifest_margin",
     "meaningful_margin",
     "pair_table",
+    "read_pair_jobs",
+    "rejudge",
     "verdict",
     "verdict_counts",
     "write_pair_map",
@@ -47,6 +51,7 @@ COLUMNS = (
     "gain_ci_low",
     "gain_ci_high",
     "gain_p",
+    "gain_margin",
     "verdict",
     "base_fall_rate",
     "alt_fall_rate",
@@ -132,6 +137,115 @@ def verdict_counts(rows: Sequence[dict[str, Any]]) -> dict[str, int]:
     return {v: sum(r["verdict"] == v for r in rows) for v in VERDICTS}
 
 
+def rejudge(job: dict[str, Any], margin: float, *, margin_error: float = 0.0, alpha: float = 0.05) -> dict[str, Any]:
+    """A saved cell judged again by the current :func:`verdict`, from its ``gain_ci_low``/``high``, ``gain_p`` and
+    ``episodes`` (the pairs), with the minimum meaningful difference ``margin``: a copy with ``gain_margin`` and
+    ``verdict`` replaced (the old verdict as ``old_verdict``).
+
+    ``margin_error`` bounds how far the margin may be off (e.g. computed from a rounded standard deviation): the
+    verdict must be the same at both ends of ``margin +- margin_error`` (it is monotone in the margin), else
+    ``ValueError``.
+
+    Examples:
+        >>> cell = {"gain_ci_low": -60.0, "gain_ci_high": -5.0, "gain_p": 0.053, "episodes": 30, "verdict": "costs"}
+        >>> new = rejudge(cell, 10.0)
+        >>> new["verdict"], new["old_verdict"], new["gain_margin"]   # the CI alone made it "costs" before
+        ('inconclusive', 'costs', 10.0)
+        >>> rejudge({**cell, "gain_ci_low": -0.2, "gain_ci_high": 0.1}, 0.5)["verdict"]
+        'no meaningful difference'
+        >>> rejudge({**cell, "gain_ci_low": -0.2, "gain_ci_high": 0.5}, 0.5, margin_error=0.01)
+        Traceback (most recent call last):
+        ...
+        ValueError: the verdict of cell ? depends on the margin within 0.5 +- 0.01: no meaningful difference \
+at 0.51, inconclusive at 0.49.
+    """
+    lo, hi, p, pairs = (
+        float(job["gain_ci_low"]),
+        float(job["gain_ci_high"]),
+        float(job["gain_p"]),
+        int(job["episodes"]),
+    )
+    ends = [
+        verdict(lo, hi, p, pairs, alpha=alpha, margin=max(m, 0.0))
+        for m in (margin + margin_error, margin - margin_error)
+    ]
+    if ends[0] != ends[1]:
+        raise ValueError(
+            f"the verdict of cell {job.get('job', '?')} depends on the margin within {margin:g} +- {margin_error:g}: "
+            f"{ends[0]} at {margin + margin_error:g}, {ends[1]} at {margin - margin_error:g}."
+        )
+    return {**job, "gain_margin": margin, "verdict": ends[0], "old_verdict": job.get("verdict")}
+
+
+def manifest_margin(
+    job: dict[str, Any], manifest: Sequence[dict[str, Any]], fraction: float = MEANINGFUL_FRACTION
+) -> tuple[float, float]:
+    """The minimum meaningful difference of a cell whose episodes were not kept, from the better component's row of
+    a checkpoint manifest evaluated on the same episodes (``file``, ``eval_return_mean``, ``eval_return_std`` with
+    ``ddof = 1`` as ``torch.std`` gives it, ``eval_episodes``; the ladder's ``manifest.csv``), and how far off it may
+    be from the std's rounding to 2 decimals: ``(margin, margin_error)``.
+
+    The better component is the role with the higher mean (``base_mean_return`` / ``alt_mean_return``, the roles
+    the cell ran with); its manifest mean must equal the cell's to the rounding (0.005), else ``ValueError``: the
+    manifest did not see the cell's episodes.
+
+    Examples:
+        >>> manifest = [{"file": "td3_a.pt", "eval_return_mean": "950.00", "eval_return_std": "10.00",
+        ...              "eval_episodes": "30"}]
+        >>> cell = {"agents.base": "ladder/td3_a.pt", "agents.alt": "ladder/ppo_b.pt", "agents.swap": False,
+        ...         "base_mean_return": 950.001, "alt_mean_return": 900.0}
+        >>> m, err = manifest_margin(cell, manifest)
+        >>> round(m, 4), round(err, 6)   # 0.1 * 10.00 * sqrt(29 / 30), the std's rounding times 0.1 * sqrt(29 / 30)
+        (0.9832, 0.000492)
+    """
+    swap = job.get("agents.swap") in (True, "True", "true")
+    acting = {"base": job["agents.alt" if swap else "agents.base"], "alt": job["agents.base" if swap else "agents.alt"]}
+    role = "base" if float(job["base_mean_return"]) >= float(job["alt_mean_return"]) else "alt"
+    name = Path(str(acting[role])).name
+    row = next((r for r in manifest if r["file"] == name), None)
+    if row is None:
+        raise ValueError(f"{name} is not in the manifest.")
+    if abs(float(row["eval_return_mean"]) - float(job[f"{role}_mean_return"])) > 0.005 + 1e-9:
+        raise ValueError(
+            f"{name}: the manifest's mean {row['eval_return_mean']} is not the cell's {job[f'{role}_mean_return']}: "
+            "not the same episodes."
+        )
+    n = int(row["eval_episodes"])
+    to_population = math.sqrt((n - 1) / n)  # meaningful_margin takes the population std (ddof = 0)
+    return fraction * float(row["eval_return_std"]) * to_population, fraction * 0.005 * to_population
+
+
+def read_pair_jobs(path: str | Path) -> list[dict[str, Any]]:
+    """The finished cells of a saved ``jobs.csv`` (``scripts/aggregate.py``'s), as :func:`write_pair_map` takes
+    them: numbers as floats, ``agents.swap`` as a bool, empty fields as ``None``.
+
+    Examples:
+        >>> import tempfile
+        >>> path = Path(tempfile.mkdtemp()) / "jobs.csv"
+        >>> _ = path.write_text("job,status,agents.swap,gain,verdict,better\\n0,ok,True,-2.5,costs,TD3\\n"
+        ...                     "1,failed,,,,\\n")
+        >>> read_pair_jobs(path)
+        [{'job': '0', 'status': 'ok', 'agents.swap': True, 'gain': -2.5, 'verdict': 'costs', 'better': 'TD3'}]
+    """
+    text = {"job", "status", "verdict", "better", "agents.base", "agents.alt", "overrides", "error", "sweep"}
+
+    def value(key: str, raw: str) -> Any:
+        if raw == "":
+            return None
+        if key == "agents.swap":
+            return raw == "True"
+        if key in text:
+            return raw
+        try:
+            return float(raw)
+        except ValueError:
+            return raw
+
+    with open(path, newline="") as f:
+        rows = [{k: value(k, v) for k, v in r.items()} for r in csv.DictReader(f)]
+    return [r for r in rows if r.get("status") == "ok"]
+
+
 def cell_label(path: Any) -> str:
     """A short label for a checkpoint path: its file name without folder and suffix.
 
@@ -205,6 +319,11 @@ def write_pair_map(jobs: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     lines = [
         f"{len(rows)} cells: Multi-CALF **pays** against the better component in {verdicts['pays']}, "
         f"**costs** in {verdicts['costs']}, inconclusive in {verdicts['inconclusive']}"
+        + (
+            f", no meaningful difference in {verdicts['no meaningful difference']}"
+            if verdicts["no meaningful difference"]
+            else ""
+        )
         + (
             f", too few episodes for a verdict in {verdicts['too few episodes']}"
             if verdicts["too few episodes"]

@@ -1,7 +1,8 @@
 """The files of an evaluation (``scripts/evaluate.py``): the paper's Table 1 with the paired comparisons, and figures.
 
 :func:`write_tables` writes ``results.md`` (:func:`results_markdown`), ``results.csv`` and ``results.json``;
-:func:`write_figures` writes ``returns.png``, ``base_fraction.png``, ``policy_states.png`` and ``base_count.png``.
+:func:`write_figures` writes ``returns.png``, ``base_fraction.png``, ``policy_states.png`` and ``base_count.png``;
+:func:`rewrite_tables` writes the tables again from a saved ``results.json`` (``scripts/evaluate.py --render-only``).
 The rows and comparisons are :mod:`~torchrl_multicalf.evaluation.paired_comparison`'s.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -17,11 +19,12 @@ from typing import Any
 import torch
 
 from torchrl_multicalf.atomic_write import atomic_write
-from torchrl_multicalf.evaluation.paired_comparison import recommendation
+from torchrl_multicalf.evaluation.pair_map import MEANINGFUL_FRACTION
+from torchrl_multicalf.evaluation.paired_comparison import paired_comparison, recommendation
 from torchrl_multicalf.evaluation.stats import format_p
 from torchrl_multicalf.schedules import RelaxSchedule
 
-__all__ = ["results_markdown", "start_line", "write_figures", "write_tables"]
+__all__ = ["results_markdown", "rewrite_tables", "start_line", "write_figures", "write_tables"]
 
 
 def start_line(
@@ -182,6 +185,81 @@ def write_tables(
     payload = {"rows": rows, "comparison": comparison, "comparisons": comparisons, **extra}
     atomic_write((out / "results.json"), json.dumps(payload, indent=2))
     return md
+
+
+def rewrite_tables(
+    out: str | os.PathLike,
+    *,
+    resamples: int = 10_000,
+    seed: int = 0,
+    meaningful: float = MEANINGFUL_FRACTION,
+) -> tuple[str, list[tuple[str, str | None, str]]]:
+    """Writes ``results.md``, ``.csv`` and ``.json`` again from a saved ``results.json``, no rollout: the paired
+    comparisons computed again from the rows' per-episode ``returns`` (episode ``i`` of every policy from the same
+    initial state), so their verdicts follow the current rule
+    (:func:`~torchrl_multicalf.evaluation.pair_map.verdict`, minimum meaningful difference ``meaningful``).
+
+    Only the verdicts may change: the recomputed mean difference, CI and p-value must equal the saved ones (the run's
+    bootstrap ``resamples`` and ``seed``, ``results.json``'s ``level``), else ``ValueError``; so must the pairs,
+    which needs every episode finished (no ``unfinished`` count: which episodes ended is not saved).
+
+    Args:
+        out (path-like): the run folder.
+
+    Keyword Args:
+        resamples (int): the run's bootstrap resamples (``stats.bootstrap_resamples``). Defaults to ``10_000``.
+        seed (int): the run's bootstrap seed (``stats.seed``). Defaults to ``0``.
+        meaningful (float): the minimum meaningful difference as a fraction of the component's per-episode
+            standard deviation. Defaults to ``0.1``.
+
+    Returns:
+        The markdown, and ``(against, old verdict, new verdict)`` for each comparison.
+
+    Examples:
+        >>> import tempfile
+        >>> out = Path(tempfile.mkdtemp())
+        >>> returns = {"base": [-330.0 + (i % 7) * 10 for i in range(30)]}
+        >>> returns["Multi-CALF"] = [r + 0.08 + (i % 2) * 0.01 for i, r in enumerate(returns["base"])]
+        >>> rows = [{"policy": k, "mean_return": sum(v) / 30, "std_return": 20.0, "ci_low": 0.0, "ci_high": 0.0,
+        ...          "mean_length": 5.0, "fall_rate": 0.0, "episodes": 30, "returns": v} for k, v in returns.items()]
+        >>> extra = {"level": 0.95, "max_episode_steps": 5, "base_count_mean": 1.5, "base_count_max": 3,
+        ...          "relax_total": 4.0}
+        >>> _ = write_tables(out, rows, [], extra)
+        >>> md, changed = rewrite_tables(out, resamples=200)   # a first pass: no saved comparison to check
+        >>> changed, "**no meaningful difference**" in md.splitlines()[-1]   # +0.085 on returns of about -300
+        ([('base', None, 'no meaningful difference')], True)
+    """
+    out = Path(out)
+    saved = json.loads((out / "results.json").read_text())
+    rows = saved["rows"]
+    extra = {k: v for k, v in saved.items() if k not in ("rows", "comparison", "comparisons")}
+    level = saved["level"]
+    n = {len(r["returns"]) for r in rows}
+    if len(n) != 1 or any(r.get("unfinished") for r in rows):
+        raise ValueError(
+            f"{out / 'results.json'}: the policies' returns are not one episode each per initial state "
+            f"(lengths {sorted(n)}, unfinished {[r.get('unfinished', 0) for r in rows]}): they cannot be paired again."
+        )
+    episodes = {r["policy"]: {"returns": r["returns"], "finished": [True] * len(r["returns"])} for r in rows}
+    mc = episodes["Multi-CALF"]
+    singles = sorted((r for r in rows if r["policy"] != "Multi-CALF"), key=lambda r: -r["mean_return"])
+    stats = {"level": level, "resamples": resamples, "seed": seed, "meaningful": meaningful}
+    comparisons = [paired_comparison(mc, episodes[r["policy"]], r["policy"], **stats) for r in singles]
+    old = {
+        c["against"]: c for c in saved.get("comparisons") or ([saved["comparison"]] if saved.get("comparison") else [])
+    }
+    for c in comparisons:
+        before = old.get(c["against"])
+        if before is None:
+            continue
+        for key in ("pairs", "mean_difference", "ci_low", "ci_high", "p_value"):
+            if key in before and not math.isclose(before[key], c[key], rel_tol=1e-9, abs_tol=1e-12):
+                raise ValueError(
+                    f"{out / 'results.json'}: Multi-CALF - {c['against']}: {key} {c[key]!r} recomputed, "
+                    f"{before[key]!r} saved: the run used other statistics settings."
+                )
+    md = write_tables(out, rows, comparisons, extra)
+    return md, [(c["against"], old.get(c["against"], {}).get("verdict"), c["verdict"]) for c in comparisons]
 
 
 def write_figures(
