@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import hashlib
 import os
-import re
 import random
+import re
 from pathlib import Path
 from typing import Any
 
