@@ -48,7 +48,7 @@ def strings(obj, where=""):
 
 def test_every_shipped_checkpoint_is_checked():
     # hopper-v5: td3, ppo and 46 ladder rungs; pendulum-v1: td3 and energy_value; the control tasks' fallback values
-    assert len(EVERY_SHIPPED) == 52
+    assert len(EVERY_SHIPPED) == 54
     assert {p.relative_to(SHIPPED.parent).as_posix() for p in EVERY_SHIPPED if "ladder" not in p.parts} == {
         "hopper-v5/td3.pt",
         "hopper-v5/ppo.pt",
@@ -56,6 +56,8 @@ def test_every_shipped_checkpoint_is_checked():
         "pendulum-v1/energy_value.pt",
         "fallback_values/pendulum_energy_swing_up_value.pt",
         "fallback_values/cartpole_swing_up_value.pt",
+        "fallback_values/contaminated_zone_auv_value.pt",
+        "fallback_values/treasure_collecting_robot_value.pt",
     }
 
 
