@@ -31,6 +31,7 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from hydra.utils import get_original_cwd
 from omegaconf import DictConfig
 from torchrl.envs import Compose, EnvBase, InitTracker, RewardSum, StepCounter, TransformedEnv
@@ -183,9 +184,10 @@ def main(cfg: DictConfig) -> dict:
         atomic_write(out / "interrupted.txt", "interrupted (Ctrl-C) before the results were written\n")
         log.error("evaluation interrupted (Ctrl-C); %s holds no results (interrupted.txt)", out)
         raise SystemExit(130) from None
-    except Exception as err:  # recorded for scripts/aggregate.py; report_errors logs it
-        atomic_write(out / "error.txt", f"{type(err).__name__}: {err}\n")
-        raise
+    except Exception as err:  # report_errors logs it; a multirun job records it for scripts/aggregate.py
+        if hydra_cfg.mode == RunMode.MULTIRUN:
+            atomic_write(out / "error.txt", f"{type(err).__name__}: {err}\n")
+        raise  # a single run that wrote nothing leaves no run folder (report_errors removes it)
 
 
 def check_env_name(name: str) -> None:

@@ -231,6 +231,9 @@ def test_ctrl_c_exits_with_one_line_and_marks_the_folder(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
         env={**os.environ, "RL_WARNINGS": "0"},
+        # as from a terminal: Ctrl-C's default disposition, whatever the test process inherited (a process started with
+        # SIGINT ignored keeps it ignored, and Python then installs no KeyboardInterrupt handler)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.time() + 120
     while not (tmp_path / "evaluate.log").is_file() or "evaluating" not in (tmp_path / "evaluate.log").read_text():

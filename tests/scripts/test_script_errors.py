@@ -58,11 +58,9 @@ def test_one_line_naming_the_key(tmp_path, script, overrides, message):
     assert "Traceback" not in output and "Error executing job" not in output
     errors = [line for line in output.splitlines() if "ERROR" in line]
     assert len(errors) == 1 and errors[0].endswith(f"[torchrl_multicalf][ERROR] - {message}")
-    if script == "evaluate.py":  # it records the error for scripts/aggregate.py: the folder and its log stay
-        assert (run / "error.txt").is_file()
-        assert f"[torchrl_multicalf][ERROR] - {message}" in (run / "evaluate.log").read_text()
-    else:  # the training wrote nothing: no empty run folder is left behind
-        assert not run.exists()
+    # the run wrote nothing: no run folder is left behind (a multirun's evaluate job keeps its error.txt for
+    # scripts/aggregate.py: tests/scripts/test_sweeps.py::test_joblib_grid_with_a_failed_run)
+    assert not run.exists()
 
 
 @pytest.mark.parametrize(("script", "overrides", "message"), CASES[1:], ids=[c[0] for c in CASES[1:]])
