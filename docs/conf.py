@@ -60,6 +60,7 @@ nitpick_ignore_regex = [
     (r"py:.*", r"(ValueEstimatorBase|InteractionType|RelaxSchedule|TensorDictReplayBuffer|VecNorm)"),
     (r"py:.*", r"RunningObservationNormalizer"),  # an annotation's short name; the class is documented
     (r"py:.*", r"(BaseAlgorithm|VecNormalize|stable_baselines3)(\..*)?"),  # optional dependency, not documented here
+    (r"py:.*", r"(ProbabilisticTensorDictSequential|.*\._AcceptedKeys)"),  # TorchRL's; the losses' key dataclasses
 ]
 
 sphinx_gallery_conf = {

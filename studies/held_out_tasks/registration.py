@@ -26,9 +26,9 @@ __all__ = [
 
 #: Trial i starts from ``reset(seed=20260801 + i)``, i = 0..99 (the published protocol).
 TRIAL_SEEDS: tuple[int, ...] = tuple(range(20260801, 20260901))
-#: The confirmation trials of every primary hypothesis that holds: 100 fresh start states.
+#: The confirmation trials of every primary hypothesis that holds, 100 fresh start states.
 CONFIRMATION_SEEDS: tuple[int, ...] = tuple(range(20270801, 20270901))
-#: The published modes: the mean of rho_t over the horizon (GeometricRelax.for_horizon_mean, p_relax = 1;
+#: The published modes, each the mean of rho_t over the horizon (GeometricRelax.for_horizon_mean, p_relax = 1;
 #: conservative is p_relax = 0).
 MODES: dict[str, float] = {
     "conservative": 0.0,
@@ -42,7 +42,7 @@ MODES: dict[str, float] = {
 RULES: tuple[str, ...] = ("calf_and", "calf", "multicalf_relative_lock", "multicalf_relative")
 #: A snapshot qualifies for a stage when its goal rate is within this many points of the published stage's.
 STAGE_GOAL_WINDOW = 0.20
-#: The non-inferiority margin: this fraction of the stage's better component's per-trial standard deviation.
+#: The non-inferiority margin, this fraction of the stage's better component's per-trial standard deviation.
 MARGIN_FRACTION = 0.1
 
 

@@ -19,12 +19,12 @@ __all__ = [
     "LagrangianTask",
 ]
 
-#: The published Lagrangian rows' evaluation seeds: 100 trials from ``reset(seed=42 + i)``.
+#: The published Lagrangian rows' evaluation seeds, 100 trials from ``reset(seed=42 + i)``.
 PUBLISHED_SEEDS: tuple[int, ...] = tuple(range(42, 142))
-#: The combination's trials (the control tasks' cells): ``reset(seed=20260801 + i)``; the comparisons pair on them.
+#: The combination's trials (the control tasks' cells), ``reset(seed=20260801 + i)``; the comparisons pair on them.
 TRIAL_SEEDS: tuple[int, ...] = tuple(range(20260801, 20260901))
-#: What a Lagrangian stage is compared with, trial by trial: the recommended rule at the middle of the recommended
-#: budget (docs/choosing.md's configuration: calf_and, 'balanced', rho_t averaging 0.5), from the control tasks'
+#: What a Lagrangian stage is compared with, trial by trial, is the recommended rule at the middle of the recommended
+#: budget (docs/choosing.md's configuration, calf_and at 'balanced', rho_t averaging 0.5), from the control tasks'
 #: re-run cells (docs/results/control_tasks/rerun/cells), the same stage of the base; and the better component.
 COMPARED_RULE = "calf_and"
 COMPARED_MODE = "balanced"
@@ -50,9 +50,9 @@ class LagrangianTask:
     published: dict[str, tuple[float, float]]
 
 
-#: The published rows (LAGRANGIAN.md: return, goal rate on seeds 42-141). A stage is the snapshot whose mean return on
-#: the published seeds is nearest the published stage's; ties go to the earlier snapshot. Every snapshot of the run
-#: is a candidate (the goal rate plays no part, as the published stage rule of the Lagrangian rows states none).
+#: The published rows (LAGRANGIAN.md; return and goal rate on seeds 42-141). A stage is the snapshot whose mean
+#: return on the published seeds is nearest the published stage's; ties go to the earlier snapshot. Every snapshot
+#: of the run is a candidate (the goal rate plays no part; the published Lagrangian rows state no stage rule).
 TASKS: dict[str, LagrangianTask] = {
     "pendulum": LagrangianTask(
         name="pendulum",

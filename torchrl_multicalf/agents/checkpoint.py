@@ -91,9 +91,8 @@ def shipped_checkpoint(name: str) -> Path:
         name (str): the file under ``checkpoints/``, e.g. ``"hopper-v5/td3.pt"``.
 
     Raises:
-        CheckpointError: no such shipped file (the message lists the shipped ones), or no shipped folder
-            (:func:`shipped_dir`: an install that is not a clone of the repository, without
-            ``$TORCHRL_MULTICALF_CHECKPOINTS``).
+        CheckpointError: no such shipped file (the message lists the shipped ones), or no shipped folder (an
+            install that is not a clone of the repository, without ``$TORCHRL_MULTICALF_CHECKPOINTS``).
 
     Examples:
         >>> path = shipped_checkpoint("hopper-v5/td3.pt")

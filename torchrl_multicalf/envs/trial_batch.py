@@ -109,7 +109,8 @@ class TrialBatch:
         return self._observation.copy()
 
     def step(self, action: torch.Tensor | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Step the trials still running with their rows of ``action`` (``[N, action_dim]``, see :func:`trial_actions`).
+        """Step the trials still running with their rows of ``action`` (``[N, action_dim]``, converted by
+        ``trial_actions``).
 
         Returns:
             ``(observation, reward, terminated, truncated)``: float32 ``[N, obs_dim]`` and ``[N]``, bool ``[N]`` and

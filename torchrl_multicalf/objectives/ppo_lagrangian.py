@@ -33,7 +33,7 @@ class PPOLagrangianLoss(ClipPPOLoss):
     :class:`~torchrl.objectives.ClipPPOLoss`'s: this class writes :math:`A` into the loss's advantage key and calls
     it. The reward advantage :math:`A_R` and value target come from the loss's own ``value_estimator`` (``GAE``,
     made with ``make_value_estimator``); the cost advantage :math:`A_C` and cost value target
-    :math:`\hat V_C` from :attr:`cost_value_estimator`, a TorchRL ``GAE`` on the cost with :math:`\gamma_C = 1`
+    :math:`\hat V_C` from ``cost_value_estimator``, a TorchRL ``GAE`` on the cost with :math:`\gamma_C = 1`
     that bootstraps at no episode end (its ``terminated`` key is ``done``: a truncated episode has ended for the
     constraint). The forward computes whichever of the two is missing from its input, as ``ClipPPOLoss`` does;
     compute both on the whole batch before splitting it into minibatches (GAE needs the trajectories).
