@@ -8,7 +8,6 @@ ablations), the components and the statistics. ``studies/control_tasks/run_cells
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +21,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from studies.control_tasks.tasks import TASKS, ControlTask, task_goal_flag
 from torchrl_multicalf.envs.control_trials import ControlTrialsEnv
-from torchrl_multicalf.evaluation.stats import clopper_pearson
+from torchrl_multicalf.evaluation.stats import clopper_pearson, published_half_width
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
 from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.schedules import GeometricRelax
@@ -332,7 +331,7 @@ class CellOutcome:
         return {
             "trials": n,
             "mean_return": float(returns.mean()),
-            "ci95": float(1.96 * returns.std() / math.sqrt(n)),
+            "ci95": published_half_width(returns),
             "goal_rate": goals / n,
             "goal_ci95": [lo, hi],
             "fallback_share": float(self.fallback_steps.sum() / (n * self.horizon)),

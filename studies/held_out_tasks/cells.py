@@ -22,7 +22,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from studies.control_tasks.cells import RULES, CellRule
 from studies.held_out_tasks.registration import MODES, TASKS, TRIAL_SEEDS, HeldOutTask
 from torchrl_multicalf.envs import ControlTrialsEnv, GoalFlag
-from torchrl_multicalf.evaluation.stats import clopper_pearson
+from torchrl_multicalf.evaluation.stats import clopper_pearson, published_half_width
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
 from torchrl_multicalf.modules.options import MultiCALFOptions
 from torchrl_multicalf.schedules import GeometricRelax
@@ -237,7 +237,7 @@ def run_cell(
         "fallback_steps": [int(n) for n in fallback],
         "nonfinite_steps_per_trial": [int(n) for n in nonfinite],
         "mean_return": float(returns_np.mean(dtype=np.float64)),
-        "ci95": float(1.96 * returns_np.astype(np.float64).std() / np.sqrt(returns_np.size)),
+        "ci95": published_half_width(returns_np),
         "goal_rate": k / goal.size,
         "goal_ci95": list(clopper_pearson(k, int(goal.size))),
         "fallback_share": float(np.sum(fallback) / max(int(np.sum(lengths)), 1)),

@@ -174,3 +174,12 @@ class TestMeanCi:
     def test_one_replicate(self):
         with pytest.raises(ValueError, match="needs at least 2 values; got 1"):
             mean_ci([1.0])
+
+
+def test_published_half_width_is_the_published_formula():
+    from torchrl_multicalf.evaluation.stats import published_half_width
+
+    returns = np.array([-300.0, -360.0, -330.0, -330.0], dtype=np.float32)
+    assert published_half_width(returns) == 1.96 * np.std(returns.astype(np.float64)) / 2.0
+    with pytest.raises(ValueError, match=r"returns must be a non-empty 1-d sequence; got shape \(0,\)"):
+        published_half_width([])

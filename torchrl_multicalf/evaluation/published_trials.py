@@ -13,6 +13,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_multicalf.envs.goal_flag import in_goal_box
 from torchrl_multicalf.envs.trial_batch import TrialBatch
+from torchrl_multicalf.evaluation.stats import published_half_width
 
 __all__ = ["TrialOutcome", "run_trials"]
 
@@ -47,7 +48,7 @@ class TrialOutcome:
     @property
     def ci95(self) -> float:
         r"""The published half-width :math:`1.96\,\sigma/\sqrt n` (population :math:`\sigma`)."""
-        return float(1.96 * self.returns.astype(np.float64).std() / np.sqrt(self.returns.size))
+        return published_half_width(self.returns)
 
     @property
     def goal_rate(self) -> float:

@@ -6,6 +6,7 @@ is deterministic given its ``seed``.
 
 from __future__ import annotations
 
+import math
 import operator
 
 import numpy as np
@@ -20,6 +21,7 @@ __all__ = [
     "min_pairs",
     "paired_sign_flip_test",
     "pairs_to_resolve",
+    "published_half_width",
 ]
 
 
@@ -74,6 +76,21 @@ def bootstrap_ci(
         rng=np.random.default_rng(seed),
     )
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def published_half_width(returns) -> float:
+    r"""The CALF line's published 95% half-width of a mean return: :math:`1.96\,\sigma / \sqrt n`, with the
+    population :math:`\sigma` of the float64 returns (``main_results.csv``'s ``ci95``; the one formula the trials,
+    the cells and the studies use).
+
+    Examples:
+        >>> round(published_half_width([1.0, 2.0, 3.0, 4.0]), 6)   # 1.96 * 1.118034 / 2
+        1.095673
+    """
+    values = np.asarray(returns, dtype=np.float64)
+    if values.ndim != 1 or values.size == 0:
+        raise ValueError(f"returns must be a non-empty 1-d sequence; got shape {values.shape}.")
+    return float(1.96 * values.std() / math.sqrt(values.size))
 
 
 def mean_ci(values, *, level: float = 0.95) -> tuple[float, float]:
