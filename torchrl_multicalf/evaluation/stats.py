@@ -122,8 +122,10 @@ def mean_ci(values, *, level: float = 0.95) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
-def paired_sign_flip_test(a: torch.Tensor, b: torch.Tensor, *, resamples: int = 100_000, seed: int = 0) -> float:
-    """Two-sided p-value that paired samples ``a`` and ``b`` have the same mean.
+def paired_sign_flip_test(
+    a: torch.Tensor, b: torch.Tensor, *, resamples: int = 100_000, seed: int = 0, alternative: str = "two-sided"
+) -> float:
+    """p-value that paired samples ``a`` and ``b`` have the same mean (two-sided, or one-sided with ``alternative``).
 
     A sign-flip permutation test on the differences ``a - b`` (:func:`scipy.stats.permutation_test`
     with ``permutation_type="samples"``): exact (all ``2**n`` sign patterns) when ``2**n <= resamples``
@@ -138,9 +140,13 @@ def paired_sign_flip_test(a: torch.Tensor, b: torch.Tensor, *, resamples: int = 
     Keyword Args:
         resamples (int): sign patterns drawn when the test is not exact. Defaults to ``100_000``.
         seed (int): seed of the Monte Carlo generator. Defaults to ``0``.
+        alternative (str): ``"two-sided"``, or ``"greater"`` (H1: the mean of ``a - b`` is above 0) or ``"less"``.
+            Defaults to ``"two-sided"``.
 
     Examples:
         >>> a = torch.tensor([3.0, 4.0, 5.0, 6.0, 7.0]); b = a - 1.0
+        >>> paired_sign_flip_test(a, b, alternative="greater"), paired_sign_flip_test(a, b, alternative="less")
+        (0.03125, 1.0)
         >>> round(paired_sign_flip_test(a, b), 4)  # all 5 differences positive: 2 / 2**5
         0.0625
         >>> paired_sign_flip_test(a, a)
@@ -153,6 +159,8 @@ def paired_sign_flip_test(a: torch.Tensor, b: torch.Tensor, *, resamples: int = 
         raise ValueError(f"a and b must hold the same number of pairs; got {x.size} and {y.size}.")
     if isinstance(resamples, bool) or not isinstance(resamples, int) or resamples < 1:
         raise ValueError(f"resamples must be a positive int; got {resamples!r}.")
+    if alternative not in ("two-sided", "greater", "less"):
+        raise ValueError(f"alternative must be 'two-sided', 'greater' or 'less'; got {alternative!r}.")
     d = x - y
     if not np.isfinite(d).all():
         raise ValueError("a and b must be finite; got a non-finite difference.")
@@ -163,7 +171,7 @@ def paired_sign_flip_test(a: torch.Tensor, b: torch.Tensor, *, resamples: int = 
         np.mean,
         permutation_type="samples",
         n_resamples=resamples,
-        alternative="two-sided",
+        alternative=alternative,
         rng=np.random.default_rng(seed),
     )
     return float(res.pvalue)
