@@ -27,6 +27,9 @@ multicalf:
   coins: generator             # seed: counter-based coins keyed by (seed, first observation, step) | generator: a torch.Generator seeded with seed
   seed: 0                      # the coins' seed (see coins)
   goal_lock: false             # the alternative acts inside env.goal_box, where no best-seen value is updated
+  comparator: null             # null: improvement's comparison | calf: the CALF wrapper's (Multi-CALF's mode of it)
+  acceptance: and              # and: the critic's acceptance and the coin | or: either (the CALF wrapper's published rule)
+  value_clip: null             # upper bound on the base critic's value (the CALF wrapper's 0; null: none)
 stats:
   bootstrap_resamples: 10_000  # resamples of the percentile bootstrap CI of the mean return
   level: 0.95                  # confidence level

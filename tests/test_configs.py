@@ -105,7 +105,20 @@ _GUARDED = [*GUARD_KEYS[:5], "p_relax", "decay", "nu", "coins", "seed", *GUARD_K
 
 #: Every config's ``multicalf`` block, its keys in order (``None``: the config has no block).
 MULTICALF_KEYS = {
-    "evaluate": ["p_relax", "decay", "budget", "nu", "improvement", "monotone_guard", "coins", "seed", "goal_lock"],
+    "evaluate": [
+        "p_relax",
+        "decay",
+        "budget",
+        "nu",
+        "improvement",
+        "monotone_guard",
+        "coins",
+        "seed",
+        "goal_lock",
+        "comparator",
+        "acceptance",
+        "value_clip",
+    ],
     "fit_value": None,
     "fit_value_control_cartpole": None,
     "fit_value_control_pendulum": None,
