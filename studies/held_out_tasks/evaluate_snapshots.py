@@ -10,8 +10,6 @@ run here.
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 from pathlib import Path
 
 import torch
@@ -19,21 +17,14 @@ import torch
 from studies.held_out_tasks.registration import STOPPING, TASKS, TRIAL_SEEDS
 from torchrl_multicalf.agents import load_td3
 from torchrl_multicalf.agents.checkpoint import sha256_of, snapshot_frames
-from torchrl_multicalf.atomic_write import atomic_write
 from torchrl_multicalf.envs.contaminated_zone_auv import ContaminatedZoneAUVEnv
 from torchrl_multicalf.envs.treasure_collecting_robot import TreasureCollectingRobotEnv
 from torchrl_multicalf.evaluation import run_trials
+from torchrl_multicalf.evaluation.snapshot_table import SnapshotTable
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "held_out_tasks"
 GOAL = {"auv": ContaminatedZoneAUVEnv.in_goal, "robot": TreasureCollectingRobotEnv.in_goal}
 FIELDS = ["frames", "file", "sha256", "mean_return", "ci95", "goal_rate"]
-
-
-def read_rows(path: Path) -> list[dict[str, str]]:
-    if not path.is_file():
-        return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def stopping_met(rows: list[dict[str, str]], high_return: float, window: int) -> int | None:
@@ -61,10 +52,9 @@ def main() -> None:
     torch.set_num_threads(1)
     task = TASKS[args.task]
     out = args.out or RESULTS / f"{args.task}_snapshots.csv"
-    rows = read_rows(out)
-    done = {row["file"] for row in rows}
+    table = SnapshotTable(out, FIELDS)
     for path in sorted(args.snapshots.glob("td3_*.pt")):
-        if path.name in done:
+        if table.done(path.name):
             continue
         actor, _ = load_td3(path)
         trials = run_trials(task.env_id, actor, TRIAL_SEEDS, in_goal=GOAL[args.task])
@@ -77,13 +67,9 @@ def main() -> None:
             "ci95": repr(trials.ci95),
             "goal_rate": repr(trials.goal_rate),
         }
-        rows.append(row)
+        table.add(row)
         print(f"{path.name}: {trials.mean_return:.2f} +- {trials.ci95:.2f}, goal {100 * trials.goal_rate:.0f}%")
-        buffer = io.StringIO()
-        writer = csv.DictWriter(buffer, fieldnames=FIELDS)
-        writer.writeheader()
-        writer.writerows(sorted(rows, key=lambda r: int(r["frames"])))
-        atomic_write(out, buffer.getvalue())
+    rows = table.rows
     stop = stopping_met(rows, task.stage_returns["High"], STOPPING.window)
     print(
         f"{len(rows)} snapshots in {out}; stopping rule ({STOPPING.window} in a row at or above the published High "

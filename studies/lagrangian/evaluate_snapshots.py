@@ -10,8 +10,6 @@ the combination's trials (20260801 + i), deterministic actions, the published ac
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 from pathlib import Path
 
 import torch
@@ -23,7 +21,7 @@ from studies.control_tasks.tasks import run_task_trials
 from studies.lagrangian.registration import PUBLISHED_SEEDS, TASKS, TRIAL_SEEDS
 from torchrl_multicalf.agents import load_ppo
 from torchrl_multicalf.agents.checkpoint import read_checkpoint, sha256_of, snapshot_frames
-from torchrl_multicalf.atomic_write import atomic_write
+from torchrl_multicalf.evaluation.snapshot_table import SnapshotTable
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "lagrangian"
 FIELDS = [
@@ -76,13 +74,6 @@ class TimedPolicy:
         return self.actor(TensorDict(observation=timed, batch_size=observation.shape[:1])).get("action")
 
 
-def read_rows(path: Path) -> list[dict[str, str]]:
-    if not path.is_file():
-        return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def evaluate(path: Path, task: str) -> dict[str, str]:
     """One snapshot's row: both trial sets, and the multiplier it was saved with."""
     control = CONTROL_TASKS[task]
@@ -113,24 +104,18 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     out = args.out or RESULTS / f"{args.task}_snapshots.csv"
-    rows = read_rows(out)
-    done = {row["file"] for row in rows}
+    table = SnapshotTable(out, FIELDS)
     for path in sorted(args.snapshots.glob("ppo_*.pt")):
-        if path.name in done:
+        if table.done(path.name):
             continue
         row = evaluate(path, args.task)
-        rows.append(row)
+        table.add(row)
         print(
             f"{path.name}: published seeds {float(row['published_mean_return']):.1f} "
             f"(goal {100 * float(row['published_goal_rate']):.0f}%), trials {float(row['trial_mean_return']):.1f} "
             f"(goal {100 * float(row['trial_goal_rate']):.0f}%), lambda {float(row['multiplier']):.3f}",
             flush=True,
         )
-        buffer = io.StringIO()
-        writer = csv.DictWriter(buffer, fieldnames=FIELDS)
-        writer.writeheader()
-        writer.writerows(sorted(rows, key=lambda r: int(r["frames"])))
-        atomic_write(out, buffer.getvalue())
 
 
 if __name__ == "__main__":
