@@ -16,6 +16,7 @@ DOCS = sorted(
         *(ROOT / "docs" / "results").glob("*.md"),
         *(ROOT / "docs" / "tutorials").glob("*.py"),
         *(ROOT / "docs").glob("*.rst"),
+        *(ROOT / "docs" / "api").glob("*.rst"),
     ]
 )
 NAME = re.compile(r"\b(?:torchrl_multicalf|studies)(?:\.[A-Za-z_]\w*)+")
