@@ -110,3 +110,32 @@ def test_shipped_results_name_no_machine_paths():
     ]
     assert found == []
     assert MACHINE_PATH.search("agents.base=/work/exp4/checkpoints/td3.pt") and not MACHINE_PATH.search("a/work/b")
+
+
+RESULT_PAGES = sorted((ROOT / "docs" / "results").glob("*.md"))
+
+
+def opening(text: str) -> str:
+    """A page's opening: what comes after its title and before its first ``##`` section, or that first section
+    (its title line included) when nothing stands before it."""
+    body = text.split("\n", 1)[1] if text.startswith("# ") else text
+    head, *rest = body.split("\n## ", 1)
+    if head.strip() or not rest:
+        return head
+    return "## " + rest[0].split("\n## ", 1)[0]
+
+
+@pytest.mark.parametrize("page", RESULT_PAGES, ids=lambda p: p.name)
+def test_result_pages_open_with_their_answer(page):
+    # the first screen a reader sees is prose, not a command or a registration: the opening holds no code block and
+    # at least a few sentences, and the first section is not the registration
+    head = opening(page.read_text())
+    if head.startswith("## "):
+        assert "registration" not in head.splitlines()[0].lower(), f"{page.name} opens with its registration"
+    assert "```" not in head.split("{include}")[0], f"{page.name} opens with a code block"
+    prose = " ".join(line for line in head.splitlines() if line and not line.startswith(("|", "!", "<!--", "```")))
+    assert len(prose) >= 200, f"{page.name} opens with {len(prose)} characters of prose"
+
+
+def test_the_opening_check_catches_a_command_first():
+    assert "```" in opening("# Hopper\n\nThe main job:\n\n```bash\npython scripts/evaluate.py\n```\n\n## Results\n")
