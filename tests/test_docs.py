@@ -139,3 +139,10 @@ def test_result_pages_open_with_their_answer(page):
 
 def test_the_opening_check_catches_a_command_first():
     assert "```" in opening("# Hopper\n\nThe main job:\n\n```bash\npython scripts/evaluate.py\n```\n\n## Results\n")
+
+
+@pytest.mark.parametrize("tutorial", sorted((ROOT / "docs" / "tutorials").glob("tutorial_*.py")), ids=lambda p: p.stem)
+def test_every_tutorial_has_its_own_thumbnail(tutorial):
+    # sphinx-gallery shows a placeholder for a tutorial that draws no figure: each names a result figure instead
+    match = re.search(r'^# sphinx_gallery_thumbnail_path = "(.+)"$', tutorial.read_text(), re.MULTILINE)
+    assert match is not None and (ROOT / "docs" / match.group(1)).is_file()

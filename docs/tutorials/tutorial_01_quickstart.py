@@ -9,6 +9,8 @@ for real ones): the base pushes with ``+1`` and its critic grows with the step i
 alternative pushes with ``-1`` and its critic is flat.
 """
 
+# sphinx_gallery_thumbnail_path = "results/hopper/base_fraction.png"
+
 import torch
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, InitTracker, TransformedEnv

@@ -11,6 +11,8 @@ Like every observation an env step produces, the decision of step ``t`` is in th
 ``"next"`` entry (and, after ``step_mdp``, at the root of step ``t + 1``).
 """
 
+# sphinx_gallery_thumbnail_path = "results/hopper/policy_states.png"
+
 from torchrl.envs import Compose, InitTracker, TransformedEnv, check_env_specs
 
 from torchrl_multicalf import GeometricRelax, MultiCALFTransform

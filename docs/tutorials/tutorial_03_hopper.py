@@ -11,6 +11,8 @@ too few episodes for a verdict (an exact sign-flip test needs 6 pairs to reach p
 interval says) and how many would resolve the observed spread. The full result is in ``docs/results/hopper.md``.
 """
 
+# sphinx_gallery_thumbnail_path = "results/hopper/returns.png"
+
 import json
 import subprocess
 import sys

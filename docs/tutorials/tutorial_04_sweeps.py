@@ -9,6 +9,8 @@ needs no MuJoCo) with the local joblib launcher; on Hopper drop ``env.name=mock`
 add ``hydra/launcher=slurm`` (submitit) or ``hydra/launcher=ray_cluster`` (see :doc:`../sweeps`).
 """
 
+# sphinx_gallery_thumbnail_path = "results/sweep/heatmap_nu=0.01.png"
+
 import subprocess
 import sys
 import tempfile

@@ -10,6 +10,8 @@ observed runs. The base here steers to a *wrong* point, and its critic keeps tel
 that it is improving: the stress case.
 """
 
+# sphinx_gallery_thumbnail_path = "results/guarantees/linear_lambda0.99/reaching_time_cdf.png"
+
 from pathlib import Path
 
 import torch

@@ -9,6 +9,8 @@ plain ``nn.Module`` state dicts; wrapping them takes one
 loaded weights (``module.load_state_dict(torch.load(path, weights_only=True))`` in practice).
 """
 
+# sphinx_gallery_thumbnail_path = "results/control_tasks/gains.png"
+
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn

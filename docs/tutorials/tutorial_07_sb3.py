@@ -14,6 +14,8 @@ energy swing-up controller with its fitted value is the alternative. All three p
 TorchRL :class:`~torchrl.collectors.Collector` from the same 8 initial states.
 """
 
+# sphinx_gallery_thumbnail_path = "results/pairs/pairs_scatter.png"
+
 import tempfile
 from pathlib import Path
 

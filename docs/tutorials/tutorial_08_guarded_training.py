@@ -15,6 +15,8 @@ modes, Pendulum-v1 too) is ``studies/guarded_training/run.py``; its results are 
 ``docs/results/guarded_training.md``.
 """
 
+# sphinx_gallery_thumbnail_path = "results/guarded_training/learning_curves.png"
+
 import torch
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
