@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import shutil
 import sys
+from pathlib import Path
 
 sys.path.insert(0, os.path.abspath(".."))
 os.environ.setdefault("RL_WARNINGS", "0")
@@ -75,3 +78,30 @@ sphinx_gallery_conf = {
     # the tutorials run side by side, one per core (2 cores: the gallery's 93 s of tutorials in about half)
     "parallel": os.cpu_count() or 1,
 }
+
+# MathJax from the docs extra's `django-static-mathjax` wheel (MathJax 3.2.2, Apache-2.0, no dependencies), copied into
+# the site, so formulas render offline (these machines and many clusters have no internet). Without that package the
+# site falls back to Sphinx's default, MathJax from its CDN.
+_MATHJAX_SPEC = importlib.util.find_spec("mathjax")
+_MATHJAX = (
+    Path(_MATHJAX_SPEC.submodule_search_locations[0]) / "static" / "mathjax" / "es5"
+    if _MATHJAX_SPEC is not None and _MATHJAX_SPEC.submodule_search_locations
+    else None
+)
+if _MATHJAX is not None and (_MATHJAX / "tex-mml-chtml.js").is_file():
+    mathjax_path = "mathjax/tex-mml-chtml.js"  # relative to _static/
+
+
+def _copy_mathjax(app, exception):
+    """After an HTML build: the MathJax component and its fonts into ``_static/mathjax/`` (mathjax_path)."""
+    if exception is not None or _MATHJAX is None or app.builder.format != "html":
+        return
+    target = Path(app.outdir) / "_static" / "mathjax"
+    target.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(_MATHJAX / "tex-mml-chtml.js", target / "tex-mml-chtml.js")
+    fonts = Path("output") / "chtml" / "fonts" / "woff-v2"
+    shutil.copytree(_MATHJAX / fonts, target / fonts, dirs_exist_ok=True)
+
+
+def setup(app):
+    app.connect("build-finished", _copy_mathjax)

@@ -146,3 +146,14 @@ def test_every_tutorial_has_its_own_thumbnail(tutorial):
     # sphinx-gallery shows a placeholder for a tutorial that draws no figure: each names a result figure instead
     match = re.search(r'^# sphinx_gallery_thumbnail_path = "(.+)"$', tutorial.read_text(), re.MULTILINE)
     assert match is not None and (ROOT / "docs" / match.group(1)).is_file()
+
+
+def test_math_renders_offline():
+    # the site serves its own MathJax (the docs extra's django-static-mathjax), not the CDN's: formulas render on a
+    # machine without internet
+    import runpy
+
+    conf = runpy.run_path(str(ROOT / "docs" / "conf.py"))
+    assert conf["mathjax_path"] == "mathjax/tex-mml-chtml.js"
+    assert (conf["_MATHJAX"] / "tex-mml-chtml.js").is_file()
+    assert len(list((conf["_MATHJAX"] / "output" / "chtml" / "fonts" / "woff-v2").glob("*.woff"))) > 10
