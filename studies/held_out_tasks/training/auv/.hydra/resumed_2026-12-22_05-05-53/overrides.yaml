@@ -1,0 +1,1 @@
+- checkpoint.resume=studies/held_out_tasks/training/auv/td3.pt

@@ -1,0 +1,1 @@
+- checkpoint.resume=studies/held_out_tasks/training/robot/td3.pt
