@@ -4,7 +4,8 @@ Checks, each printed as a line:
 
 * the landing page says what the package is for, what the evidence says, a quickstart and the key figure (loaded);
 * the sidebar groups the pages under the captions Getting started, Tutorials, Guides, Results, Reference;
-* every result page opens with its answer (its first section is not a registration) within the first screen;
+* every result page opens with its answer (its first section is not a registration, and the first block under its
+  title is prose, not a command) within the first screen;
 * on every page, no table runs off the right edge of the window: a table wider than its column scrolls inside it.
 
 Needs Chromium and its driver (Debian: ``apt-get install chromium chromium-driver``) and Selenium
@@ -31,6 +32,14 @@ HTML = Path(__file__).resolve().parent / "_build" / "html"
 WIDTH, HEIGHT = 1280, 900
 CAPTIONS = ["Getting started", "Tutorials", "Guides", "Results", "Reference"]
 OPENINGS = ("registration", "pre-registration")  # a result page's first section must not be one of these
+
+# the first block under a page's title, skipping empty ones: its tag and classes (a code block is a div.highlight-*)
+FIRST_BLOCK = """
+const h = document.querySelector('article h1');
+let e = h ? h.nextElementSibling : null;
+while (e && !e.textContent.trim()) { e = e.nextElementSibling; }
+return e ? (e.tagName + ' ' + e.className).trim() : '';
+"""
 
 # tables whose right edge lies beyond the window, and whether their box scrolls the rest into view
 WIDE_TABLES = """
@@ -86,6 +95,9 @@ def main() -> int:
                 sections = [h.text.strip().lower() for h in browser.find_elements(By.CSS_SELECTOR, "article h2")]
                 first = sections[0] if sections else ""
                 check(first not in OPENINGS, f"{page}: opens with its answer (first section {first!r})")
+                # what a reader sees first under the title: prose or the answer's section, not a command
+                opener = browser.execute_script(FIRST_BLOCK)
+                check("highlight" not in opener, f"{page}: the first screen opens with prose, not {opener!r}")
         browser.get((args.html / "index.html").as_uri())
         text = browser.find_element(By.TAG_NAME, "article").text
         for part in ("What the evidence says", "Quickstart"):
