@@ -22,6 +22,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from studies.control_tasks.cells import RULES, CellRule
 from studies.held_out_tasks.registration import MODES, TASKS, TRIAL_SEEDS, HeldOutTask
 from torchrl_multicalf.envs import ControlTrialsEnv, GoalFlag
+from torchrl_multicalf.envs.contaminated_zone_auv import HOLE_HALF_WIDTH, TOP, ContaminatedZoneAUVEnv
+from torchrl_multicalf.envs.treasure_collecting_robot import TreasureCollectingRobotEnv
 from torchrl_multicalf.evaluation.stats import clopper_pearson, published_half_width
 from torchrl_multicalf.modules.multicalf_module import MultiCALFModule
 from torchrl_multicalf.modules.options import MultiCALFOptions
@@ -30,6 +32,7 @@ from torchrl_multicalf.schedules import GeometricRelax
 __all__ = [
     "COIN_SEED",
     "FALLBACK_VALUES",
+    "GOAL_TESTS",
     "HELD_OUT_RULES",
     "goal_lock_flag",
     "goal_reached",
@@ -103,12 +106,23 @@ def rule_options(rule: CellRule | str, task: HeldOutTask | str, mode: str) -> Mu
     return MultiCALFOptions(relax=relax, nu=task.nu, improvement=rule.improvement, seed=COIN_SEED)
 
 
+#: Each task's published goal test, the env's own ``in_goal`` (vectorised over ``[..., obs_dim]`` observations).
+GOAL_TESTS = {"auv": ContaminatedZoneAUVEnv.in_goal, "robot": TreasureCollectingRobotEnv.in_goal}
+
+
 def _auv_goal_distance(observation: torch.Tensor) -> torch.Tensor:
-    """Euclidean distance of ``(x, y)`` to the AUV's goal set ``{y >= 4, |x| <= 0.4}``, ``[*batch, 1]`` float64."""
+    """Euclidean distance of ``(x, y)`` to the AUV's goal set ``{y >= TOP, |x| <= HOLE_HALF_WIDTH}``, ``[*batch, 1]``
+    float64."""
     x, y = observation[..., 0:1].to(torch.float64), observation[..., 1:2].to(torch.float64)
-    dx = (x.abs() - 0.4).clamp_min(0.0)
-    dy = (4.0 - y).clamp_min(0.0)
+    dx = (x.abs() - HOLE_HALF_WIDTH).clamp_min(0.0)
+    dy = (TOP - y).clamp_min(0.0)
     return torch.sqrt(dx * dx + dy * dy)
+
+
+def _robot_in_goal(observation: torch.Tensor) -> torch.Tensor:
+    """The robot's goal set (its env's test), ``[*batch, 1]`` bool on the observation's device."""
+    inside = TreasureCollectingRobotEnv.in_goal(observation.detach().cpu().numpy())
+    return torch.from_numpy(np.asarray(inside)).unsqueeze(-1).to(observation.device)
 
 
 def goal_lock_flag(task: HeldOutTask | str) -> GoalFlag:
@@ -124,21 +138,12 @@ def goal_lock_flag(task: HeldOutTask | str) -> GoalFlag:
     if task.name == "auv":
         distance = task.goal_lock_distance
         return GoalFlag(lambda observation: _auv_goal_distance(observation) <= distance)
-
-    def robot(observation: torch.Tensor) -> torch.Tensor:
-        p = observation[..., 0:2].to(torch.float64) - torch.tensor([0.0, 0.5], dtype=torch.float64)
-        return torch.linalg.vector_norm(p, dim=-1, keepdim=True) <= 0.05
-
-    return GoalFlag(robot)
+    return GoalFlag(_robot_in_goal)
 
 
 def goal_reached(task: HeldOutTask | str, observation: np.ndarray) -> np.ndarray:
-    """The published goal test of each trial's last observation (the env's own ``in_goal``)."""
-    from torchrl_multicalf.envs.contaminated_zone_auv import ContaminatedZoneAUVEnv
-    from torchrl_multicalf.envs.treasure_collecting_robot import TreasureCollectingRobotEnv
-
-    test = ContaminatedZoneAUVEnv.in_goal if _task(task).name == "auv" else TreasureCollectingRobotEnv.in_goal
-    return np.array([bool(test(o)) for o in observation], dtype=bool)
+    """The published goal test of each trial's last observation (:data:`GOAL_TESTS`), ``[N]`` bool."""
+    return np.asarray(GOAL_TESTS[_task(task).name](observation), dtype=bool)
 
 
 def load_components(

@@ -14,16 +14,14 @@ from pathlib import Path
 
 import torch
 
+from studies.held_out_tasks.cells import GOAL_TESTS
 from studies.held_out_tasks.registration import STOPPING, TASKS, TRIAL_SEEDS
 from torchrl_multicalf.agents import load_td3
 from torchrl_multicalf.agents.checkpoint import sha256_of, snapshot_frames
-from torchrl_multicalf.envs.contaminated_zone_auv import ContaminatedZoneAUVEnv
-from torchrl_multicalf.envs.treasure_collecting_robot import TreasureCollectingRobotEnv
 from torchrl_multicalf.evaluation import run_trials
 from torchrl_multicalf.evaluation.snapshot_table import SnapshotTable
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "held_out_tasks"
-GOAL = {"auv": ContaminatedZoneAUVEnv.in_goal, "robot": TreasureCollectingRobotEnv.in_goal}
 FIELDS = ["frames", "file", "sha256", "mean_return", "ci95", "goal_rate"]
 
 
@@ -57,7 +55,7 @@ def main() -> None:
         if table.done(path.name):
             continue
         actor, _ = load_td3(path)
-        trials = run_trials(task.env_id, actor, TRIAL_SEEDS, in_goal=GOAL[args.task])
+        trials = run_trials(task.env_id, actor, TRIAL_SEEDS, in_goal=GOAL_TESTS[args.task])
         frames = snapshot_frames(path)
         row = {
             "frames": str(frames),

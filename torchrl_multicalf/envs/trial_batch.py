@@ -67,7 +67,9 @@ class TrialBatch:
             raise ValueError("seeds must hold at least one trial's seed; got an empty sequence.")
         self.env_id = env_id
         self.seeds = tuple(int(s) for s in seeds)
-        self._envs: list[gym.Env] = [gym.make(env_id) for _ in self.seeds]
+        self._vectorized = env_id == CARTPOLE_SWING_UP_ID
+        # the cart-pole's trials share one batched state: one env draws every start state; otherwise one env a trial
+        self._envs: list[gym.Env] = [gym.make(env_id) for _ in self.seeds[: 1 if self._vectorized else None]]
         limit = self._envs[0].spec.max_episode_steps if self._envs[0].spec is not None else None
         if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1):
             raise ValueError(f"horizon must be a positive int or None; got {horizon!r}.")
@@ -76,7 +78,6 @@ class TrialBatch:
         self.horizon: int = min(h for h in (horizon, limit) if h is not None)
         self.observation_space = self._envs[0].observation_space
         self.action_space = self._envs[0].action_space
-        self._vectorized = env_id == CARTPOLE_SWING_UP_ID
         n = len(self.seeds)
         self.lengths = np.zeros(n, dtype=np.int64)
         self.ended = np.zeros(n, dtype=bool)
@@ -98,9 +99,9 @@ class TrialBatch:
             from torchrl_multicalf.envs.cartpole_swing_up import cartpole_swing_up_observation
 
             starts = []
-            for env, seed in zip(self._envs, self.seeds, strict=True):
-                env.reset(seed=seed)
-                starts.append(np.array(env.unwrapped.state, dtype=np.float64))  # type: ignore[attr-defined]
+            for seed in self.seeds:
+                self._envs[0].reset(seed=seed)
+                starts.append(np.array(self._envs[0].unwrapped.state, dtype=np.float64))  # type: ignore[attr-defined]
             self._state = np.stack(starts)
             observation = cartpole_swing_up_observation(self._state)
         else:

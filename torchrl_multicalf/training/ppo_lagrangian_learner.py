@@ -24,9 +24,9 @@ class PPOLagrangianLearner(PPOLearner):
     :class:`~torchrl_multicalf.objectives.PPOLagrangianLoss` for its loss: a cost value head beside the reward's
     (the same network sizes), the cost's GAE with :math:`\gamma_C = 1` written with the reward's at every epoch, and
     the multiplier :math:`\lambda` stepped once per batch, before its epochs, from the mean cost of the episodes that
-    end in it (:meth:`~torchrl_multicalf.objectives.PPOLagrangianLoss.update_multiplier`). The env must write the
-    terminal cost (:class:`~torchrl_multicalf.objectives.TerminalCost`) and, as published, the time fraction
-    (:class:`~torchrl_multicalf.objectives.TimeFraction`): ``scripts/train_ppo.py`` adds both with
+    end in it (:meth:`~torchrl_multicalf.objectives.PPOLagrangianLoss.episode_cost`, computed once per batch). The
+    env must write the terminal cost (:class:`~torchrl_multicalf.objectives.TerminalCost`) and, as published, the
+    time fraction (:class:`~torchrl_multicalf.objectives.TimeFraction`): ``scripts/train_ppo.py`` adds both with
     ``constraint.enabled=true``. Besides PPO's metrics it logs ``train/lagrange_multiplier`` (after the step) and
     ``train/episode_cost`` (the constraint's estimate it was stepped with; ``nan`` when no episode ended).
 
@@ -119,8 +119,8 @@ class PPOLagrangianLearner(PPOLearner):
         return learner
 
     def learn(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
-        estimate = self.loss.episode_cost(batch)
-        multiplier = self.loss.update_multiplier(batch)
+        estimate = self.loss.episode_cost(batch)  # once: it is the logged estimate and the multiplier's step
+        multiplier = float(self.loss.multiplier()) if estimate is None else self.loss.multiplier.update(estimate)
         metrics = super().learn(batch, frames)
         metrics["train/lagrange_multiplier"] = multiplier
         metrics["train/episode_cost"] = math.nan if estimate is None else float(estimate)
